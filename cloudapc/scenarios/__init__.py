@@ -1,0 +1,11 @@
+"""Embedded scenarios (TOML) and the scenario schema; the seed's case study is the default."""
+
+from cloudapc.scenarios.schema import (
+    Scenario,
+    ScenarioError,
+    SelectorSettings,
+    load_scenario,
+    parse_scenario,
+)
+
+__all__ = ["Scenario", "ScenarioError", "SelectorSettings", "load_scenario", "parse_scenario"]

@@ -1,0 +1,199 @@
+"""Scenario files (TOML): plant, duration, horizon, mismatch, traces and selector settings."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from cloudapc.model import PlantModel, get_plant
+from cloudapc.selector import IndexKind
+
+DEFAULT_SCENARIO = "case_study.toml"
+
+#: Piecewise-constant trace: ``[[time, value], ...]``, times increasing from 0.
+Trace = list[tuple[float, float]]
+
+#: Performance weights a plant publishes when the scenario names none (seed 4.5: W_e = Q).
+DEFAULT_W_E: dict[str, tuple[float, ...]] = {"surge-tank": (1e-3, 1.0)}
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be used; the message says where and what to change."""
+
+
+class SelectorSettings(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    index: IndexKind = "sse"
+    W_e: list[float] | None = Field(default=None, description="diagonal, one weight per output")
+    W_u: list[float] | None = Field(default=None, description="diagonal, one weight per input")
+    price_weight: float = Field(default=0.0, ge=0)
+    resync_shadows: bool = False
+
+
+class Scenario(BaseModel):
+    """A validated scenario. Time is in the plant's time unit (hours for the surge tank)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: str = Field(min_length=1)
+    description: str = ""
+    plant: str = "surge-tank"
+    duration_h: float = Field(gt=0)
+    horizon_h: float = Field(gt=0)
+    mismatch: dict[str, float] = Field(default_factory=dict)
+    disturbances: dict[str, Trace] = Field(default_factory=dict)
+    setpoints: dict[str, Trace] = Field(default_factory=dict)
+    selector: SelectorSettings = Field(default_factory=SelectorSettings)
+
+    @field_validator("disturbances", "setpoints")
+    @classmethod
+    def _traces_in_time(cls, traces: dict[str, Trace]) -> dict[str, Trace]:
+        for name, trace in traces.items():
+            if not trace:
+                raise ValueError(f"trace {name!r} is empty; give at least [[0.0, value]]")
+            if trace[0][0] != 0.0:
+                raise ValueError(f"trace {name!r} must start at time 0.0, not {trace[0][0]}")
+            for (t0, _), (t1, _) in zip(trace, trace[1:], strict=False):
+                if not t1 > t0:
+                    raise ValueError(f"trace {name!r} is not sorted in time: {t1} after {t0}")
+            if not all(math.isfinite(t) and math.isfinite(v) for t, v in trace):
+                raise ValueError(f"trace {name!r} holds a non-finite number")
+        return traces
+
+    @model_validator(mode="after")
+    def _fits_the_plant(self) -> Scenario:
+        plant = get_plant(self.plant)
+        _check_traces(plant, "disturbances", self.disturbances, plant.disturbances)
+        _check_traces(plant, "setpoints", self.setpoints, plant.outputs)
+        inputs = {s.name for s in plant.inputs}
+        for name, gain in self.mismatch.items():
+            if name not in inputs:
+                raise ValueError(f"mismatch: plant {plant.name!r} has no input {name!r} "
+                                 f"(inputs: {', '.join(sorted(inputs))})")
+            if not (math.isfinite(gain) and gain > 0):
+                raise ValueError(f"mismatch.{name}: a gain must be a positive number")
+        steps = self.horizon_h / plant.dt
+        if abs(steps - round(steps)) > 1e-6 or round(steps) < 1:
+            raise ValueError(f"horizon_h = {self.horizon_h} is not a whole number of samples "
+                             f"of {plant.dt} {plant.time_unit}")
+        horizons = self.duration_h / self.horizon_h
+        if abs(horizons - round(horizons)) > 1e-6 or round(horizons) < 1:
+            raise ValueError(f"duration_h = {self.duration_h} is not a whole number of "
+                             f"horizons of {self.horizon_h}")
+        sel = self.selector
+        if sel.W_e is not None and len(sel.W_e) != plant.n_y:
+            raise ValueError(f"selector.W_e needs {plant.n_y} weights, one per output")
+        if sel.W_u is not None and len(sel.W_u) != plant.n_u:
+            raise ValueError(f"selector.W_u needs {plant.n_u} weights, one per input")
+        if sel.resync_shadows and not plant.all_measured():
+            raise ValueError("selector.resync_shadows needs every state measured")
+        return self
+
+    # -- derived --------------------------------------------------------------------------
+    @property
+    def model(self) -> PlantModel:
+        return get_plant(self.plant)
+
+    @property
+    def n_samples(self) -> int:
+        return round(self.duration_h / self.model.dt)
+
+    @property
+    def horizon_samples(self) -> int:
+        return round(self.horizon_h / self.model.dt)
+
+    @property
+    def W_e(self) -> tuple[float, ...]:
+        if self.selector.W_e is not None:
+            return tuple(self.selector.W_e)
+        return DEFAULT_W_E.get(self.plant, (1.0,) * self.model.n_y)
+
+    @property
+    def W_u(self) -> tuple[float, ...]:
+        if self.selector.W_u is not None:
+            return tuple(self.selector.W_u)
+        return (0.0,) * self.model.n_u
+
+    def input_gains(self) -> tuple[float, ...]:
+        return tuple(self.mismatch.get(s.name, 1.0) for s in self.model.inputs)
+
+    def disturbance_samples(self) -> np.ndarray:
+        """``d (N, n_d)``: each disturbance at every sample time, nominal where not given."""
+        p = self.model
+        return _sample(self.disturbances, p.disturbances, self.n_samples, p.dt)
+
+    def setpoint_samples(self) -> np.ndarray:
+        """``r (N + 1, n_y)``: each set-point at every sample time, nominal where not given."""
+        p = self.model
+        return _sample(self.setpoints, p.outputs, self.n_samples + 1, p.dt)
+
+
+def _check_traces(plant: PlantModel, where: str, traces: dict[str, Trace], signals) -> None:  # type: ignore[no-untyped-def]
+    known = {s.name: s for s in signals}
+    for name, trace in traces.items():
+        if name not in known:
+            raise ValueError(f"{where}: plant {plant.name!r} has no signal {name!r} here "
+                             f"(known: {', '.join(known)})")
+        s = known[name]
+        for t, v in trace:
+            if not (s.lo <= v <= s.hi):
+                raise ValueError(f"{where}.{name}: {v} at t = {t} lies outside the plant's "
+                                 f"bounds [{s.lo}, {s.hi}] {s.unit}")
+
+
+def _sample(traces: dict[str, Trace], signals, n: int, dt: float) -> np.ndarray:  # type: ignore[no-untyped-def]
+    t = np.arange(n) * dt
+    out = np.empty((n, len(signals)))
+    for j, s in enumerate(signals):
+        trace = traces.get(s.name, [(0.0, s.nominal)])
+        times = np.array([p[0] for p in trace])
+        values = np.array([p[1] for p in trace])
+        # the value in force at t: the last change at or before t (tolerant to rounding of k*dt)
+        idx = np.searchsorted(times, t + 1e-9 * dt, side="right") - 1
+        out[:, j] = values[idx]
+    return out
+
+
+def _one_line(err: ValidationError) -> str:
+    first = err.errors()[0]
+    loc = ".".join(str(p) for p in first["loc"])
+    msg = first["msg"].removeprefix("Value error, ")
+    if first["type"] == "extra_forbidden":
+        msg = "unknown key (check its spelling against docs/scenarios.md)"
+    more = f" (and {err.error_count() - 1} more)" if err.error_count() > 1 else ""
+    return f"{loc}: {msg}{more}" if loc else f"{msg}{more}"
+
+
+def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
+    """Parse and validate TOML text; a :class:`ScenarioError` names the source and the problem."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as exc:
+        raise ScenarioError(f"{source}: {_one_line(exc)}") from None
+    except ValueError as exc:  # an unknown plant, raised before field checks
+        raise ScenarioError(f"{source}: {exc}") from None
+
+
+def load_scenario(path: str | Path | None = None) -> Scenario:
+    """The scenario in ``path``, or the embedded case study of the seed when ``path`` is None."""
+    if path is None:
+        text = resources.files("cloudapc.scenarios").joinpath(DEFAULT_SCENARIO).read_text()
+        return parse_scenario(text, f"embedded {DEFAULT_SCENARIO}")
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ScenarioError(f"{p}: no such scenario file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{p}: cannot read the scenario: {exc}") from None
+    return parse_scenario(text, str(p))

@@ -1,0 +1,79 @@
+"""The selection policy: which eligible controller takes the plant at a horizon's end."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Literal
+
+from cloudapc.selector.indices import IndexAccumulator
+
+IndexKind = Literal["sse", "sse_du"]
+
+
+@dataclass(frozen=True, slots=True)
+class Policy:
+    """``index``: ``"sse"`` (eq. min sse) or ``"sse_du"`` (eq. min sse_du, with the move term).
+    ``price_weight`` multiplies a vendor's price per time unit times the horizon length, the
+    seed's "price component"; 0 leaves price out."""
+
+    index: IndexKind = "sse"
+    price_weight: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class Score:
+    """One controller's score over one horizon; the lowest ``total`` among the eligible wins."""
+
+    name: str
+    index: float
+    move_penalty: float
+    price_term: float
+    violations: int
+    faults: tuple[str, ...]
+    eligible: bool
+    reason: str
+
+    @property
+    def total(self) -> float:
+        return self.index + self.move_penalty + self.price_term
+
+
+@dataclass(frozen=True, slots=True)
+class Decision:
+    winner: str
+    handover: bool
+
+
+def score(
+    name: str, acc: IndexAccumulator, price: float, horizon: float, policy: Policy
+) -> Score:
+    """Score a horizon's accumulated index; a violation or a fault makes a vendor ineligible."""
+    moves = acc.moves if policy.index == "sse_du" else 0.0
+    price_term = policy.price_weight * price * horizon
+    reasons = []
+    if acc.violations:
+        reasons.append(f"{acc.violations} MV bound or rate-limit violation(s)")
+    if acc.faults:
+        reasons.append(f"fault: {acc.faults[0]}")
+    total = acc.error + moves + price_term
+    if not math.isfinite(total):
+        reasons.append("non-finite index")
+    return Score(name=name, index=acc.error, move_penalty=moves, price_term=price_term,
+                 violations=acc.violations, faults=tuple(acc.faults), eligible=not reasons,
+                 reason="; ".join(reasons))
+
+
+def select(scores: Mapping[str, Score], active: str, fallback: str) -> Decision:
+    """The eligible controller with the lowest total; the active one keeps the plant on a tie.
+
+    If none is eligible the plant goes to ``fallback`` (the local controller on site).
+    """
+    eligible = [s for s in scores.values() if s.eligible]
+    if not eligible:
+        return Decision(winner=fallback, handover=active != fallback)
+    best = min(s.total for s in eligible)
+    tied = [s.name for s in eligible if s.total == best]
+    winner = active if active in tied else tied[0]
+    return Decision(winner=winner, handover=winner != active)

@@ -1,0 +1,42 @@
+"""The safety layer on site: every real move is checked and clamped before the plant sees it."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+#: Relative slack on the bounds, so that a move computed exactly at a limit is not a clamp.
+TOLERANCE = 1e-9
+
+
+@dataclass(slots=True)
+class SafetyLayer:
+    """Clamps moves to ``[u_min, u_max]`` and to ``du_max`` from the applied input, both ways."""
+
+    u_min: list[float]
+    u_max: list[float]
+    du_max: list[float]
+
+    def valid(self, u: Sequence[float] | None) -> str | None:
+        """None if ``u`` is a usable move; otherwise why not (a fault of the controller)."""
+        if u is None:
+            return "no move"
+        if len(u) != len(self.u_min):
+            return f"a move needs {len(self.u_min)} values, got {len(u)}"
+        if not all(isinstance(v, int | float) and math.isfinite(v) for v in u):
+            return "the move holds a non-finite value"
+        return None
+
+    def clamp(self, u: Sequence[float], u_prev: Sequence[float]) -> tuple[list[float], bool]:
+        """The move limited to bounds and rate limits; the flag tells whether it was clamped."""
+        out: list[float] = []
+        clamped = False
+        for v, p, lo, hi, du in zip(u, u_prev, self.u_min, self.u_max, self.du_max, strict=True):
+            low = min(max(lo, p - du), p + du)
+            high = max(min(hi, p + du), p - du)
+            tol = TOLERANCE * max(1.0, abs(hi - lo))
+            if v < low - tol or v > high + tol:
+                clamped = True
+            out.append(min(max(v, low), high))
+        return out, clamped

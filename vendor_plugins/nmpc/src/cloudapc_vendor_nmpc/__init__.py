@@ -1,0 +1,75 @@
+"""Reference vendor: the seed's nonlinear MPC G_c3 (section 4.2), on CasADi.
+
+Predictions integrate the plant's own nonlinear model (deserialised from the spec) with RK4.
+Each sample takes one real-time iteration: the predictions and their Jacobian along the shifted
+last plan come from one CasADi function built once, and the resulting QP is solved by OSQP with a
+warm start. The observer is the linear design's steady-state Kalman gain around the nonlinear
+model, so the disturbance estimate makes the nonlinear predictions offset-free.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from cloudapc.protocol import Controller, ControllerInfo, PlantSpec, hookimpl
+from cloudapc.sdk import MPCLoop, MPCSettings, ObserverMPC, model_function, rk4_function
+
+SETTINGS = MPCSettings(N_p=30, N_c=5, N_b=6, Q=(1e-3, 1.0), R=(0.5e-7, 0.5e-7),
+                       Psi=(1e7, 1e7))
+#: The seed gives Q_w = I, R_n = 1e-5 I without units. Read in m3/h and t/m3 they make the
+#: observer far slower than the seed reports; Q_w = 100 I meets the seed's own design goal (a
+#: density response like G_c1's, largest moves near its 38.7 and 46.3 m3/h). docs/controllers.md
+OBSERVER_Q_W = 100.0
+
+
+class NonlinearMPC(ObserverMPC):
+    info = ControllerInfo(name="nmpc", version="0.1.0", vendor="Reference Nonlinear MPC Ltd",
+                          price=8.0, bandwidth=100.0)
+    settings = SETTINGS
+    Q_w = OBSERVER_Q_W
+
+    def setup(self, spec: PlantSpec) -> None:
+        s = self.settings
+        n_x, n_u, n_d = len(spec.states), len(spec.inputs), len(spec.disturbances)
+        self.F_step = rk4_function(model_function(spec), spec.dt)
+        x0 = ca.SX.sym("x0", n_x)
+        u_hold = ca.SX.sym("u_hold", n_u)
+        dU = ca.SX.sym("dU", n_u * s.N_c)
+        d = ca.SX.sym("d", n_d)
+        x, u, ys = x0, u_hold, []
+        idx = list(spec.output_states)
+        for j in range(s.N_p):
+            if j % s.N_b == 0 and j // s.N_b < s.N_c:
+                i = j // s.N_b
+                u = u + dU[i * n_u:(i + 1) * n_u]
+            x = self.F_step(x, u, d)
+            ys.append(x[idx])
+        Y = ca.vertcat(*ys)
+        self.prediction = ca.Function("prediction", [x0, u_hold, dU, d],
+                                      [Y, ca.jacobian(Y, dU)])
+        self.d_nominal = np.array(spec.linear.d0)
+
+    def observer_model(self):  # type: ignore[no-untyped-def]
+        F, d = self.F_step, np.array(self.spec.linear.d0)
+        return lambda x, v, u: np.asarray(F(x, u + v, d)).reshape(-1)
+
+    def initial_sensitivity(self) -> np.ndarray:
+        n_u = len(self.arr.u0)
+        _, G = self.prediction(self.arr.x0, self.arr.u0, np.zeros(n_u * self.settings.N_c),
+                               self.d_nominal)
+        return np.array(G)
+
+    def predict(
+        self, loop: MPCLoop, x: np.ndarray, v: np.ndarray, u_prev: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        n_u = len(u_prev)
+        guess = np.concatenate([loop.plan[n_u:], np.zeros(n_u)])   # the last plan, shifted
+        Y, G = self.prediction(x, u_prev + v, guess, self.d_nominal)
+        G = np.array(G)
+        return np.array(Y).reshape(-1) - G @ guess, G
+
+
+@hookimpl
+def cloudapc_controller() -> Controller:
+    return NonlinearMPC()

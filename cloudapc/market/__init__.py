@@ -1,9 +1,9 @@
 """The market: discovery of installed plugins and vendor sessions."""
 
-from cloudapc.market.discovery import PluginEntry, find_plugin, installed_plugins
+from cloudapc.market.discovery import PluginEntry, UnknownPlugin, find_plugin, installed_plugins
 from cloudapc.market.session import Session, SessionError, load_controller
 
 __all__ = [
-    "PluginEntry", "Session", "SessionError", "find_plugin", "installed_plugins",
+    "PluginEntry", "Session", "SessionError", "UnknownPlugin", "find_plugin", "installed_plugins",
     "load_controller",
 ]

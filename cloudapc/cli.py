@@ -1,0 +1,188 @@
+"""``cloudapc-market``: run competitions and benchmarks from the command line.
+
+Every expected failure (a bad scenario, an unknown controller, an unwritable path) ends in one
+line on stderr and exit status 2; a traceback means a bug.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from cloudapc.market import SessionError, UnknownPlugin
+from cloudapc.runtime import Competition, compete
+from cloudapc.scenarios import ScenarioError, load_scenario
+
+
+def _console() -> Console:
+    """Standard output; at least 120 columns when it is not a terminal, so tables stay whole."""
+    console = Console()
+    return console if console.is_terminal else Console(width=max(console.width, 120))
+
+
+class CliError(Exception):
+    """An expected failure: printed as one line, exit status 2."""
+
+
+def _writable_file(path: Path, what: str) -> Path:
+    if path.is_dir():
+        raise CliError(f"{what} {path} is a directory; give a file name")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise CliError(f"{what} {path}: the folder {parent} does not exist")
+    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise CliError(f"{what} {path} is not writable")
+    return path
+
+
+def _writable_dir(path: Path, what: str) -> Path:
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CliError(f"{what} {path} cannot be created: {exc.strerror or exc}") from None
+    if not os.access(path, os.W_OK):
+        raise CliError(f"{what} {path} is not writable")
+    return path
+
+
+def _names(arg: str | None) -> list[str] | None:
+    return None if arg is None else [n.strip() for n in arg.split(",") if n.strip()]
+
+
+def _run_with_progress(args: argparse.Namespace, console: Console) -> Competition:
+    scenario = load_scenario(args.scenario)
+    names = _names(args.controllers)
+    n = scenario.n_samples
+    with Progress(TextColumn("{task.description:>12}"), BarColumn(), MofNCompleteColumn(),
+                  TimeElapsedColumn(), console=console, transient=False) as bar:
+        tasks: dict[str, int] = {}
+
+        def progress(label: str, k: int) -> None:
+            if label not in tasks:
+                tasks[label] = bar.add_task(label, total=n)
+            if k % 50 == 0 or k == n:
+                bar.update(tasks[label], completed=k)
+
+        return compete(scenario, names, alone=not args.no_alone, progress=progress)
+
+
+def cmd_compete(args: argparse.Namespace) -> int:
+    from cloudapc.report import report, table2, table3, write_figures
+
+    json_path = _writable_file(Path(args.json), "--json") if args.json else None
+    plot_dir = _writable_dir(Path(args.plot), "--plot") if args.plot else None
+    out = _console()
+    c = _run_with_progress(args, Console(stderr=True))
+    p = c.platform
+    out.print(f"[bold]{p.scenario.name}[/]: {p.scenario.description}")
+    out.print(table2(c))
+    out.print(table3(c))
+    out.print(f"violations on the real plant: {p.count('clamp')}, faults: {p.count('fault')}, "
+              f"handovers: {p.count('handover')}, fallbacks: {p.count('fallback')}")
+    if json_path is not None:
+        json_path.write_text(json.dumps(report(c), indent=2) + "\n", encoding="utf-8")
+        out.print(f"report written to {json_path}")
+    if plot_dir is not None:
+        files = write_figures(c, plot_dir)
+        out.print(f"{len(files)} figures written to {plot_dir}")
+    return 0
+
+
+def _ms(values: list[int]) -> tuple[float, float]:
+    a = np.asarray(values, dtype=float) / 1e6
+    return float(np.median(a)), float(np.percentile(a, 99))
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    json_path = _writable_file(Path(args.json), "--json") if args.json else None
+    if args.repeat < 1:
+        raise CliError("--repeat must be at least 1")
+    scenario = load_scenario(args.scenario)
+    walls = []
+    c: Competition | None = None
+    for _ in range(args.repeat):
+        t0 = time.perf_counter()
+        c = compete(scenario, _names(args.controllers), alone=True)
+        walls.append(time.perf_counter() - t0)
+    if c is None:
+        raise CliError("nothing was run")
+    rows = []
+    for name in c.platform.controllers:
+        step = c.alone[name].timings_ns[name]["step"]
+        shadow = c.platform.timings_ns[name]["shadow_step"]
+        rows.append({"controller": name, "step_median_ms": _ms(step)[0],
+                     "step_p99_ms": _ms(step)[1], "shadow_median_ms": _ms(shadow)[0],
+                     "shadow_p99_ms": _ms(shadow)[1], "calls": len(step) + len(shadow)})
+    result = {"scenario": scenario.name, "repeat": args.repeat,
+              "compete_wall_s_median": float(np.median(walls)), "compete_wall_s": walls,
+              "platform_wall_s": c.platform.wall_s, "controllers": rows}
+    t = Table(title=f"per-step time, {scenario.name} ({scenario.n_samples} samples)")
+    for col in ("controller", "step median ms", "step p99 ms", "shadow median ms",
+                "shadow p99 ms"):
+        t.add_column(col, justify="right" if "ms" in col else "left")
+    for r in rows:
+        t.add_row(r["controller"], f"{r['step_median_ms']:.3f}", f"{r['step_p99_ms']:.3f}",
+                  f"{r['shadow_median_ms']:.3f}", f"{r['shadow_p99_ms']:.3f}")
+    out = _console()
+    out.print(t)
+    out.print(f"compete (platform + every controller alone): median wall "
+              f"{result['compete_wall_s_median']:.2f} s over {args.repeat} run(s)")
+    if json_path is not None:
+        json_path.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="cloudapc-market",
+        description="Competing advanced process control: run vendors' controllers against a "
+                    "plant and hand the plant to the best.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("compete", help="run the platform (and each controller alone)")
+    p.add_argument("--scenario", metavar="FILE", help="scenario TOML (default: the seed's case "
+                                                      "study)")
+    p.add_argument("--json", metavar="FILE", help="write the JSON report here")
+    p.add_argument("--plot", metavar="DIR", help="write the figures (PNG) into this folder")
+    p.add_argument("--no-alone", action="store_true",
+                   help="skip running each controller alone (the seed's Table 2 rows)")
+    p.add_argument("--controllers", metavar="A,B", help="plugins to run (default: all installed)")
+    p.set_defaults(func=cmd_compete)
+
+    b = sub.add_parser("bench", help="time every controller's step and the default compete")
+    b.add_argument("--scenario", metavar="FILE")
+    b.add_argument("--controllers", metavar="A,B")
+    b.add_argument("--repeat", type=int, default=3, help="compete runs to take the median of")
+    b.add_argument("--json", metavar="FILE", help="write the figures as JSON here")
+    b.set_defaults(func=cmd_bench)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except UnknownPlugin as exc:
+        print(f"cloudapc-market: error: {exc.args[0]}", file=sys.stderr)
+        return 2
+    except (CliError, ScenarioError, SessionError, OSError) as exc:
+        print(f"cloudapc-market: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("cloudapc-market: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

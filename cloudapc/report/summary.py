@@ -1,0 +1,48 @@
+"""The competition as plain data: the JSON report of ``cloudapc-market compete --json``."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from cloudapc.runtime import Competition, RunResult
+
+
+def _sse(run: RunResult) -> dict[str, Any]:
+    names = [s.name for s in run.scenario.model.outputs]
+    return {"sse": dict(zip(names, (float(v) for v in run.sse), strict=True)),
+            "sse_total": run.sse_total}
+
+
+def _counts(run: RunResult) -> dict[str, Any]:
+    inputs = [s.name for s in run.scenario.model.inputs]
+    return {
+        "max_move": dict(zip(inputs, (float(v) for v in run.max_move), strict=True)),
+        "violations": run.count("clamp"),
+        "faults": run.count("fault"),
+    }
+
+
+def report(c: Competition) -> dict[str, Any]:
+    """Scenario, the platform's figures, each controller alone, and every horizon's scores."""
+    p = c.platform
+    return {
+        "scenario": p.scenario.name,
+        "plant": p.scenario.plant,
+        "controllers": p.controllers,
+        "platform": {**_sse(p), "selected": p.selected, **_counts(p)},
+        "alone": {name: {**_sse(r), **_counts(r)} for name, r in c.alone.items()},
+        "horizons": [
+            {
+                "index": h.index, "start_h": h.start, "end_h": h.end, "active": h.active,
+                "scores": {n: s.total for n, s in h.scores.items()},
+                "eligible": {n: s.eligible for n, s in h.scores.items()},
+                "reasons": {n: s.reason for n, s in h.scores.items() if s.reason},
+                "winner": h.winner,
+            }
+            for h in p.horizons
+        ],
+        "events": [
+            {"k": e.k, "t_h": e.t, "kind": e.kind, "controller": e.controller, "detail": e.detail}
+            for e in p.events
+        ],
+    }

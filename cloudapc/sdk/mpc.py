@@ -202,7 +202,7 @@ class CondensedMPC:
         q[: self.n_dU] = -2.0 * Gs.T @ (self.Qbar * e0) * self._cost_scale
         lower, upper = self._bounds(y_free, u_prev)
         self._qp.update(q=q, l=lower, u=upper)
-        res = self._qp.solve()
+        res = self._qp.solve(raise_error=False)
         status = str(res.info.status)
         z = res.x
         if z is None or not np.all(np.isfinite(z)):

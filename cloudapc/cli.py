@@ -35,13 +35,20 @@ class CliError(Exception):
 
 
 def _writable_file(path: Path, what: str) -> Path:
+    """Check before a long run that ``path`` can be written, by opening it for appending."""
     if path.is_dir():
         raise CliError(f"{what} {path} is a directory; give a file name")
     parent = path.parent if str(path.parent) else Path(".")
     if not parent.is_dir():
         raise CliError(f"{what} {path}: the folder {parent} does not exist")
-    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
-        raise CliError(f"{what} {path} is not writable")
+    existed = path.exists()
+    try:
+        with path.open("a", encoding="utf-8"):
+            pass
+    except OSError as exc:
+        raise CliError(f"{what} {path} is not writable: {exc.strerror or exc}") from None
+    if not existed:
+        path.unlink()
     return path
 
 

@@ -78,10 +78,11 @@ class StateSpaceController:
     def step(self, e: np.ndarray, u_prev: np.ndarray) -> tuple[np.ndarray, bool]:
         """The move for error ``e`` after the input ``u_prev``; the flag tells if it was clamped."""
         raw = self.C @ self.x + self.D @ e
+        extra = False
+        if self.extra_limit is not None:  # before the rate limit, so that it cannot break it
+            raw, extra = self.extra_limit(raw)
         u, clipped = clamp_move(raw, u_prev, self.u_min, self.u_max, self.du_max)
-        if self.extra_limit is not None:
-            u, extra = self.extra_limit(u)
-            clipped = clipped or extra
+        clipped = clipped or extra
         if not clipped:
             self.x = self.Phi @ self.x + self.Gamma @ e
         return u, clipped

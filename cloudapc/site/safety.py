@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -24,7 +25,9 @@ class SafetyLayer:
             return "no move"
         if len(u) != len(self.u_min):
             return f"a move needs {len(self.u_min)} values, got {len(u)}"
-        if not all(isinstance(v, int | float) and math.isfinite(v) for v in u):
+        if not all(isinstance(v, numbers.Real) and not isinstance(v, bool) for v in u):
+            return "the move holds something other than numbers"
+        if not all(math.isfinite(v) for v in u):
             return "the move holds a non-finite value"
         return None
 

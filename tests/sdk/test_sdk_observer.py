@@ -36,6 +36,9 @@ def test_steady_state_gain_solves_the_riccati_equation():
         + Qn - P
     assert np.max(np.abs(residual)) < 1e-8 * max(1.0, np.max(np.abs(P)))
     np.testing.assert_allclose(L, P @ C_a.T @ np.linalg.inv(S), rtol=1e-9, atol=1e-12)
+    # and the observer uses that very gain
+    obs = KalmanObserver(PHI, GAM, LIN.C, Q_W, R_N, LIN.x0, LIN.u0)
+    np.testing.assert_allclose(obs.L, P @ C_a.T @ np.linalg.inv(S), rtol=1e-9, atol=1e-12)
 
 
 def test_steady_state_gain_is_the_limit_of_the_riccati_recursion():

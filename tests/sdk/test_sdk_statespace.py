@@ -129,8 +129,6 @@ def test_integration_frozen_by_the_extra_limit():
     np.testing.assert_array_equal(law.x, x0)
 
 
-@pytest.mark.xfail(strict=True, reason="cap_while_at_lower runs after clamp_move in "
-                   "StateSpaceController.step, so the cap can jump further than the rate limit")
 def test_extra_limit_never_breaks_the_rate_limit():
     law = local_pi(extra_limit=lambda u: cap_while_at_lower(u, U_MIN, 0, 1, 750.0))
     u_prev = np.array([900.0, 0.0])          # left there by another controller

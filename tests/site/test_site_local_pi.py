@@ -122,8 +122,6 @@ def test_feed_capped_at_the_outflow_while_the_water_is_off(spec):
     assert u[0] == pytest.approx(750.0) and u[1] == 0.0
 
 
-@pytest.mark.xfail(strict=True, reason="StateSpaceController.step applies the q_i <= q_o cap "
-                   "after the rate-limit clamp: a handover at u_prev=(900, 0) jumps to 750")
 def test_handover_next_to_the_cap_respects_the_rate_limit(spec):
     pi = make_pi(spec)
     u_prev = (900.0, 0.0)

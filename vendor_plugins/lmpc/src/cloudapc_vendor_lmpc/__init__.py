@@ -15,9 +15,9 @@ from cloudapc.sdk import MPCLoop, MPCSettings, ObserverMPC, blocking_matrix, lin
 SETTINGS = MPCSettings(N_p=30, N_c=5, N_b=6, Q=(1e-3, 1.0), R=(0.5e-7, 0.5e-7),
                        Psi=(1e7, 1e7))
 #: The seed gives Q_w = I, R_n = 1e-5 I without units. Read in m3/h and t/m3 they make the
-#: observer far slower than the seed reports; Q_w = 100 I meets the seed's own design goal (a
+#: observer far slower than the seed reports; Q_w = 30 I meets the seed's own design goal (a
 #: density response like G_c1's, largest moves near its 38.7 and 46.3 m3/h). docs/controllers.md
-OBSERVER_Q_W = 100.0
+OBSERVER_Q_W = 30.0
 
 
 class LinearMPC(ObserverMPC):

@@ -141,7 +141,20 @@ class CondensedMPC:
         self._G = G.copy()
 
     def _set_scales(self) -> None:
-        self.S_u = np.tile(self.du_max, self.settings.N_c)
+        s, n_y = self.settings, self.n_y
+        self.S_u = np.tile(self.du_max, s.N_c)
+        # constant parts of the constraint bounds, filled once; solve() writes the rest in place
+        n_box, n_mv, n_out = self.n_z, self.n_dU, n_y * s.N_p
+        self._lower = np.concatenate([np.full(self.n_dU, -1.0), np.zeros(n_y), np.zeros(n_mv),
+                                      np.zeros(n_out), np.full(n_out, -np.inf)])
+        self._upper = np.concatenate([np.full(self.n_dU, 1.0), np.full(n_y, np.inf),
+                                      np.zeros(n_mv), np.full(n_out, np.inf), np.zeros(n_out)])
+        self._rows = (slice(0, self.n_u), slice(n_box, n_box + n_mv),
+                      slice(n_box + n_mv, n_box + n_mv + n_out),
+                      slice(n_box + n_mv + n_out, n_box + n_mv + 2 * n_out))
+        self._steps = np.arange(1, s.N_c + 1, dtype=float)[:, None]
+        self._y_min_s = np.tile(self.y_min, s.N_p) / self.s_y
+        self._y_max_s = np.tile(self.y_max, s.N_p) / self.s_y
 
     def _matrices(self, G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         s, n_y = self.settings, self.n_y
@@ -159,24 +172,22 @@ class CondensedMPC:
             np.hstack([Gy, Ey]),                                                 # y + delta >= y_min
             np.hstack([Gy, -Ey]),                                                # y - delta <= y_max
         ])
+        self._q_map = -2.0 * Gs.T * self.Qbar[None, :]                # q = q_map @ (R - y_free)
         return P, A
 
     def _bounds(self, y_free: np.ndarray, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        s, n_y = self.settings, self.n_y
+        lower, upper = self._lower, self._upper
+        first, mv, out_lo, out_hi = self._rows
         lo_rate, hi_rate = move_limits(u_prev, self.u_min, self.u_max, self.du_max)
-        steps = np.repeat(np.arange(1, s.N_c + 1), self.n_u).astype(float)
-        lo_u = np.tile((self.u_min - u_prev) / self.du_max, s.N_c)
-        hi_u = np.tile((self.u_max - u_prev) / self.du_max, s.N_c)
-        lo_u, hi_u = np.minimum(lo_u, steps), np.maximum(hi_u, -steps)   # always feasible
-        box_lo = np.concatenate([np.full(self.n_dU, -1.0), np.zeros(n_y)])
-        box_hi = np.concatenate([np.full(self.n_dU, 1.0), np.full(n_y, np.inf)])
-        box_lo[: self.n_u] = (lo_rate - u_prev) / self.du_max       # first move: bounds too
-        box_hi[: self.n_u] = (hi_rate - u_prev) / self.du_max
-        y_lo = (np.tile(self.y_min, s.N_p) - y_free) / self.s_y
-        y_hi = (np.tile(self.y_max, s.N_p) - y_free) / self.s_y
-        inf = np.full(n_y * s.N_p, np.inf)
-        lower = np.concatenate([box_lo, lo_u, y_lo, -inf])
-        upper = np.concatenate([box_hi, hi_u, inf, y_hi])
+        lower[first] = (lo_rate - u_prev) / self.du_max       # first move: bounds too
+        upper[first] = (hi_rate - u_prev) / self.du_max
+        lo_u = (self.u_min - u_prev) / self.du_max
+        hi_u = (self.u_max - u_prev) / self.du_max
+        lower[mv] = np.minimum(lo_u[None, :], self._steps).ravel()   # always feasible
+        upper[mv] = np.maximum(hi_u[None, :], -self._steps).ravel()
+        y_s = y_free / self.s_y
+        lower[out_lo] = self._y_min_s - y_s
+        upper[out_hi] = self._y_max_s - y_s
         return lower, upper
 
     def set_limits(self, u_min: np.ndarray, u_max: np.ndarray, du_max: np.ndarray) -> None:
@@ -195,11 +206,9 @@ class CondensedMPC:
 
     def solve(self, y_free: np.ndarray, r: np.ndarray, u_prev: np.ndarray) -> MPCSolution:
         """Solve for predictions ``Y = y_free + G dU`` (``y_free (n_y N_p)``) to set-point ``r``."""
-        s = self.settings
-        e0 = np.tile(np.asarray(r, float), s.N_p) - y_free
-        Gs = self._G * self.S_u[None, :]
+        e0 = (np.asarray(r, float)[None, :] - y_free.reshape(-1, self.n_y)).ravel()
         q = np.zeros(self.n_z)
-        q[: self.n_dU] = -2.0 * Gs.T @ (self.Qbar * e0) * self._cost_scale
+        q[: self.n_dU] = (self._q_map @ e0) * self._cost_scale
         lower, upper = self._bounds(y_free, u_prev)
         self._qp.update(q=q, l=lower, u=upper)
         res = self._qp.solve(raise_error=False)

@@ -13,10 +13,18 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TaskID,
+    TextColumn,
+    TimeElapsedColumn,
+)
 from rich.table import Table
 
 from cloudapc.market import SessionError, UnknownPlugin
@@ -72,7 +80,7 @@ def _run_with_progress(args: argparse.Namespace, console: Console) -> Competitio
     n = scenario.n_samples
     with Progress(TextColumn("{task.description:>12}"), BarColumn(), MofNCompleteColumn(),
                   TimeElapsedColumn(), console=console, transient=False) as bar:
-        tasks: dict[str, int] = {}
+        tasks: dict[str, TaskID] = {}
 
         def progress(label: str, k: int) -> None:
             if label not in tasks:
@@ -123,7 +131,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         walls.append(time.perf_counter() - t0)
     if c is None:
         raise CliError("nothing was run")
-    rows = []
+    rows: list[dict[str, Any]] = []
     for name in c.platform.controllers:
         step = c.alone[name].timings_ns[name]["step"]
         shadow = c.platform.timings_ns[name]["shadow_step"]

@@ -54,7 +54,8 @@ class ParameterSpec(_Message):
 
 
 class LinearModelSpec(_Message):
-    """Continuous linearisation at ``(x0, u0, d0)``: ``dx' = A dx + B du + G_d dd``, ``dy = C dx``."""
+    """Continuous linearisation at ``(x0, u0, d0)``:
+    ``dx' = A dx + B du + G_d dd``, ``dy = C dx + D du``."""
 
     A: Matrix
     B: Matrix

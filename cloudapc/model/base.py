@@ -154,7 +154,7 @@ class PlantModel:
         return {p.name: p.value for p in self.parameters}
 
     def index(self, kind: str, name: str) -> int:
-        """Position of the signal ``name`` among ``kind`` (states, inputs, outputs, disturbances)."""
+        """Position of the signal ``name`` among ``kind``: states, inputs, outputs, disturbances."""
         signals: tuple[Signal, ...] = getattr(self, kind)
         for i, s in enumerate(signals):
             if s.name == name:
@@ -167,8 +167,8 @@ class PlantModel:
         return sorted(self.output_states) == list(range(self.n_x))
 
     # -- the equations -----------------------------------------------------------------------
-    def _rhs(self, x: Sequence[float], u: Sequence[float], d: Sequence[float]) -> list[float]:
-        """Fast path: floats in, floats out, no checks."""
+    def _rhs(self, x: Sequence[Any], u: Sequence[Any], d: Sequence[Any]) -> list[Any]:
+        """Fast path: floats (or CasADi symbols) in, the same out, no checks."""
         if self.input_gains is not None:
             u = [g * ui for g, ui in zip(self.input_gains, u, strict=True)]
         return self.equations(x, u, d, self.param_values)
@@ -179,7 +179,7 @@ class PlantModel:
                       ((x, self.n_x, "x"), (u, self.n_u, "u"), (d, self.n_d, "d")))
         return np.array(self._rhs(xa.tolist(), ua.tolist(), da.tolist()))
 
-    def _vector(self, v: Sequence[float], n: int, what: str) -> np.ndarray:
+    def _vector(self, v: Sequence[float] | np.ndarray, n: int, what: str) -> np.ndarray:
         a = np.asarray(v, dtype=float).reshape(-1)
         if a.shape != (n,):
             raise ValueError(f"plant {self.name!r}: {what} needs {n} values, got {a.size}")
@@ -189,7 +189,7 @@ class PlantModel:
 
     @cached_property
     def casadi_rhs(self) -> ca.Function:
-        """The right-hand side as a CasADi function ``f(x, u, d) -> xdot`` (input gains included)."""
+        """The right-hand side as a CasADi function ``f(x, u, d) -> xdot``, input gains included."""
         x = ca.SX.sym("x", self.n_x)
         u = ca.SX.sym("u", self.n_u)
         d = ca.SX.sym("d", self.n_d)
@@ -205,7 +205,7 @@ class PlantModel:
         u0: Sequence[float] | None = None,
         d0: Sequence[float] | None = None,
     ) -> LinearModel:
-        """First-order Taylor model (eq. lin_model) at an operating point, the nominal by default."""
+        """First-order Taylor model (eq. lin_model) at an operating point (default: nominal)."""
         xs = self._vector(self.x_nominal if x0 is None else x0, self.n_x, "x0")
         us = self._vector(self.u_nominal if u0 is None else u0, self.n_u, "u0")
         ds = self._vector(self.d_nominal if d0 is None else d0, self.n_d, "d0")
@@ -225,7 +225,8 @@ class PlantModel:
         """The same plant with its inputs multiplied by ``gains``: plant/model mismatch."""
         g = tuple(float(v) for v in gains)
         if len(g) != self.n_u or not all(math.isfinite(v) and v > 0 for v in g):
-            raise ValueError(f"plant {self.name!r}: input gains must be {self.n_u} positive numbers")
+            raise ValueError(
+                f"plant {self.name!r}: input gains must be {self.n_u} positive numbers")
         return PlantModel(
             name=self.name, title=self.title, time_unit=self.time_unit, states=self.states,
             inputs=self.inputs, disturbances=self.disturbances, output_states=self.output_states,

@@ -3,6 +3,7 @@ and anti-windup, a Kalman observer with input-disturbance states, condensed MPC 
 
 from cloudapc.sdk.constraints import cap_while_at_lower, clamp_move, move_limits
 from cloudapc.sdk.discrete import discretise
+from cloudapc.sdk.feedback import FeedbackController
 from cloudapc.sdk.mpc import (
     CondensedMPC,
     MPCSettings,
@@ -15,11 +16,10 @@ from cloudapc.sdk.nonlinear import model_function, rk4_function
 from cloudapc.sdk.observer import KalmanObserver, augment, kalman_gain
 from cloudapc.sdk.statespace import StateSpaceController, pi_matrix
 from cloudapc.sdk.vectors import SpecArrays, index_of, parameter
-from cloudapc.sdk.feedback import FeedbackController
 
 __all__ = [
-    "CondensedMPC", "FeedbackController", "KalmanObserver", "MPCLoop", "MPCSettings", "MPCSolution", "ObserverMPC", "SpecArrays",
-    "StateSpaceController", "augment", "blocking_matrix", "cap_while_at_lower", "clamp_move",
-    "discretise", "index_of", "kalman_gain", "linear_prediction", "model_function", "move_limits",
-    "parameter", "pi_matrix", "rk4_function",
+    "CondensedMPC", "FeedbackController", "KalmanObserver", "MPCLoop", "MPCSettings",
+    "MPCSolution", "ObserverMPC", "SpecArrays", "StateSpaceController", "augment",
+    "blocking_matrix", "cap_while_at_lower", "clamp_move", "discretise", "index_of", "kalman_gain",
+    "linear_prediction", "model_function", "move_limits", "parameter", "pi_matrix", "rk4_function",
 ]

@@ -133,9 +133,9 @@ class CondensedMPC:
         P, A = self._matrices(G)
         self._cost_scale = 1.0 / max(float(np.max(np.abs(np.diag(P)))), 1e-12)
         P = P * self._cost_scale
-        l, u = self._bounds(np.zeros(n_y * s.N_p), np.zeros(n_u))
+        lower, upper = self._bounds(np.zeros(n_y * s.N_p), np.zeros(n_u))
         self._qp = osqp.OSQP()
-        self._qp.setup(_triu_csc(P), np.zeros(self.n_z), _full_csc(A), l, u, verbose=False,
+        self._qp.setup(_triu_csc(P), np.zeros(self.n_z), _full_csc(A), lower, upper, verbose=False,
                        eps_abs=s.eps, eps_rel=s.eps, max_iter=s.max_iter, polishing=False,
                        warm_starting=True, adaptive_rho=True)
         self._G = G.copy()
@@ -169,8 +169,8 @@ class CondensedMPC:
         A = np.vstack([
             np.eye(self.n_z),                                                    # box
             np.hstack([self.T, np.zeros((self.n_dU, n_y))]),                     # MV bounds
-            np.hstack([Gy, Ey]),                                                 # y + delta >= y_min
-            np.hstack([Gy, -Ey]),                                                # y - delta <= y_max
+            np.hstack([Gy, Ey]),                                         # y + delta >= y_min
+            np.hstack([Gy, -Ey]),                                        # y - delta <= y_max
         ])
         self._q_map = -2.0 * Gs.T * self.Qbar[None, :]                # q = q_map @ (R - y_free)
         return P, A

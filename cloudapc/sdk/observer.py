@@ -1,4 +1,7 @@
-"""A steady-state Kalman observer on the input-disturbance-augmented model (eqs. ss_aug..observer2)."""
+"""A steady-state Kalman observer on the input-disturbance-augmented model.
+
+Eqs. ss_aug to observer2 of the seed.
+"""
 
 from __future__ import annotations
 
@@ -26,8 +29,8 @@ def augment(Phi: np.ndarray, Gamma: np.ndarray, C: np.ndarray) -> tuple[np.ndarr
 def kalman_gain(
     Phi_a: np.ndarray, C_a: np.ndarray, H: np.ndarray, Q_w: np.ndarray, R_n: np.ndarray
 ) -> np.ndarray:
-    """Steady-state filter gain ``L = P C'(C P C' + R_n)^-1`` with ``P`` from the discrete
-    Riccati equation for process noise ``H w`` (covariance ``Q_w``) and measurement noise ``R_n``."""
+    """Steady-state filter gain ``L = P C'(C P C' + R_n)^-1``, ``P`` from the discrete Riccati
+    equation for process noise ``H w`` (covariance ``Q_w``) and measurement noise ``R_n``."""
     P = solve_discrete_are(Phi_a.T, C_a.T, H @ Q_w @ H.T, R_n)
     return P @ C_a.T @ np.linalg.inv(C_a @ P @ C_a.T + R_n)
 

@@ -14,7 +14,9 @@ from cloudapc.sdk.discrete import discretise
 ExtraLimit = Callable[[np.ndarray], tuple[np.ndarray, bool]]
 
 
-def pi_matrix(K: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def pi_matrix(
+    K: np.ndarray, a: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """State-space form of a matrix of PI elements ``G_ij(s) = K_ij (s + a_ij) / s``.
 
     One integrator per error: ``x' = e``, ``u = C x + D e`` with ``C_ij = K_ij a_ij`` and

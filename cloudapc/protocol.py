@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from typing import ClassVar
 
 import pluggy
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 PROTOCOL_VERSION = "1.0"
 ENTRY_POINT_GROUP = "cloudapc.controllers"
@@ -140,6 +140,21 @@ class ConstraintsUpdate(_Message):
     du_max: Vector
 
     _check = field_validator("u_min", "u_max", "du_max")(_finite)
+
+    @field_validator("du_max")
+    @classmethod
+    def _positive(cls, v: Vector) -> Vector:
+        if not all(x > 0 for x in v):
+            raise ValueError("rate limits must be positive; to freeze an input set u_min = u_max")
+        return v
+
+    @model_validator(mode="after")
+    def _consistent(self) -> ConstraintsUpdate:
+        if not len(self.u_min) == len(self.u_max) == len(self.du_max):
+            raise ValueError("u_min, u_max and du_max need one value per input each")
+        if any(lo > hi for lo, hi in zip(self.u_min, self.u_max, strict=True)):
+            raise ValueError("every u_min must be at most its u_max")
+        return self
 
 
 class Move(_Message):

@@ -80,11 +80,12 @@ class Session:
         return self._check(verb, raw)
 
     def _check(self, verb: str, raw: object) -> tuple[list[float] | None, str | None]:
-        if not isinstance(raw, Sequence) and not hasattr(raw, "tolist"):
+        if isinstance(raw, str | bytes | bytearray) or (
+                not isinstance(raw, Sequence) and not hasattr(raw, "tolist")):
             return None, f"{verb} returned {type(raw).__name__}, not a sequence of floats"
         try:
             u = [float(v) for v in (raw.tolist() if hasattr(raw, "tolist") else raw)]  # type: ignore[union-attr]
-        except (TypeError, ValueError):
+        except Exception:  # whatever a hostile answer raises on conversion is its fault
             return None, f"{verb} returned something other than numbers"
         if len(u) != self.n_u:
             return None, f"{verb} returned {len(u)} values, the plant has {self.n_u} inputs"

@@ -15,6 +15,7 @@ seed's weights (which span fourteen decades) give OSQP a well-conditioned proble
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,6 +23,10 @@ import osqp
 import scipy.sparse as sp
 
 from cloudapc.sdk.constraints import move_limits
+
+
+#: OSQP statuses whose iterate is used as the move plan.
+USABLE = frozenset({"solved", "solved inaccurate", "maximum iterations reached"})
 
 
 @dataclass(frozen=True, slots=True)
@@ -125,13 +130,11 @@ class CondensedMPC:
         self.n_dU = n_u * s.N_c
         self.n_z = self.n_dU + n_y
         self.s_y = np.tile(self.y_max - self.y_min, s.N_p)           # row scale of outputs
-        self.s_delta = 1e-3 * (self.y_max - self.y_min)                 # slack scale
         self.Qbar = np.tile(np.asarray(s.Q, float), s.N_p)
         self.Rbar = np.tile(np.asarray(s.R, float), s.N_c)
         self.T = np.kron(np.tril(np.ones((s.N_c, s.N_c))), np.eye(n_u))  # cumulative moves
-        self._set_scales()
+        self._set_scales(G)
         P, A = self._matrices(G)
-        self._cost_scale = 1.0 / max(float(np.max(np.abs(np.diag(P)))), 1e-12)
         P = P * self._cost_scale
         lower, upper = self._bounds(np.zeros(n_y * s.N_p), np.zeros(n_u))
         self._qp = osqp.OSQP()
@@ -139,10 +142,19 @@ class CondensedMPC:
                        eps_abs=s.eps, eps_rel=s.eps, max_iter=s.max_iter, polishing=False,
                        warm_starting=True, adaptive_rho=True)
         self._G = G.copy()
+        self.statuses: Counter[str] = Counter()
 
-    def _set_scales(self) -> None:
+    def _set_scales(self, G: np.ndarray) -> None:
+        """Scale moves by the rate limit and the cost so that the moves' largest curvature is
+        one: OSQP's tolerance then means the same whatever the rate limits. (Normalising by the
+        slack's curvature instead, far stiffer, solves the moves too coarsely under tight rate
+        limits: the loop then cycles.) The slack is scaled by a thousandth of each range."""
         s, n_y = self.settings, self.n_y
         self.S_u = np.tile(self.du_max, s.N_c)
+        Gs = G * self.S_u[None, :]
+        curvature = 2.0 * (np.einsum("ij,i,ij->j", Gs, self.Qbar, Gs) + self.Rbar * self.S_u ** 2)
+        self._cost_scale = 1.0 / max(float(np.max(curvature)), 1e-300)
+        self.s_delta = 1e-3 * (self.y_max - self.y_min)
         # constant parts of the constraint bounds, filled once; solve() writes the rest in place
         n_box, n_mv, n_out = self.n_z, self.n_dU, n_y * s.N_p
         self._lower = np.concatenate([np.full(self.n_dU, -1.0), np.zeros(n_y), np.zeros(n_mv),
@@ -194,7 +206,7 @@ class CondensedMPC:
         """New MV bounds and rate limits (the platform's ``constraints`` verb)."""
         self.u_min, self.u_max = np.asarray(u_min, float), np.asarray(u_max, float)
         self.du_max = np.asarray(du_max, float)
-        self._set_scales()
+        self._set_scales(self._G)
         self.update_model(self._G)
 
     def update_model(self, G: np.ndarray) -> None:
@@ -213,9 +225,12 @@ class CondensedMPC:
         self._qp.update(q=q, l=lower, u=upper)
         res = self._qp.solve(raise_error=False)
         status = str(res.info.status)
+        self.statuses[status] += 1
         z = res.x
-        if z is None or not np.all(np.isfinite(z)):
-            z = np.zeros(self.n_z)
+        # at the iteration limit the iterate is still an approximate solution, and the move is
+        # clipped into the hard limits below; an infeasibility certificate is not a solution
+        if status not in USABLE or z is None or not np.all(np.isfinite(z)):
+            z = np.zeros(self.n_z)  # hold the input (within the limits)
         dU = z[: self.n_dU] * self.S_u
         lo, hi = move_limits(u_prev, self.u_min, self.u_max, self.du_max)
         u = np.minimum(np.maximum(u_prev + dU[: self.n_u], lo), hi)

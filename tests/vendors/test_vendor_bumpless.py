@@ -11,11 +11,12 @@ Scenario, for each vendor:
    settles near (500, 227): 100 and 77 m3/h apart;
 4. sample 165: ``handover`` and then ``step``.
 
-Tolerance of the first move: measured at most 1e-5 m3/h (MPCs, through the real observer that
-followed ``observe``) and 1e-13 m3/h (the inverse controller, back-initialised). A controller
-whose real observer did not follow ``observe`` jumps 75 m3/h on this scenario; a feedback law
-not back-initialised at ``handover`` continues from its old state and jumps 100 m3/h. 0.1 m3/h is 1000 times
-below the rate limit and 10^4 above what the vendors do.
+Tolerance of the first move: measured 0.013 m3/h (MPCs with Q_w = 30 I, through the real
+observer that followed ``observe``; 1e-5 m3/h with Q_w = 100 I) and 1e-13 m3/h (the inverse
+controller, back-initialised). A controller whose real observer did not follow ``observe`` jumps
+82 m3/h on this scenario; a feedback law not back-initialised at ``handover`` continues from its
+old state and jumps 100 m3/h. 0.5 m3/h is 200 times below the rate limit and leaves a margin of
+40 over the measured value for retuning of the observers.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from cloudapc.site import LocalPI
 DT = SURGE_TANK.dt
 R = (10.0, 1.4)
 OWN, OTHER = 40, 125            # samples the vendor drives, then the local PI
-FIRST_MOVE_TOL = 0.1            # m3/h, see the module docstring
+FIRST_MOVE_TOL = 0.5            # m3/h, see the module docstring
 RATE = 100.0
 FOLLOWING = 10
 
@@ -67,9 +68,8 @@ def _handover_run(controller, spec, true_plant):
         kk = k + j
         obs = handover_obs if j == 0 else Observation(k=kk, t=kk * DT, y=tuple(x), r=R,
                                                       u_prev=tuple(u))
-        xs_move = controller.shadow_step(Observation(k=kk, t=kk * DT, y=tuple(xs), r=R,
-                                                     u_prev=tuple(us)))
-        us = [float(v) for v in xs_move]
+        us = [float(v) for v in controller.shadow_step(
+            Observation(k=kk, t=kk * DT, y=tuple(xs), r=R, u_prev=tuple(us)))]
         xs = rk4_step(SURGE_TANK, xs, us, [1.5], DT)
         u = [float(v) for v in controller.step(obs)]
         moves.append(u)
@@ -124,6 +124,6 @@ def test_handover_is_bumpless_mid_transient_too(vendor_cls, make, true_plant, sp
     obs = Observation(k=K, t=K * DT, y=tuple(x), r=R, u_prev=tuple(u))
     controller.handover(obs)
     first = np.abs(np.array(controller.step(obs), float) - np.array(u))
-    # measured: 0 (inverse, back-initialised), 12.2 m3/h (MPCs: their own faster correction,
-    # the size of their moves in a loop of their own); without `observe` they jump 72 m3/h
+    # measured: 0 (inverse, back-initialised), 12-16 m3/h (MPCs: their own faster correction,
+    # the size of their moves in a loop of their own); without `observe` they jump 72-75 m3/h
     assert first.max() < 0.4 * RATE, first

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 from cloudapc_vendor_lmpc import LinearMPC
 from cloudapc_vendor_nmpc import NonlinearMPC
 
@@ -74,10 +75,15 @@ def test_level_near_its_limit_stays_below_it(mpc_cls, make, closed_loop, within_
     assert abs(trace.y[-1, 1] - 1.4) < 1e-3
 
 
-def test_level_set_point_on_the_limit_does_not_overshoot(mpc_cls, make, closed_loop):
-    trace = closed_loop(make(mpc_cls), n=150, r=(20.0, 1.4), d=lambda t: [1.5])
-    assert trace.y[:, 0].max() <= V_MAX + V_TOL
-    assert abs(trace.y[-1, 0] - 20.0) < 0.05
+def test_level_set_point_beyond_the_limit_is_not_followed(mpc_cls, make, closed_loop,
+                                                          within_limits):
+    """A set-point of 21 m3 (which no scenario may give, but a vendor must survive): the heavy
+    slack weight Psi holds the level at its 20 m3 bound while the density stays on target."""
+    trace = closed_loop(make(mpc_cls), n=150, r=(21.0, 1.4), d=lambda t: [1.5])
+    within_limits(trace)
+    assert trace.y[:, 0].max() <= V_MAX + 0.01, trace.y[:, 0].max()
+    assert abs(trace.y[-1, 0] - V_MAX) < 0.05
+    assert abs(trace.y[-1, 1] - 1.4) < 1e-3
 
 
 # -- the constraints verb ------------------------------------------------------------------------
@@ -159,3 +165,38 @@ def test_lmpc_and_nmpc_closed_loops_agree(spec, closed_loop):
     lin, nonlin = traces
     assert np.abs(lin.u - nonlin.u).max() < 3.0
     assert np.abs(lin.y[:, 1] - nonlin.y[:, 1]).max() < 5e-4
+
+
+# -- tightened rate limits: bugs of the condensed QP --------------------------------------------
+def test_mpc_settles_under_a_tightened_rate_limit(mpc_cls, make, closed_loop, within_limits):
+    tight = ConstraintsUpdate(u_min=(300.0, 0.0), u_max=(1200.0, 750.0), du_max=(10.0, 10.0))
+
+    def update(k, controller):
+        if k == 0:
+            controller.constraints(tight)
+
+    trace = closed_loop(make(mpc_cls), n=300, before=update)     # feed step at 0.02 h
+    within_limits(trace, du_max=(10.0, 10.0))
+    late = trace.t >= 0.3 - 1e-9
+    e = np.abs(trace.y[late] - np.array([10.0, 1.4]))
+    assert e[:, 1].max() < 1e-3 and e[:, 0].max() < 0.05, e.max(axis=0)
+
+
+def test_a_zero_rate_limit_is_refused_with_what_to_do_instead():
+    with pytest.raises(ValidationError, match="set u_min = u_max"):
+        ConstraintsUpdate(u_min=(300.0, 0.0), u_max=(1200.0, 750.0), du_max=(0.0, 20.0))
+
+
+def test_mpc_with_one_input_frozen_by_its_bounds_still_moves_the_other(mpc_cls, make,
+                                                                         closed_loop):
+    frozen = ConstraintsUpdate(u_min=(600.0, 0.0), u_max=(600.0, 750.0), du_max=(100.0, 20.0))
+
+    def update(k, controller):
+        if k == 12:
+            controller.constraints(frozen)
+
+    trace = closed_loop(make(mpc_cls), n=60, before=update)
+    after = trace.u[14:]
+    assert np.all(np.abs(after[:, 0] - 600.0) < 1e-9)    # q_i frozen, as asked
+    assert np.ptp(after[:, 1]) > 5.0, "q_w never moved although 20 m3/h per sample is allowed"
+    assert np.all(np.abs(np.diff(trace.u[12:, 1])) <= 20.0 + 1e-9)

@@ -24,7 +24,6 @@ import scipy.sparse as sp
 
 from cloudapc.sdk.constraints import move_limits
 
-
 #: OSQP statuses whose iterate is used as the move plan.
 USABLE = frozenset({"solved", "solved inaccurate", "maximum iterations reached"})
 

@@ -38,8 +38,8 @@ def test_blocking_matrix_structure():
     np.testing.assert_array_equal(M, [[1, 0], [1, 0], [1, 1], [1, 1], [1, 1], [1, 1]])
     M2 = blocking_matrix(N_p=4, N_c=2, N_b=2, n_u=2)
     assert M2.shape == (8, 4)
-    I, Z = np.eye(2), np.zeros((2, 2))
-    np.testing.assert_array_equal(M2, np.block([[I, Z], [I, Z], [I, I], [I, I]]))
+    E, Z = np.eye(2), np.zeros((2, 2))
+    np.testing.assert_array_equal(M2, np.block([[E, Z], [E, Z], [E, E], [E, E]]))
 
 
 def test_linear_prediction_equals_a_direct_simulation():

@@ -73,9 +73,10 @@ def test_observer_tracks_an_unmeasured_input_disturbance_step(v_true):
     obs = KalmanObserver(PHI, GAM, LIN.C, Q_W, R_N, LIN.x0, LIN.u0)
     rng = np.random.default_rng(1)
     dx = np.zeros(2)
+    u_prev = LIN.u0
     for k in range(600):
         u = LIN.u0 + (rng.normal(size=2) * 5.0 if k < 300 else 0.0)  # excitation, then held
-        obs.update(LIN.C @ (dx + LIN.x0), u_prev if k else LIN.u0)
+        obs.update(LIN.C @ (dx + LIN.x0), u_prev)
         if k == 49:
             np.testing.assert_allclose(obs.v, [0.0, 0.0], atol=1e-6)
         v = v_true if k >= 50 else np.zeros(2)

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from pydantic import ValidationError
 from cloudapc_vendor_lmpc import LinearMPC
 from cloudapc_vendor_nmpc import NonlinearMPC
+from pydantic import ValidationError
 
 from cloudapc.protocol import ConstraintsUpdate, Observation
 

@@ -86,12 +86,18 @@ def _full_csc(M: np.ndarray) -> sp.csc_matrix:
                           np.arange(0, m * n + 1, m)), shape=(m, n))
 
 
+def _triu_index(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Rows and columns of an upper triangle in CSC order (column by column)."""
+    cols = np.concatenate([np.full(j + 1, j) for j in range(n)])
+    rows = np.concatenate([np.arange(j + 1) for j in range(n)])
+    return rows, cols
+
+
 def _triu_csc(P: np.ndarray) -> sp.csc_matrix:
     n = P.shape[0]
-    data = np.concatenate([P[: j + 1, j] for j in range(n)])
-    indices = np.concatenate([np.arange(j + 1) for j in range(n)])
+    rows, _ = _triu_index(n)
     indptr = np.concatenate([[0], np.cumsum(np.arange(1, n + 1))])
-    return sp.csc_matrix((data, indices, indptr), shape=(n, n))
+    return sp.csc_matrix((P[_triu_index(n)], rows, indptr), shape=(n, n))
 
 
 @dataclass(frozen=True, slots=True)
@@ -141,7 +147,9 @@ class CondensedMPC:
                        eps_abs=s.eps, eps_rel=s.eps, max_iter=s.max_iter, polishing=False,
                        warm_starting=True, adaptive_rho=True)
         self._G = G.copy()
+        self._triu = _triu_index(self.n_z)
         self.statuses: Counter[str] = Counter()
+        self.solve_times_s: list[float] = []  # OSQP's own solve time of every solve
 
     def _set_scales(self, G: np.ndarray) -> None:
         """Scale moves by the rate limit and the cost so that the moves' largest curvature is
@@ -212,7 +220,7 @@ class CondensedMPC:
         """New prediction sensitivities (RTI: the Jacobian along the current guess)."""
         P, A = self._matrices(G)
         P = P * self._cost_scale
-        self._qp.update(Px=_triu_csc(P).data, Ax=_full_csc(A).data)
+        self._qp.update(Px=P[self._triu], Ax=A.ravel(order="F"))
         self._G = G.copy()
 
     def solve(self, y_free: np.ndarray, r: np.ndarray, u_prev: np.ndarray) -> MPCSolution:
@@ -225,6 +233,7 @@ class CondensedMPC:
         res = self._qp.solve(raise_error=False)
         status = str(res.info.status)
         self.statuses[status] += 1
+        self.solve_times_s.append(float(res.info.solve_time))
         z = res.x
         # at the iteration limit the iterate is still an approximate solution, and the move is
         # clipped into the hard limits below; an infeasibility certificate is not a solution

@@ -104,3 +104,49 @@ def test_shadow_copies_run_without_mismatch(case_study: Competition) -> None:
     alone = case_study.alone[LOCAL_PI_NAME]
     assert not np.allclose(p.shadow_y[LOCAL_PI_NAME], alone.y)
     assert np.allclose(p.shadow_y[LOCAL_PI_NAME][0], alone.y[0])
+
+
+def _short(data_dir, extra: str = ""):  # type: ignore[no-untyped-def]
+    from cloudapc.scenarios import parse_scenario
+    text = (data_dir / "short.toml").read_text() + extra
+    return parse_scenario(text, "short+")
+
+
+def test_resync_puts_every_shadow_on_the_measured_plant_at_each_horizon(data_dir) -> None:  # type: ignore[no-untyped-def]
+    """With ``resync_shadows``, the sample after a horizon's end integrates each shadow from the
+    real plant's measurement; without it, from the shadow's own state."""
+    from cloudapc.model import rk4_step
+    from cloudapc.runtime import open_sessions, run, scenario_spec
+    from cloudapc.scenarios import parse_scenario
+    text = ('name = "resync"\nduration_h = 1.0\nhorizon_h = 0.5\n[mismatch]\nq_w = 1.3\n'
+            '[disturbances]\nrho_i = [[0.0, 1.5], [0.48, 1.7]]\n')  # mid-transient at 0.5 h
+    plain = parse_scenario(text)
+    resync = parse_scenario(text + "[selector]\nresync_shadows = true\n")
+    spec = scenario_spec(plain)
+    Ne, dt = plain.horizon_samples, plain.model.dt
+
+    def from_plant(r, name):  # type: ignore[no-untyped-def]
+        return rk4_step(r.scenario.model, r.y[Ne].tolist(), r.shadow_u[name][Ne].tolist(),
+                        r.d[Ne].tolist(), dt)
+
+    a = run(resync, open_sessions(["inverse", "lmpc"], spec))
+    b = run(plain, open_sessions(["inverse", "lmpc"], spec))
+    for name in a.shadow_y:
+        np.testing.assert_allclose(a.shadow_y[name][Ne + 1], from_plant(a, name), rtol=0,
+                                   atol=1e-12)
+        assert np.abs(b.shadow_y[name][Ne + 1] - from_plant(b, name)).max() > 1e-6
+        np.testing.assert_array_equal(a.shadow_y[name][: Ne + 1], b.shadow_y[name][: Ne + 1])
+
+
+def test_move_penalty_enters_the_index_when_asked(data_dir) -> None:  # type: ignore[no-untyped-def]
+    from cloudapc.runtime import open_sessions, run, scenario_spec
+    plain = _short(data_dir)
+    with_du = _short(data_dir, "\n[selector]\nindex = \"sse_du\"\nW_u = [1e-6, 1e-6]\n")
+    a = run(plain, open_sessions(["inverse"], scenario_spec(plain)))
+    b = run(with_du, open_sessions(["inverse"], scenario_spec(with_du)))
+    for ha, hb in zip(a.horizons, b.horizons, strict=True):
+        for name in ha.scores:
+            sa, sb = ha.scores[name], hb.scores[name]
+            assert sa.move_penalty == 0.0 and sb.move_penalty > 0.0
+            assert sb.index == pytest.approx(sa.index)
+            assert sb.total == pytest.approx(sb.index + sb.move_penalty)

@@ -16,7 +16,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cloudapc.market import Session, find_plugin, installed_plugins, load_controller
+from cloudapc.market import (
+    InProcessSession,
+    SandboxSession,
+    SandboxSettings,
+    Session,
+    SessionError,
+    find_plugin,
+    installed_plugins,
+)
 from cloudapc.model import rk4_step
 from cloudapc.model.spec import plant_spec
 from cloudapc.protocol import Observation, PlantSpec
@@ -31,19 +39,22 @@ from cloudapc.selector import (
     sse_per_output,
 )
 from cloudapc.site import LOCAL_PI_NAME, LocalPI, SafetyLayer, SimulatedPlant
+from cloudapc.wire import Tick
 
 Progress = Callable[[int], None]
 
 
 @dataclass(frozen=True, slots=True)
 class Event:
-    """Something that happened at sample ``k``: a handover, fault, fallback or clamp."""
+    """Something that happened at sample ``k``: a handover, fault, fallback, clamp, restart or
+    retirement. A fault carries its verdict: timeout, crash, protocol, non-finite or shape."""
 
     k: int
     t: float
     kind: str
     controller: str
     detail: str = ""
+    verdict: str | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,6 +88,7 @@ class RunResult:
     events: list[Event]
     timings_ns: dict[str, dict[str, list[int]]] = field(default_factory=dict)
     wall_s: float = 0.0
+    hosting: dict[str, str] = field(default_factory=dict)
 
     @property
     def sse(self) -> np.ndarray:
@@ -111,31 +123,59 @@ def scenario_spec(scenario: Scenario) -> PlantSpec:
 def controller_names(requested: Sequence[str] | None = None) -> list[str]:
     """The local PI first, then the requested plugins (all installed ones by default)."""
     names = [p.name for p in installed_plugins()] if requested is None else list(requested)
-    return [LOCAL_PI_NAME] + [n for n in names if n != LOCAL_PI_NAME]
+    return [LOCAL_PI_NAME] + [n for n in dict.fromkeys(names) if n != LOCAL_PI_NAME]
 
 
-def open_sessions(names: Sequence[str], spec: PlantSpec) -> list[Session]:
-    """Fresh, initialised sessions; the local PI is always among them, first."""
+@dataclass(frozen=True)
+class Hosting:
+    """How vendor plugins run: sandboxed (the default), or in process for debugging."""
+
+    in_process: bool = False
+    sandbox: SandboxSettings = field(default_factory=SandboxSettings)
+
+
+def open_sessions(
+    names: Sequence[str], spec: PlantSpec, hosting: Hosting | None = None
+) -> list[Session]:
+    """Started sessions, the local PI first. Sandboxes start side by side."""
+    hosting = hosting or Hosting()
     n_u = len(spec.inputs)
-    sessions = []
-    for name in controller_names(names):
-        if name == LOCAL_PI_NAME:
-            session = Session(name, LocalPI(), n_u)
-        else:
-            session = Session(name, load_controller(find_plugin(name)), n_u)
-        session.init(spec)
-        sessions.append(session)
+    sessions: list[Session] = []
+    try:
+        for name in controller_names(names):
+            if name == LOCAL_PI_NAME:
+                sessions.append(InProcessSession(name, LocalPI, n_u, hosting="site"))
+            elif hosting.in_process:
+                sessions.append(InProcessSession(name, find_plugin(name), n_u))
+            else:
+                sessions.append(SandboxSession(find_plugin(name), n_u, hosting.sandbox))
+        for s in sessions:
+            if isinstance(s, SandboxSession):
+                s.launch(spec)
+            else:
+                s.start(spec)
+        for s in sessions:
+            if isinstance(s, SandboxSession):
+                s.wait_ready()
+    except BaseException:
+        close_sessions(sessions)
+        raise
     return sessions
 
 
+def close_sessions(sessions: Sequence[Session]) -> None:
+    for s in sessions:
+        s.close()
+
+
 class _Clock:
-    """Per-controller, per-verb call times, for the benchmark."""
+    """Per-controller call times, for the benchmark."""
 
     def __init__(self) -> None:
         self.ns: dict[str, dict[str, list[int]]] = {}
 
-    def add(self, name: str, verb: str, t0: int) -> None:
-        self.ns.setdefault(name, {}).setdefault(verb, []).append(time.perf_counter_ns() - t0)
+    def add(self, name: str, verb: str, ns: int) -> None:
+        self.ns.setdefault(name, {}).setdefault(verb, []).append(ns)
 
 
 def run(
@@ -145,11 +185,12 @@ def run(
     compete: bool = True,
     progress: Progress | None = None,
 ) -> RunResult:
-    """Run ``scenario`` on its simulated plant.
+    """Run ``scenario`` on its simulated plant with started ``sessions``.
 
     ``compete``: run every session in shadow and hand the plant over at each horizon's end; if
     False only ``initial`` controls (the local PI standing by as fallback), the seed's
-    "controller alone".
+    "controller alone". A session with a verdict is excluded for the rest of the horizon and
+    restarted before the next one, at most ``site.max_restarts`` times a run.
     """
     started = time.perf_counter()
     model = scenario.model
@@ -159,6 +200,7 @@ def run(
     if initial not in by_name:
         raise ValueError(f"no session {initial!r} to start with")
     local = by_name[LOCAL_PI_NAME]
+    spec = scenario_spec(scenario)
     gains = scenario.input_gains()
     true_plant = model.with_input_gains(gains) if any(g != 1.0 for g in gains) else model
     N, Ne, dt = scenario.n_samples, scenario.horizon_samples, model.dt
@@ -168,20 +210,24 @@ def run(
     safety = SafetyLayer(model.u_min.tolist(), model.u_max.tolist(), model.du_max.tolist())
     policy = Policy(index=scenario.selector.index, price_weight=scenario.selector.price_weight)
     out = list(model.output_states)
+    deadline_s = scenario.deadline_s
 
-    shadows = list(sessions) if compete else []
-    x_sh = {s.name: model.x_nominal.tolist() for s in shadows}
-    u_sh = {s.name: model.u_nominal.tolist() for s in shadows}
+    shadows = {s.name for s in sessions} if compete else set()
+    x_sh = {n: model.x_nominal.tolist() for n in shadows}
+    u_sh = {n: model.u_nominal.tolist() for n in shadows}
     acc = {s.name: IndexAccumulator(scenario.W_e, scenario.W_u) for s in sessions}
     clamps = dict.fromkeys(by_name, 0)
+    excluded: set[str] = set()    # a verdict this horizon: no more ticks until the restart
+    retired: set[str] = set()     # out of restarts, or failed to restart: out for the run
+    restarts = dict.fromkeys(by_name, 0)
 
     Y = np.empty((N + 1, model.n_y))
     U = np.empty((N, model.n_u))
     Y[0] = plant.measure()
-    Ysh = {s.name: np.empty((N + 1, model.n_y)) for s in shadows}
-    Ush = {s.name: np.empty((N, model.n_u)) for s in shadows}
-    for s in shadows:
-        Ysh[s.name][0] = [x_sh[s.name][i] for i in out]
+    Ysh = {n: np.empty((N + 1, model.n_y)) for n in shadows}
+    Ush = {n: np.empty((N, model.n_u)) for n in shadows}
+    for n in shadows:
+        Ysh[n][0] = [x_sh[n][i] for i in out]
     active_log: list[str] = []
     horizons: list[HorizonRecord] = []
     events: list[Event] = []
@@ -198,21 +244,45 @@ def run(
         r_k = tuple(r[k].tolist())
         r_next = r[k + 1].tolist()
         d_k = plant.disturbance(k)
+        obs = Observation(k=k, t=t, y=tuple(y), r=r_k, u_prev=tuple(u_applied))
 
-        # -- shadows: each controller's own loop on the selector's model -----------------------
-        for s in shadows:
+        # -- every tick goes out before any answer is awaited --------------------------------
+        live = [s for s in sessions if s.name not in excluded and s.name not in retired]
+        sent: dict[str, int] = {}
+        for s in live:
             name = s.name
-            y_s = [x_sh[name][i] for i in out]
-            t0 = time.perf_counter_ns()
-            move, fault = s.shadow_step(
-                Observation(k=k, t=t, y=tuple(y_s), r=r_k, u_prev=tuple(u_sh[name])))
-            clock.add(name, "shadow_step", t0)
-            if fault is not None:
-                acc[name].faults.append(fault)
-                events.append(Event(k, t, "fault", name, f"shadow: {fault}"))
-                move = u_sh[name]  # the shadow input is held
+            shadow = None
+            if name in shadows:
+                shadow = Observation(k=k, t=t, y=tuple(x_sh[name][i] for i in out), r=r_k,
+                                     u_prev=tuple(u_sh[name]))
+            mode = ("observe" if name != active else
+                    "handover" if pending_handover else "step")
+            sent[name] = time.perf_counter_ns()
+            s.submit(Tick(k=k, shadow=shadow, real=obs, mode=mode))
+        deadline = time.monotonic() + deadline_s
+        answers = {}
+        for s in live:
+            answers[s.name] = s.collect(deadline)
+            clock.add(s.name, "tick", time.perf_counter_ns() - sent[s.name])
+        pending_handover = False
+
+        # -- verdicts ------------------------------------------------------------------------
+        for name, res in answers.items():
+            if res.verdict is not None:
+                acc[name].faults.append(f"{res.verdict}: {res.detail}")
+                events.append(Event(k, t, "fault", name, res.detail, res.verdict))
+                if name != LOCAL_PI_NAME:
+                    by_name[name].stop()
+                    excluded.add(name)
+
+        # -- shadows: each controller's own loop on the selector's model ---------------------
+        for name in shadows:
+            res = answers.get(name)
+            move = res.shadow_u if res is not None else None
+            if move is None:
+                move = u_sh[name]  # no answer (excluded or faulted): the shadow input is held
             else:
-                move, clamped = safety.clamp(move, u_sh[name])  # type: ignore[arg-type]
+                move, clamped = safety.clamp(move, u_sh[name])
                 if clamped:
                     acc[name].violations += 1
             du = [a - b for a, b in zip(move, u_sh[name], strict=True)]
@@ -224,35 +294,15 @@ def run(
             Ush[name][k] = move
 
         # -- the real plant ------------------------------------------------------------------
-        obs = Observation(k=k, t=t, y=tuple(y), r=r_k, u_prev=tuple(u_applied))
-        real: list[float] | None = None
-        for s in sessions:
-            name = s.name
-            if name != active:
-                t0 = time.perf_counter_ns()
-                fault = s.observe(obs)
-                clock.add(name, "observe", t0)
-                if fault is not None:
-                    acc[name].faults.append(fault)
-                    events.append(Event(k, t, "fault", name, fault))
-                continue
-            fault = s.handover(obs) if pending_handover else None
-            if fault is None:
-                t0 = time.perf_counter_ns()
-                real, fault = s.step(obs)
-                clock.add(name, "step", t0)
-            if fault is not None:
-                acc[name].faults.append(fault)
-                events.append(Event(k, t, "fault", name, fault))
-                real = None
-        pending_handover = False
+        res = answers.get(active)
+        real = res.u if res is not None and res.verdict is None else None
         if real is None and active != LOCAL_PI_NAME:
             events.append(Event(k, t, "fallback", LOCAL_PI_NAME, f"after a fault of {active}"))
             active = LOCAL_PI_NAME
-            local.handover(obs)
-            real, fault = local.step(obs)
+            local.submit(Tick(k=k, shadow=None, real=obs, mode="handover"))
+            real = local.collect(time.monotonic() + deadline_s).u
         if real is None:  # the local PI itself failed: hold the input, the safest move there is
-            events.append(Event(k, t, "fault", LOCAL_PI_NAME, "no move; input held"))
+            events.append(Event(k, t, "fault", LOCAL_PI_NAME, "no move; input held", "crash"))
             real = u_applied
         applied, clamped = safety.clamp(real, u_applied)
         if clamped:
@@ -271,6 +321,8 @@ def run(
             for s in sessions:
                 a = acc[s.name]
                 a.violations += clamps[s.name]
+                if s.name in retired and not a.faults:
+                    a.faults.append("retired: out of restarts")
                 if compete or s.name == active:
                     scores[s.name] = score(s.name, a, s.info.price, scenario.horizon_h, policy)
             decision = (select(scores, active, LOCAL_PI_NAME) if compete
@@ -282,18 +334,34 @@ def run(
             for a in acc.values():
                 a.reset()
             clamps = dict.fromkeys(by_name, 0)
-            if decision.handover:
-                events.append(Event(k + 1, (k + 1) * dt, "handover", decision.winner,
+            t_next = (k + 1) * dt
+            for name in sorted(excluded):
+                if restarts[name] >= scenario.site.max_restarts:
+                    retired.add(name)
+                    events.append(Event(k + 1, t_next, "retired", name,
+                                        f"{restarts[name]} restarts used"))
+                    continue
+                restarts[name] += 1
+                try:
+                    by_name[name].start(spec)
+                    events.append(Event(k + 1, t_next, "restart", name,
+                                        f"restart {restarts[name]}"))
+                except SessionError as exc:
+                    retired.add(name)
+                    events.append(Event(k + 1, t_next, "retired", name, str(exc)))
+            excluded.clear()
+            if decision.handover and decision.winner not in retired:
+                events.append(Event(k + 1, t_next, "handover", decision.winner,
                                     f"from {active}"))
                 active = decision.winner
                 pending_handover = True
             horizon_active = active
             if scenario.selector.resync_shadows:
                 y_now = plant.measure()
-                for s in shadows:
+                for n in shadows:
                     for j, i in enumerate(out):
-                        x_sh[s.name][i] = y_now[j]
-                    u_sh[s.name] = list(u_applied)
+                        x_sh[n][i] = y_now[j]
+                    u_sh[n] = list(u_applied)
         if progress is not None:
             progress(k + 1)
 
@@ -302,6 +370,7 @@ def run(
         t=np.arange(N + 1) * dt, y=Y, r=r, u=U, d=d, active=active_log,
         shadow_y=Ysh, shadow_u=Ush, horizons=horizons, events=events,
         timings_ns=clock.ns, wall_s=time.perf_counter() - started,
+        hosting={s.name: s.hosting for s in sessions},
     )
 
 
@@ -318,19 +387,30 @@ def compete(
     names: Sequence[str] | None = None,
     alone: bool = True,
     progress: Callable[[str, int], None] | None = None,
+    hosting: Hosting | None = None,
 ) -> Competition:
     """Run the platform on ``scenario`` with the named controllers (all installed by default)."""
     spec = scenario_spec(scenario)
     chosen = controller_names(names)
+    if hosting is None:
+        hosting = Hosting(sandbox=SandboxSettings(
+            require_isolation=scenario.site.require_isolation))
 
     def tick(label: str) -> Progress | None:
         return None if progress is None else (lambda k: progress(label, k))
 
-    platform = run(scenario, open_sessions(chosen, spec), progress=tick("platform"))
+    sessions = open_sessions(chosen, spec, hosting)
+    try:
+        platform = run(scenario, sessions, progress=tick("platform"))
+    finally:
+        close_sessions(sessions)
     results: dict[str, RunResult] = {}
     if alone:
         for name in chosen:
-            sessions = open_sessions([name], spec)
-            results[name] = run(scenario, sessions, initial=name, compete=False,
-                                progress=tick(name))
+            sessions = open_sessions([name], spec, hosting)
+            try:
+                results[name] = run(scenario, sessions, initial=name, compete=False,
+                                    progress=tick(name))
+            finally:
+                close_sessions(sessions)
     return Competition(platform=platform, alone=results)

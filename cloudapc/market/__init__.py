@@ -1,9 +1,19 @@
-"""The market: discovery of installed plugins and vendor sessions."""
+"""The market: discovery of installed plugins and the sessions that host them."""
 
 from cloudapc.market.discovery import PluginEntry, UnknownPlugin, find_plugin, installed_plugins
-from cloudapc.market.session import Session, SessionError, load_controller
+from cloudapc.market.sandboxed import IsolationUnavailable, SandboxSession, SandboxSettings
+from cloudapc.market.session import (
+    InProcessSession,
+    Session,
+    SessionError,
+    TickResult,
+    Verdict,
+    check_move,
+    load_controller,
+)
 
 __all__ = [
-    "PluginEntry", "Session", "SessionError", "UnknownPlugin", "find_plugin", "installed_plugins",
-    "load_controller",
+    "InProcessSession", "IsolationUnavailable", "PluginEntry", "SandboxSession",
+    "SandboxSettings", "Session", "SessionError", "TickResult", "UnknownPlugin", "Verdict",
+    "check_move", "find_plugin", "installed_plugins", "load_controller",
 ]

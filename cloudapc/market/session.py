@@ -1,14 +1,19 @@
-"""Vendor sessions: one controller, its verbs called with checks, its failures turned to faults.
+"""Vendor sessions: one controller each, ticked once per sample, every failure a typed verdict.
 
-In this version a plugin runs in the platform's process, loaded through pluggy from its entry
-point. Every call is guarded: an exception or a malformed answer becomes a fault string and
-never reaches the loop.
+A session is submitted a :class:`~cloudapc.wire.Tick` and then collected; between the two the
+runtime submits every other session, so that sandboxed vendors compute at the same time. Every
+answer is checked here: an exception is a ``crash``, an answer that is not numbers a
+``protocol`` verdict, the wrong length ``shape``, a NaN or infinity ``non-finite``; a sandbox
+adds ``timeout`` and its own ``crash`` and ``protocol`` cases. Verdicts never raise.
 """
 
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
 
 import pluggy
 
@@ -22,14 +27,58 @@ from cloudapc.protocol import (
     Observation,
     PlantSpec,
 )
+from cloudapc.wire import Tick
+
+Verdict = Literal["timeout", "crash", "protocol", "non-finite", "shape"]
 
 
 class SessionError(RuntimeError):
     """A plugin that cannot be started; the message names the plugin and what went wrong."""
 
 
+@dataclass(frozen=True, slots=True)
+class TickResult:
+    """What one tick gave: the shadow move, the real move (when stepping), or a verdict."""
+
+    shadow_u: list[float] | None
+    u: list[float] | None
+    verdict: Verdict | None = None
+    detail: str = ""
+
+
+def check_move(raw: object, n_u: int, verb: str) -> tuple[list[float] | None, Verdict | None, str]:
+    """A controller's answer as a move, or the verdict on it."""
+    if isinstance(raw, str | bytes | bytearray) or (
+            not isinstance(raw, Sequence) and not hasattr(raw, "tolist")):
+        return None, "protocol", f"{verb} returned {type(raw).__name__}, not numbers"
+    try:
+        u = [float(v) for v in (raw.tolist() if hasattr(raw, "tolist") else raw)]  # type: ignore[union-attr]
+    except Exception:  # whatever a hostile answer raises on conversion is its fault
+        return None, "protocol", f"{verb} returned something other than numbers"
+    if len(u) != n_u:
+        return None, "shape", f"{verb} returned {len(u)} values, the plant has {n_u} inputs"
+    if not all(math.isfinite(v) for v in u):
+        return None, "non-finite", f"{verb} returned a non-finite move"
+    return u, None, ""
+
+
+def check_info(name: str, controller: object) -> ControllerInfo:
+    info = getattr(type(controller), "info", None)
+    if not isinstance(info, ControllerInfo):
+        raise SessionError(f"controller {name!r} has no ControllerInfo in its `info`")
+    check_version(name, info.protocol_version)
+    return info
+
+
+def check_version(name: str, version: str) -> None:
+    if version.split(".")[0] != PROTOCOL_VERSION.split(".")[0]:
+        raise SessionError(f"controller {name!r} speaks protocol {version}, the platform "
+                           f"{PROTOCOL_VERSION}")
+
+
 def load_controller(plugin: PluginEntry) -> Controller:
-    """Import a plugin's module through pluggy and ask it for a controller."""
+    """Import a plugin's module through pluggy and ask it for a controller (in process: the
+    ``--in-process`` debug mode only; the platform otherwise never imports vendor code)."""
     pm = pluggy.PluginManager("cloudapc")
     pm.add_hookspecs(ControllerHooks)
     try:
@@ -46,71 +95,108 @@ def load_controller(plugin: PluginEntry) -> Controller:
     return controllers[0]
 
 
-class Session:
-    """A controller and the checks around each of its verbs.
+class Session(ABC):
+    """One controller of a run, however it is hosted."""
 
-    The verbs return ``(move, fault)``: a move of the right length with finite values and no
-    fault, or None and a one-line reason.
+    name: str
+    info: ControllerInfo
+    n_u: int
+    #: how the controller runs: "site" (trusted, in process), "in-process" (debug), "sandboxed"
+    hosting: str
+
+    @abstractmethod
+    def start(self, spec: PlantSpec) -> None:
+        """Make the controller ready for ``spec``; :class:`SessionError` if it cannot be."""
+
+    @abstractmethod
+    def submit(self, tick: Tick) -> None:
+        """Hand the controller a tick; may return before the answer is ready."""
+
+    @abstractmethod
+    def collect(self, deadline: float) -> TickResult:
+        """The answer to the last tick, waiting at most until ``deadline`` (time.monotonic)."""
+
+    @abstractmethod
+    def constraints(self, update: ConstraintsUpdate) -> str | None:
+        """Pass new limits on; a fault string if that failed."""
+
+    def stop(self) -> None:  # noqa: B027 - nothing to stop in process
+        """Kill whatever runs the controller (after a verdict); :meth:`start` brings it back."""
+
+    def close(self) -> None:  # noqa: B027
+        """End the session for good."""
+
+
+class InProcessSession(Session):
+    """A controller called directly: the site's local PI, or a vendor under ``--in-process``.
+
+    Nothing is isolated and no deadline can be enforced; the answer is computed in
+    :meth:`submit`. ``make`` is a controller class, an installed plugin, or an instance.
     """
 
-    def __init__(self, name: str, controller: Controller, n_u: int) -> None:
+    def __init__(self, name: str, make: type[Controller] | PluginEntry | Controller, n_u: int,
+                 hosting: str = "in-process") -> None:
         self.name = name
-        self.controller = controller
         self.n_u = n_u
-        info = getattr(type(controller), "info", None)
-        if not isinstance(info, ControllerInfo):
-            raise SessionError(f"controller {name!r} has no ControllerInfo in its `info`")
-        if info.protocol_version.split(".")[0] != PROTOCOL_VERSION.split(".")[0]:
-            raise SessionError(f"controller {name!r} speaks protocol {info.protocol_version}, "
-                               f"the platform {PROTOCOL_VERSION}")
-        self.info = info
+        self.hosting = hosting
+        self._make = make
+        self.controller = self._new()
+        self.info = check_info(name, self.controller)
+        self._result = TickResult(None, None, "protocol", "no tick submitted")
 
-    def init(self, spec: PlantSpec) -> None:
+    def _new(self) -> Controller:
+        """A fresh controller; an instance handed in (tests, debugging) is reused as it is."""
+        if isinstance(self._make, PluginEntry):
+            return load_controller(self._make)
+        if isinstance(self._make, Controller):
+            return self._make
+        return self._make()
+
+    def start(self, spec: PlantSpec) -> None:
         try:
             self.controller.init(spec)
         except Exception as exc:
             raise SessionError(f"controller {self.name!r} refused the plant spec: "
                                f"{type(exc).__name__}: {exc}") from None
 
-    def _move(self, verb: str, obs: Observation) -> tuple[list[float] | None, str | None]:
+    def stop(self) -> None:
+        self.controller = self._new()  # the next start() initialises a fresh instance
+
+    def _call(self, verb: str, obs: Observation, moves: bool
+              ) -> tuple[list[float] | None, Verdict | None, str]:
         try:
             raw = getattr(self.controller, verb)(obs)
         except Exception as exc:
-            return None, f"{verb} raised {type(exc).__name__}: {exc}"
-        return self._check(verb, raw)
+            return None, "crash", f"{verb} raised {type(exc).__name__}: {str(exc)[:300]}"
+        return check_move(raw, self.n_u, verb) if moves else (None, None, "")
 
-    def _check(self, verb: str, raw: object) -> tuple[list[float] | None, str | None]:
-        if isinstance(raw, str | bytes | bytearray) or (
-                not isinstance(raw, Sequence) and not hasattr(raw, "tolist")):
-            return None, f"{verb} returned {type(raw).__name__}, not a sequence of floats"
-        try:
-            u = [float(v) for v in (raw.tolist() if hasattr(raw, "tolist") else raw)]  # type: ignore[union-attr]
-        except Exception:  # whatever a hostile answer raises on conversion is its fault
-            return None, f"{verb} returned something other than numbers"
-        if len(u) != self.n_u:
-            return None, f"{verb} returned {len(u)} values, the plant has {self.n_u} inputs"
-        if not all(math.isfinite(v) for v in u):
-            return None, f"{verb} returned a non-finite move"
-        return u, None
+    def submit(self, tick: Tick) -> None:
+        shadow_u = u = None
+        verdict: Verdict | None = None
+        details = []
+        if tick.shadow is not None:
+            shadow_u, verdict, detail = self._call("shadow_step", tick.shadow, moves=True)
+            if verdict:
+                details.append(detail)
+        if tick.mode == "observe":
+            _, v, detail = self._call("observe", tick.real, moves=False)
+        else:
+            v, detail = None, ""
+            if tick.mode == "handover":
+                _, v, detail = self._call("handover", tick.real, moves=False)
+            if v is None:
+                u, v, detail = self._call("step", tick.real, moves=True)
+        if v:
+            verdict = verdict or v
+            details.append(detail)
+        self._result = TickResult(shadow_u, u, verdict, "; ".join(details))
 
-    def shadow_step(self, obs: Observation) -> tuple[list[float] | None, str | None]:
-        return self._move("shadow_step", obs)
-
-    def step(self, obs: Observation) -> tuple[list[float] | None, str | None]:
-        return self._move("step", obs)
-
-    def _notify(self, verb: str, arg: object) -> str | None:
-        try:
-            getattr(self.controller, verb)(arg)
-        except Exception as exc:
-            return f"{verb} raised {type(exc).__name__}: {exc}"
-        return None
-
-    def observe(self, obs: Observation) -> str | None:
-        return self._notify("observe", obs)
-
-    def handover(self, obs: Observation) -> str | None:
-        return self._notify("handover", obs)
+    def collect(self, deadline: float) -> TickResult:
+        return self._result
 
     def constraints(self, update: ConstraintsUpdate) -> str | None:
-        return self._notify("constraints", update)
+        try:
+            self.controller.constraints(update)
+        except Exception as exc:
+            return f"constraints raised {type(exc).__name__}: {exc}"
+        return None

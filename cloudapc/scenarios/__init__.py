@@ -4,8 +4,12 @@ from cloudapc.scenarios.schema import (
     Scenario,
     ScenarioError,
     SelectorSettings,
+    SiteSettings,
     load_scenario,
     parse_scenario,
 )
 
-__all__ = ["Scenario", "ScenarioError", "SelectorSettings", "load_scenario", "parse_scenario"]
+__all__ = [
+    "Scenario", "ScenarioError", "SelectorSettings", "SiteSettings", "load_scenario",
+    "parse_scenario",
+]

@@ -36,6 +36,21 @@ class SelectorSettings(BaseModel):
     resync_shadows: bool = False
 
 
+class SiteSettings(BaseModel):
+    """What the site enforces on every vendor (docs/sandbox.md)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    deadline_ms: float | None = Field(
+        default=None, gt=0, description="wall-clock deadline of one tick; default 1 % of dt")
+    max_restarts: int = Field(default=3, ge=0, description="sandbox restarts per vendor per run")
+    require_isolation: bool = False
+
+
+#: Seconds per plant time unit, to turn the sample time into a wall-clock deadline.
+SECONDS = {"s": 1.0, "min": 60.0, "h": 3600.0}
+
+
 class Scenario(BaseModel):
     """A validated scenario. Time is in the plant's time unit (hours for the surge tank)."""
 
@@ -50,6 +65,7 @@ class Scenario(BaseModel):
     disturbances: dict[str, Trace] = Field(default_factory=dict)
     setpoints: dict[str, Trace] = Field(default_factory=dict)
     selector: SelectorSettings = Field(default_factory=SelectorSettings)
+    site: SiteSettings = Field(default_factory=SiteSettings)
 
     @field_validator("disturbances", "setpoints")
     @classmethod
@@ -107,6 +123,13 @@ class Scenario(BaseModel):
     @property
     def horizon_samples(self) -> int:
         return round(self.horizon_h / self.model.dt)
+
+    @property
+    def deadline_s(self) -> float:
+        """The tick deadline in seconds: the site's, or 1 % of the sample time."""
+        if self.site.deadline_ms is not None:
+            return self.site.deadline_ms / 1000.0
+        return 0.01 * self.model.dt * SECONDS.get(self.model.time_unit, 1.0)
 
     @property
     def W_e(self) -> tuple[float, ...]:

@@ -1,0 +1,172 @@
+"""The sandbox host: loads one vendor plugin through pluggy and serves the wire protocol.
+
+Started by the platform, inside the isolation of :mod:`sandbox.isolation`, as
+
+    python -m sandbox.host --plugin NAME --rfd R --wfd W --limits JSON
+
+It lowers its own rlimits first, then waits for ``Hello`` before it imports the plugin.
+It reads requests on file descriptor ``R`` and writes replies on ``W``; stdout and stderr are
+the vendor's and go to the run's log. Exit status: 0 after ``Bye``, 2 on a broken channel, 3
+when the plugin cannot be loaded or speaks another wire version.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from importlib.metadata import entry_points
+
+import pluggy
+
+from cloudapc.protocol import ENTRY_POINT_GROUP, Controller, ControllerHooks, Observation
+from cloudapc.wire import (
+    WIRE_VERSION,
+    Answer,
+    Bye,
+    Constraints,
+    Failure,
+    Hello,
+    Init,
+    Ready,
+    Tick,
+    Welcome,
+    WireError,
+    read_request,
+    write_frame,
+)
+from sandbox.isolation import Limits, apply_limits
+
+
+class LoadError(Exception):
+    """The plugin cannot be served; the message names the plugin, the hook and the problem."""
+
+
+def load_plugin(name: str, group: str = ENTRY_POINT_GROUP) -> Controller:
+    """Import the one plugin ``name`` and ask its hook for a controller."""
+    found = [ep for ep in entry_points(group=group) if ep.name == name]
+    if len(found) != 1:
+        raise LoadError(f"plugin {name!r}: {len(found)} entry points of that name in {group}")
+    pm = pluggy.PluginManager("cloudapc")
+    pm.add_hookspecs(ControllerHooks)
+    try:
+        module = found[0].load()
+    except BaseException as exc:  # noqa: BLE001 - whatever the import does is the plugin's fault
+        raise LoadError(f"plugin {name!r}: importing {found[0].value} failed: "
+                        f"{type(exc).__name__}: {exc}") from None
+    try:
+        pm.register(module, name=name)
+        pm.check_pending()
+    except pluggy.PluginValidationError as exc:
+        raise LoadError(f"plugin {name!r}: {exc}") from None
+    if not pm.hook.cloudapc_controller.get_hookimpls():
+        raise LoadError(f"plugin {name!r} does not implement the hook cloudapc_controller "
+                        f"(decorate a function of that name with cloudapc.protocol.hookimpl)")
+    try:
+        controllers = pm.hook.cloudapc_controller()
+    except Exception as exc:
+        raise LoadError(f"plugin {name!r}: hook cloudapc_controller raised "
+                        f"{type(exc).__name__}: {exc}") from None
+    if len(controllers) != 1 or not isinstance(controllers[0], Controller):
+        raise LoadError(f"plugin {name!r}: hook cloudapc_controller must return one "
+                        f"cloudapc.protocol.Controller, got {controllers!r:.200}")
+    return controllers[0]
+
+
+def _floats(raw: object) -> tuple[float, ...]:
+    if isinstance(raw, str | bytes | bytearray):
+        raise TypeError(f"a move must be numbers, not {type(raw).__name__}")
+    values = raw.tolist() if hasattr(raw, "tolist") else raw  # type: ignore[attr-defined]
+    return tuple(float(v) for v in values)  # type: ignore[union-attr]
+
+
+def _call(
+    verb: str, fn, obs: Observation, moves: bool  # type: ignore[no-untyped-def]
+) -> tuple[tuple[float, ...] | None, str | None]:
+    try:
+        raw = fn(obs)
+        return (_floats(raw), None) if moves else (None, None)
+    except Exception as exc:
+        return None, f"{verb} raised {type(exc).__name__}: {str(exc)[:300]}"
+
+
+def answer(controller: Controller, tick: Tick) -> Answer:
+    """Call the verbs a tick asks for; an exception is reported, never raised."""
+    shadow_u = u = None
+    errors = []
+    if tick.shadow is not None:
+        shadow_u, err = _call("shadow_step", controller.shadow_step, tick.shadow, moves=True)
+        if err:
+            errors.append(err)
+    if tick.mode == "observe":
+        _, err = _call("observe", controller.observe, tick.real, moves=False)
+    else:
+        err = None
+        if tick.mode == "handover":
+            _, err = _call("handover", controller.handover, tick.real, moves=False)
+        if err is None:
+            u, err = _call("step", controller.step, tick.real, moves=True)
+    if err:
+        errors.append(err)
+    return Answer(k=tick.k, shadow_u=shadow_u, u=u, error="; ".join(errors) or None)
+
+
+def serve(rfd: int, wfd: int, plugin: str) -> int:
+    hello = read_request(rfd)
+    if not isinstance(hello, Hello) or hello.wire_version != WIRE_VERSION:
+        got = hello.wire_version if isinstance(hello, Hello) else hello.kind
+        write_frame(wfd, Failure(message=f"the host speaks wire version {WIRE_VERSION}, "
+                                         f"the platform sent {got}"))
+        return 3
+    try:
+        controller = load_plugin(plugin)
+    except LoadError as exc:
+        write_frame(wfd, Failure(message=str(exc)))
+        return 3
+    write_frame(wfd, Welcome(wire_version=WIRE_VERSION, plugin=plugin,
+                             info=type(controller).info))
+    while True:
+        request = read_request(rfd)
+        if isinstance(request, Tick):
+            reply = answer(controller, request)
+            try:
+                write_frame(wfd, reply)
+            except WireError as exc:  # an answer over the frame cap
+                write_frame(wfd, Answer(k=request.k, error=f"protocol: {exc}"))
+        elif isinstance(request, Init):
+            try:
+                controller.init(request.spec)
+                write_frame(wfd, Ready())
+            except Exception as exc:
+                write_frame(wfd, Failure(message=f"init raised {type(exc).__name__}: {exc}"))
+        elif isinstance(request, Constraints):
+            try:
+                controller.constraints(request.update)
+                write_frame(wfd, Ready())
+            except Exception as exc:
+                write_frame(wfd, Failure(message=f"constraints raised {type(exc).__name__}: "
+                                                 f"{exc}"))
+        elif isinstance(request, Bye):
+            return 0
+        else:
+            write_frame(wfd, Failure(message=f"unexpected {request.kind}"))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="sandbox.host")
+    parser.add_argument("--plugin", required=True)
+    parser.add_argument("--rfd", type=int, required=True)
+    parser.add_argument("--wfd", type=int, required=True)
+    parser.add_argument("--limits", default="{}", help="JSON of sandbox.isolation.Limits")
+    args = parser.parse_args(argv)
+    apply_limits(Limits(**json.loads(args.limits)))  # before any vendor code is imported
+    try:
+        return serve(args.rfd, args.wfd, args.plugin)
+    except WireError as exc:
+        print(f"sandbox.host: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

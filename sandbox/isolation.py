@@ -1,0 +1,189 @@
+"""The isolation a sandbox host runs in: bubblewrap where it works, resource limits always.
+
+With bwrap: new user, PID, network, IPC, UTS and cgroup namespaces (no network at all), a root
+made only of read-only binds of what Python needs plus the one plugin, the other vendors' files
+masked, a private size-capped tmpfs /tmp, a cleared environment, ``--die-with-parent``,
+``--new-session`` and every capability dropped. Always: rlimits on address space, CPU seconds,
+file size, open files, processes and core dumps, and, where the pids cgroup is writable, a cap
+on the number of tasks (root is exempt from ``RLIMIT_NPROC``; a cgroup is not).
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib.util
+import os
+import resource
+import shutil
+import subprocess
+import sys
+import uuid
+from dataclasses import dataclass
+from importlib.metadata import EntryPoint, entry_points
+from pathlib import Path
+
+from cloudapc.protocol import ENTRY_POINT_GROUP
+
+PIDS_CGROUP = Path("/sys/fs/cgroup/pids")
+#: Environment variables passed into the sandbox: none of them a secret. OPENBLAS_* are set on
+#: some processors here because older OpenBLAS builds compute wrongly without them.
+PASSED_ENV = ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE")
+
+
+@dataclass(frozen=True, slots=True)
+class Limits:
+    """Per-sandbox resource limits."""
+
+    address_space_mb: int = 4096
+    cpu_seconds: int = 900
+    file_size_mb: int = 16
+    open_files: int = 64
+    processes: int = 64
+    tmp_mb: int = 64
+
+
+def sandbox_env() -> dict[str, str]:
+    """The whole environment a vendor sees: no platform secrets, no other vendors' paths."""
+    env = {
+        "PATH": "/usr/bin:/bin", "HOME": "/tmp", "TMPDIR": "/tmp", "LANG": "C.UTF-8",
+        "PYTHONNOUSERSITE": "1", "PYTHONDONTWRITEBYTECODE": "1", "PYTHONHASHSEED": "0",
+        "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+    }
+    env.update({k: os.environ[k] for k in PASSED_ENV if k in os.environ})
+    return env
+
+
+@functools.cache
+def bwrap() -> str | None:
+    """The bwrap binary if it is installed and can make the namespaces here, else None."""
+    path = shutil.which("bwrap")
+    if path is None:
+        return None
+    probe = [path, "--unshare-all", "--unshare-user", "--die-with-parent", "--ro-bind", "/",
+             "/", "--proc", "/proc", "--dev", "/dev", "--cap-drop", "ALL", "--", "/bin/true"]
+    try:
+        ok = subprocess.run(probe, capture_output=True, timeout=10).returncode == 0
+    except (OSError, subprocess.TimeoutExpired):
+        ok = False
+    return path if ok else None
+
+
+def _module_paths(ep: EntryPoint) -> list[str]:
+    """Where an entry point's top-level module lives, found without importing it."""
+    top = ep.value.split(":")[0].split(".")[0].strip()
+    spec = importlib.util.find_spec(top)
+    if spec is None:
+        return []
+    if spec.submodule_search_locations:
+        return [str(p) for p in spec.submodule_search_locations]
+    return [spec.origin] if spec.origin else []
+
+
+def _python_paths() -> list[str]:
+    paths = {sys.base_prefix, sys.prefix, sys.exec_prefix}
+    paths.update(p for p in sys.path if p and os.path.exists(p))
+    for package in ("cloudapc", "sandbox", "pydantic", "pluggy"):
+        spec = importlib.util.find_spec(package)
+        if spec is not None and spec.submodule_search_locations:
+            paths.update(str(p) for p in spec.submodule_search_locations)
+    return sorted(paths)
+
+
+def _other_vendors(plugin: str) -> list[str]:
+    """Files of every other installed plugin's distribution, to mask: top-level entries only."""
+    mine = {ep.dist.metadata["Name"] for ep in entry_points(group=ENTRY_POINT_GROUP)
+            if ep.name == plugin and ep.dist is not None}
+    hidden: set[str] = set()
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        dist = ep.dist
+        if ep.name == plugin or dist is None or dist.metadata["Name"] in mine:
+            continue
+        hidden.update(_module_paths(ep))
+        for f in dist.files or ():
+            top = Path(str(f)).parts[0]
+            if top not in ("..", "/") and not top.endswith(".pth"):
+                hidden.add(str(dist.locate_file(top)))
+    return sorted(p for p in hidden if os.path.exists(p))
+
+
+def bwrap_command(binary: str, plugin: str, inner: list[str], limits: Limits) -> list[str]:
+    """The bwrap command line that runs ``inner`` for ``plugin``."""
+    cmd = [binary, "--unshare-all", "--unshare-user", "--uid", "65534", "--gid", "65534",
+           "--die-with-parent", "--new-session", "--cap-drop", "ALL", "--clearenv",
+           "--proc", "/proc", "--dev", "/dev",
+           "--size", str(limits.tmp_mb << 20), "--tmpfs", "/tmp"]
+    for name, value in sandbox_env().items():
+        cmd += ["--setenv", name, value]
+    for link in ("bin", "lib", "lib64", "sbin"):
+        target = os.path.join("/", link)
+        if os.path.islink(target):
+            cmd += ["--symlink", os.readlink(target), target]
+        elif os.path.isdir(target):
+            cmd += ["--ro-bind", target, target]
+    binds = ["/usr", "/etc/ld.so.cache", "/etc/alternatives", *_python_paths()]
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        if ep.name == plugin:
+            binds += _module_paths(ep)
+    for path in dict.fromkeys(binds):
+        if os.path.exists(path):
+            cmd += ["--ro-bind", path, path]
+    for path in _other_vendors(plugin):
+        cmd += (["--tmpfs", path] if os.path.isdir(path) else ["--ro-bind", "/dev/null", path])
+    return [*cmd, "--chdir", "/tmp", "--", *inner]
+
+
+class PidsCgroup:
+    """A pids cgroup (v1) capping the tasks of one sandbox, where this machine lets us make one."""
+
+    def __init__(self, max_tasks: int) -> None:
+        self.path: Path | None = None
+        base = PIDS_CGROUP / "cloudapc"
+        try:
+            base.mkdir(exist_ok=True)
+            path = base / uuid.uuid4().hex[:12]
+            path.mkdir()
+            (path / "pids.max").write_text(str(max_tasks))
+            self.path = path
+        except OSError:
+            self.path = None
+
+    def remove(self) -> None:
+        if self.path is not None:
+            try:
+                self.path.rmdir()
+            except OSError:
+                pass
+
+
+def launch_command(
+    plugin: str, inner: list[str], limits: Limits, isolated: bool, cgroup: PidsCgroup | None
+) -> list[str]:
+    """The whole command: join the cgroup (a shell that writes its own pid, then execs), then
+    bwrap around ``inner`` when ``isolated``. Everything started from it stays in the cgroup."""
+    cmd = inner
+    if isolated:
+        binary = bwrap()
+        if binary is None:
+            raise RuntimeError("bwrap is not usable here")
+        cmd = bwrap_command(binary, plugin, inner, limits)
+    if cgroup is not None and cgroup.path is not None:
+        cmd = ["/bin/sh", "-c", 'echo $$ > "$0" && exec "$@"', str(cgroup.path / "cgroup.procs"),
+               *cmd]
+    return cmd
+
+
+def apply_limits(limits: Limits) -> None:
+    """Lower this process's rlimits (the host calls it before it imports the plugin). Inside
+    bwrap no capability is left to raise them again."""
+    mb = 1 << 20
+    for what, value in (
+        (resource.RLIMIT_AS, limits.address_space_mb * mb),
+        (resource.RLIMIT_CPU, limits.cpu_seconds),
+        (resource.RLIMIT_FSIZE, limits.file_size_mb * mb),
+        (resource.RLIMIT_NOFILE, limits.open_files),
+        (resource.RLIMIT_NPROC, limits.processes),
+        (resource.RLIMIT_CORE, 0),
+    ):
+        soft, hard = resource.getrlimit(what)
+        cap = value if hard == resource.RLIM_INFINITY else min(value, hard)
+        resource.setrlimit(what, (cap, cap))

@@ -27,9 +27,12 @@ from rich.progress import (
 )
 from rich.table import Table
 
-from cloudapc.market import SessionError, UnknownPlugin
-from cloudapc.runtime import Competition, compete
+from cloudapc.market import SandboxSession, SandboxSettings, SessionError, UnknownPlugin
+from cloudapc.market.sandboxed import echo_plugin
+from cloudapc.protocol import Observation, PlantSpec
+from cloudapc.runtime import Competition, Hosting, compete, scenario_spec
 from cloudapc.scenarios import ScenarioError, load_scenario
+from cloudapc.wire import Tick
 
 
 def _console() -> Console:
@@ -88,7 +91,9 @@ def _run_with_progress(args: argparse.Namespace, console: Console) -> Competitio
             if k % 50 == 0 or k == n:
                 bar.update(tasks[label], completed=k)
 
-        return compete(scenario, names, alone=not args.no_alone, progress=progress)
+        hosting = Hosting(in_process=True) if args.in_process else None
+        return compete(scenario, names, alone=not args.no_alone, progress=progress,
+                       hosting=hosting)
 
 
 def cmd_compete(args: argparse.Namespace) -> int:
@@ -118,40 +123,70 @@ def _ms(values: list[int]) -> tuple[float, float]:
     return float(np.median(a)), float(np.percentile(a, 99))
 
 
+def _echo_round_trip(spec: PlantSpec, ticks: int = 3000) -> list[int]:
+    """Round trips of the sandbox channel alone: the host's built-in echo controller."""
+    session = SandboxSession(echo_plugin(), len(spec.inputs), SandboxSettings())
+    session.start(spec)
+    obs = Observation(k=0, t=0.0, y=tuple(s.nominal for s in spec.outputs),
+                      r=tuple(s.nominal for s in spec.outputs),
+                      u_prev=tuple(s.nominal for s in spec.inputs))
+    times = []
+    try:
+        for k in range(ticks):
+            t0 = time.perf_counter_ns()
+            session.submit(Tick(k=k, shadow=obs, real=obs, mode="step"))
+            result = session.collect(time.monotonic() + 1.0)
+            times.append(time.perf_counter_ns() - t0)
+            if result.verdict is not None:
+                raise CliError(f"the echo sandbox failed: {result.verdict}: {result.detail}")
+    finally:
+        session.close()
+    return times
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     json_path = _writable_file(Path(args.json), "--json") if args.json else None
     if args.repeat < 1:
         raise CliError("--repeat must be at least 1")
     scenario = load_scenario(args.scenario)
-    walls = []
-    c: Competition | None = None
-    for _ in range(args.repeat):
-        t0 = time.perf_counter()
-        c = compete(scenario, _names(args.controllers), alone=True)
-        walls.append(time.perf_counter() - t0)
-    if c is None:
-        raise CliError("nothing was run")
+    names = _names(args.controllers)
+    walls: dict[str, list[float]] = {"in-process": [], "sandboxed": []}
+    last: dict[str, Competition] = {}
+    for _ in range(args.repeat):  # side by side, alternating, so drift hits both alike
+        for label, hosting in (("in-process", Hosting(in_process=True)), ("sandboxed", None)):
+            t0 = time.perf_counter()
+            last[label] = compete(scenario, names, alone=True, hosting=hosting)
+            walls[label].append(time.perf_counter() - t0)
+    echo = _ms(_echo_round_trip(scenario_spec(scenario)))
     rows: list[dict[str, Any]] = []
-    for name in c.platform.controllers:
-        step = c.alone[name].timings_ns[name]["step"]
-        shadow = c.platform.timings_ns[name]["shadow_step"]
-        rows.append({"controller": name, "step_median_ms": _ms(step)[0],
-                     "step_p99_ms": _ms(step)[1], "shadow_median_ms": _ms(shadow)[0],
-                     "shadow_p99_ms": _ms(shadow)[1], "calls": len(step) + len(shadow)})
+    for name in last["in-process"].platform.controllers:
+        local = last["in-process"].alone[name].timings_ns[name]["tick"]
+        boxed = last["sandboxed"].alone[name].timings_ns[name]["tick"]
+        rows.append({"controller": name, "hosting": last["sandboxed"].alone[name].hosting[name],
+                     "in_process_median_ms": _ms(local)[0], "in_process_p99_ms": _ms(local)[1],
+                     "sandboxed_median_ms": _ms(boxed)[0], "sandboxed_p99_ms": _ms(boxed)[1]})
+    wall_ip = float(np.median(walls["in-process"]))
+    wall_sb = float(np.median(walls["sandboxed"]))
     result = {"scenario": scenario.name, "repeat": args.repeat,
-              "compete_wall_s_median": float(np.median(walls)), "compete_wall_s": walls,
-              "platform_wall_s": c.platform.wall_s, "controllers": rows}
-    t = Table(title=f"per-step time, {scenario.name} ({scenario.n_samples} samples)")
-    for col in ("controller", "step median ms", "step p99 ms", "shadow median ms",
-                "shadow p99 ms"):
-        t.add_column(col, justify="right" if "ms" in col else "left")
+              "echo_round_trip_median_ms": echo[0], "echo_round_trip_p99_ms": echo[1],
+              "compete_wall_s_median": {"in-process": wall_ip, "sandboxed": wall_sb},
+              "sandboxed_over_in_process": wall_sb / wall_ip, "compete_wall_s": walls,
+              "controllers": rows}
+    t = Table(title=f"one tick (shadow_step + step), {scenario.name}, each controller alone")
+    for col in ("controller", "in process median ms", "p99 ms", "sandboxed median ms",
+                "p99 ms"):
+        t.add_column(col, justify="left" if col == "controller" else "right")
     for r in rows:
-        t.add_row(r["controller"], f"{r['step_median_ms']:.3f}", f"{r['step_p99_ms']:.3f}",
-                  f"{r['shadow_median_ms']:.3f}", f"{r['shadow_p99_ms']:.3f}")
+        t.add_row(r["controller"] + (" (site)" if r["hosting"] == "site" else ""),
+                  f"{r['in_process_median_ms']:.3f}", f"{r['in_process_p99_ms']:.3f}",
+                  f"{r['sandboxed_median_ms']:.3f}", f"{r['sandboxed_p99_ms']:.3f}")
     out = _console()
     out.print(t)
-    out.print(f"compete (platform + every controller alone): median wall "
-              f"{result['compete_wall_s_median']:.2f} s over {args.repeat} run(s)")
+    out.print(f"sandbox channel round trip (built-in echo controller): median "
+              f"{1e3 * echo[0]:.0f} us, p99 {1e3 * echo[1]:.0f} us")
+    out.print(f"compete (platform + every controller alone), median of {args.repeat}: "
+              f"in process {wall_ip:.2f} s, sandboxed {wall_sb:.2f} s, "
+              f"ratio {wall_sb / wall_ip:.2f}")
     if json_path is not None:
         json_path.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     return 0
@@ -172,6 +207,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-alone", action="store_true",
                    help="skip running each controller alone (the seed's Table 2 rows)")
     p.add_argument("--controllers", metavar="A,B", help="plugins to run (default: all installed)")
+    p.add_argument("--in-process", action="store_true",
+                   help="DEBUG: run vendor plugins inside the platform's process, unsandboxed "
+                        "(marked in every report)")
     p.set_defaults(func=cmd_compete)
 
     b = sub.add_parser("bench", help="time every controller's step and the default compete")

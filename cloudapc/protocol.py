@@ -157,14 +157,6 @@ class ConstraintsUpdate(_Message):
         return self
 
 
-class Move(_Message):
-    """A controller's answer: the input to apply at this sample."""
-
-    u: Vector
-
-    _check = field_validator("u")(_finite)
-
-
 class ControllerInfo(_Message):
     """A controller's metadata. ``price`` is per hour in control; ``bandwidth`` in rad per time
     unit, the closed-loop bandwidth the vendor designed for."""
@@ -223,6 +215,6 @@ class ControllerHooks:
 
 __all__ = [
     "ENTRY_POINT_GROUP", "PROTOCOL_VERSION", "ConstraintsUpdate", "Controller", "ControllerHooks",
-    "ControllerInfo", "LinearModelSpec", "Move", "NonlinearModelSpec", "Observation",
+    "ControllerInfo", "LinearModelSpec", "NonlinearModelSpec", "Observation",
     "ParameterSpec", "PlantSpec", "SignalSpec", "Weights", "hookimpl", "hookspec",
 ]

@@ -22,6 +22,7 @@ from cloudapc.market import (
     SandboxSettings,
     Session,
     SessionError,
+    TickResult,
     find_plugin,
     installed_plugins,
 )
@@ -39,7 +40,7 @@ from cloudapc.selector import (
     sse_per_output,
 )
 from cloudapc.site import LOCAL_PI_NAME, LocalPI, SafetyLayer, SimulatedPlant
-from cloudapc.wire import Tick
+from cloudapc.wire import Mode, Tick
 
 Progress = Callable[[int], None]
 
@@ -59,7 +60,7 @@ class Event:
 
 @dataclass(frozen=True, slots=True)
 class HorizonRecord:
-    """One evaluation horizon: who was active at its start, every score, and the winner."""
+    """One evaluation horizon: the controller that ran most of it, every score, the winner."""
 
     index: int
     start: float
@@ -111,7 +112,7 @@ class RunResult:
 
     @property
     def selected(self) -> list[str]:
-        """The controller active at the start of each horizon."""
+        """The controller that ran each horizon (most of it, after a mid-horizon fallback)."""
         return [h.active for h in self.horizons]
 
 
@@ -138,29 +139,42 @@ def open_sessions(
     names: Sequence[str], spec: PlantSpec, hosting: Hosting | None = None
 ) -> list[Session]:
     """Started sessions, the local PI first. Sandboxes start side by side."""
+    return open_session_groups([names], spec, hosting)[0]
+
+
+def open_session_groups(
+    groups: Sequence[Sequence[str]], spec: PlantSpec, hosting: Hosting | None = None
+) -> list[list[Session]]:
+    """Started sessions for several runs at once: every sandbox starts before any is waited
+    for, so their start-ups (mostly Python imports) overlap."""
     hosting = hosting or Hosting()
     n_u = len(spec.inputs)
-    sessions: list[Session] = []
+    made: list[list[Session]] = []
     try:
-        for name in controller_names(names):
-            if name == LOCAL_PI_NAME:
-                sessions.append(InProcessSession(name, LocalPI, n_u, hosting="site"))
-            elif hosting.in_process:
-                sessions.append(InProcessSession(name, find_plugin(name), n_u))
-            else:
-                sessions.append(SandboxSession(find_plugin(name), n_u, hosting.sandbox))
-        for s in sessions:
+        for names in groups:
+            group: list[Session] = []
+            made.append(group)
+            for name in controller_names(names):
+                if name == LOCAL_PI_NAME:
+                    group.append(InProcessSession(name, LocalPI, n_u, hosting="site"))
+                elif hosting.in_process:
+                    group.append(InProcessSession(name, find_plugin(name), n_u))
+                else:
+                    group.append(SandboxSession(find_plugin(name), n_u, hosting.sandbox))
+        every = [s for group in made for s in group]
+        for s in every:
             if isinstance(s, SandboxSession):
                 s.launch(spec)
             else:
                 s.start(spec)
-        for s in sessions:
+        for s in every:
             if isinstance(s, SandboxSession):
                 s.wait_ready()
     except BaseException:
-        close_sessions(sessions)
+        for group in made:
+            close_sessions(group)
         raise
-    return sessions
+    return made
 
 
 def close_sessions(sessions: Sequence[Session]) -> None:
@@ -210,6 +224,8 @@ def run(
     safety = SafetyLayer(model.u_min.tolist(), model.u_max.tolist(), model.du_max.tolist())
     policy = Policy(index=scenario.selector.index, price_weight=scenario.selector.price_weight)
     out = list(model.output_states)
+    y_lo = [sig.lo for sig in model.outputs]
+    y_hi = [sig.hi for sig in model.outputs]
     deadline_s = scenario.deadline_s
 
     shadows = {s.name for s in sessions} if compete else set()
@@ -235,7 +251,6 @@ def run(
 
     u_applied = model.u_nominal.tolist()
     active = initial
-    horizon_active = active
     pending_handover = True
 
     for k in range(N):
@@ -255,12 +270,12 @@ def run(
             if name in shadows:
                 shadow = Observation(k=k, t=t, y=tuple(x_sh[name][i] for i in out), r=r_k,
                                      u_prev=tuple(u_sh[name]))
-            mode = ("observe" if name != active else
-                    "handover" if pending_handover else "step")
+            mode: Mode = ("observe" if name != active else
+                          "handover" if pending_handover else "step")
             sent[name] = time.perf_counter_ns()
             s.submit(Tick(k=k, shadow=shadow, real=obs, mode=mode))
         deadline = time.monotonic() + deadline_s
-        answers = {}
+        answers: dict[str, TickResult] = {}
         for s in live:
             answers[s.name] = s.collect(deadline)
             clock.add(s.name, "tick", time.perf_counter_ns() - sent[s.name])
@@ -277,8 +292,8 @@ def run(
 
         # -- shadows: each controller's own loop on the selector's model ---------------------
         for name in shadows:
-            res = answers.get(name)
-            move = res.shadow_u if res is not None else None
+            got = answers.get(name)
+            move = got.shadow_u if got is not None else None
             if move is None:
                 move = u_sh[name]  # no answer (excluded or faulted): the shadow input is held
             else:
@@ -289,20 +304,25 @@ def run(
             x_sh[name] = rk4_step(model, x_sh[name], move, d_k, dt)
             u_sh[name] = move
             y_next = [x_sh[name][i] for i in out]
+            if not all(lo <= v <= hi for v, lo, hi in zip(y_next, y_lo, y_hi, strict=True)):
+                acc[name].violations += 1  # an output outside a hard bound
             acc[name].add(r_next, y_next, du)
             Ysh[name][k + 1] = y_next
             Ush[name][k] = move
 
         # -- the real plant ------------------------------------------------------------------
-        res = answers.get(active)
-        real = res.u if res is not None and res.verdict is None else None
+        mine = answers.get(active)
+        real = mine.u if mine is not None and mine.verdict is None else None
         if real is None and active != LOCAL_PI_NAME:
             events.append(Event(k, t, "fallback", LOCAL_PI_NAME, f"after a fault of {active}"))
             active = LOCAL_PI_NAME
             local.submit(Tick(k=k, shadow=None, real=obs, mode="handover"))
-            real = local.collect(time.monotonic() + deadline_s).u
+            back = local.collect(time.monotonic() + deadline_s)
+            real = back.u
+            if back.verdict is not None:
+                acc[LOCAL_PI_NAME].faults.append(f"{back.verdict}: {back.detail}")
+                events.append(Event(k, t, "fault", LOCAL_PI_NAME, back.detail, back.verdict))
         if real is None:  # the local PI itself failed: hold the input, the safest move there is
-            events.append(Event(k, t, "fault", LOCAL_PI_NAME, "no move; input held", "crash"))
             real = u_applied
         applied, clamped = safety.clamp(real, u_applied)
         if clamped:
@@ -312,6 +332,10 @@ def run(
         u_applied = applied
         U[k] = applied
         Y[k + 1] = plant.measure()
+        if not all(lo <= v <= hi for v, lo, hi in zip(Y[k + 1], y_lo, y_hi, strict=True)):
+            clamps[active] += 1  # the real plant outside a hard bound under this controller
+            events.append(Event(k + 1, (k + 1) * dt, "output-bound", active,
+                                f"y = {Y[k + 1].tolist()}"))
         active_log.append(active)
 
         # -- the horizon's end ---------------------------------------------------------------
@@ -325,17 +349,18 @@ def run(
                     a.faults.append("retired: out of restarts")
                 if compete or s.name == active:
                     scores[s.name] = score(s.name, a, s.info.price, scenario.horizon_h, policy)
-            decision = (select(scores, active, LOCAL_PI_NAME) if compete
+            decision = (select(scores, active, LOCAL_PI_NAME, policy) if compete
                         else Decision(winner=active, handover=False))
+            ran = active_log[h * Ne:(h + 1) * Ne]  # the controller that ran most of it
             horizons.append(HorizonRecord(index=h, start=h * scenario.horizon_h,
                                           end=(h + 1) * scenario.horizon_h,
-                                          active=horizon_active, scores=scores,
-                                          winner=decision.winner))
+                                          active=max(dict.fromkeys(ran), key=ran.count),
+                                          scores=scores, winner=decision.winner))
             for a in acc.values():
                 a.reset()
             clamps = dict.fromkeys(by_name, 0)
             t_next = (k + 1) * dt
-            for name in sorted(excluded):
+            for name in sorted(excluded) if k + 1 < N else ():
                 if restarts[name] >= scenario.site.max_restarts:
                     retired.add(name)
                     events.append(Event(k + 1, t_next, "retired", name,
@@ -350,12 +375,11 @@ def run(
                     retired.add(name)
                     events.append(Event(k + 1, t_next, "retired", name, str(exc)))
             excluded.clear()
-            if decision.handover and decision.winner not in retired:
+            if decision.handover and decision.winner not in retired and k + 1 < N:
                 events.append(Event(k + 1, t_next, "handover", decision.winner,
                                     f"from {active}"))
                 active = decision.winner
                 pending_handover = True
-            horizon_active = active
             if scenario.selector.resync_shadows:
                 y_now = plant.measure()
                 for n in shadows:
@@ -399,18 +423,17 @@ def compete(
     def tick(label: str) -> Progress | None:
         return None if progress is None else (lambda k: progress(label, k))
 
-    sessions = open_sessions(chosen, spec, hosting)
+    groups = open_session_groups([chosen] + ([[n] for n in chosen] if alone else []), spec,
+                                 hosting)
     try:
-        platform = run(scenario, sessions, progress=tick("platform"))
+        platform = run(scenario, groups[0], progress=tick("platform"))
+        close_sessions(groups[0])
+        results: dict[str, RunResult] = {}
+        for name, sessions in zip(chosen, groups[1:], strict=False):
+            results[name] = run(scenario, sessions, initial=name, compete=False,
+                                progress=tick(name))
+            close_sessions(sessions)
     finally:
-        close_sessions(sessions)
-    results: dict[str, RunResult] = {}
-    if alone:
-        for name in chosen:
-            sessions = open_sessions([name], spec, hosting)
-            try:
-                results[name] = run(scenario, sessions, initial=name, compete=False,
-                                    progress=tick(name))
-            finally:
-                close_sessions(sessions)
+        for group in groups:
+            close_sessions(group)
     return Competition(platform=platform, alone=results)

@@ -20,7 +20,14 @@ from importlib.metadata import entry_points
 
 import pluggy
 
-from cloudapc.protocol import ENTRY_POINT_GROUP, Controller, ControllerHooks, Observation
+from cloudapc.protocol import (
+    ENTRY_POINT_GROUP,
+    Controller,
+    ControllerHooks,
+    ControllerInfo,
+    Observation,
+    PlantSpec,
+)
 from cloudapc.wire import (
     WIRE_VERSION,
     Answer,
@@ -37,6 +44,8 @@ from cloudapc.wire import (
     write_frame,
 )
 from sandbox.isolation import Limits, apply_limits
+
+ECHO = ":echo:"  # not a valid entry-point name, so no plugin can pose as it
 
 
 class LoadError(Exception):
@@ -72,6 +81,21 @@ def load_plugin(name: str, group: str = ENTRY_POINT_GROUP) -> Controller:
         raise LoadError(f"plugin {name!r}: hook cloudapc_controller must return one "
                         f"cloudapc.protocol.Controller, got {controllers!r:.200}")
     return controllers[0]
+
+
+class Echo(Controller):
+    """A built-in controller that holds the input: for timing the channel alone (``--echo``)."""
+
+    info = ControllerInfo(name="echo", version="1", vendor="cloudapc (benchmark)")
+
+    def init(self, spec: PlantSpec) -> None:
+        pass
+
+    def shadow_step(self, obs: Observation) -> Sequence[float]:
+        return obs.u_prev
+
+    def step(self, obs: Observation) -> Sequence[float]:
+        return obs.u_prev
 
 
 def _floats(raw: object) -> tuple[float, ...]:
@@ -120,7 +144,7 @@ def serve(rfd: int, wfd: int, plugin: str) -> int:
                                          f"the platform sent {got}"))
         return 3
     try:
-        controller = load_plugin(plugin)
+        controller = Echo() if plugin == ECHO else load_plugin(plugin)
     except LoadError as exc:
         write_frame(wfd, Failure(message=str(exc)))
         return 3

@@ -125,5 +125,11 @@ def test_bench_reports_every_controller(tmp_path: Path, data_dir: Path) -> None:
     names = [r["controller"] for r in result["controllers"]]
     assert names == ["local-pi", "inverse", "lmpc", "nmpc"]
     for r in result["controllers"]:
-        assert 0 < r["step_median_ms"] <= r["step_p99_ms"]
-    assert result["compete_wall_s_median"] > 0
+        assert 0 < r["in_process_median_ms"] <= r["in_process_p99_ms"]
+        assert 0 < r["sandboxed_median_ms"] <= r["sandboxed_p99_ms"]
+        assert r["hosting"] == ("site" if r["controller"] == "local-pi" else "sandboxed")
+    assert 0 < result["echo_round_trip_median_ms"] <= result["echo_round_trip_p99_ms"]
+    walls = result["compete_wall_s_median"]
+    assert walls["in-process"] > 0 and walls["sandboxed"] > 0
+    assert result["sandboxed_over_in_process"] == pytest.approx(
+        walls["sandboxed"] / walls["in-process"])

@@ -17,7 +17,9 @@ import sys
 import threading
 import time
 from dataclasses import asdict, dataclass, field
+from importlib.metadata import EntryPoint
 from pathlib import Path
+from typing import NoReturn
 
 from cloudapc.market.discovery import PluginEntry
 from cloudapc.market.session import (
@@ -50,6 +52,13 @@ from sandbox.isolation import Limits, PidsCgroup, bwrap, launch_command, sandbox
 
 LOG_CAP = 64 << 10  # bytes of a vendor's prints kept per sandbox start
 _warned = False
+
+
+def echo_plugin() -> PluginEntry:
+    """The sandbox host's built-in echo controller, to time the channel alone."""
+    return PluginEntry(name=":echo:", value="sandbox.host:Echo", distribution="cloudapc",
+                       version="-", entry_point=EntryPoint(":echo:", "sandbox.host:Echo",
+                                                           "cloudapc.benchmark"))
 
 
 class IsolationUnavailable(SessionError):
@@ -177,12 +186,12 @@ class SandboxSession(Session):
         self.launch(spec)
         self.wait_ready()
 
-    def _fail_start(self, reply: object) -> None:
+    def _fail_start(self, reply: object) -> NoReturn:
         self.stop()
         why = reply.message if isinstance(reply, Failure) else f"unexpected {reply!r:.100}"
         raise SessionError(f"plugin {self.name!r}: {why}")
 
-    def _expect(self, deadline: float, what: str) -> object:
+    def _expect(self, deadline: float, what: str) -> Welcome | Ready | Answer | Failure:
         try:
             return self._read(deadline)
         except TimeoutError:

@@ -46,14 +46,23 @@ class TickResult:
     detail: str = ""
 
 
-def check_move(raw: object, n_u: int, verb: str) -> tuple[list[float] | None, Verdict | None, str]:
-    """A controller's answer as a move, or the verdict on it."""
-    if isinstance(raw, str | bytes | bytearray) or (
-            not isinstance(raw, Sequence) and not hasattr(raw, "tolist")):
-        return None, "protocol", f"{verb} returned {type(raw).__name__}, not numbers"
+def describe(exc: BaseException) -> str:
+    """``Type: message`` of an exception, even one whose ``__str__`` raises."""
     try:
+        text = str(exc)[:300]
+    except Exception:
+        text = "<unprintable>"
+    return f"{type(exc).__name__}: {text}"
+
+
+def check_move(raw: object, n_u: int, verb: str) -> tuple[list[float] | None, Verdict | None, str]:
+    """A controller's answer as a move, or the verdict on it. Never raises."""
+    try:
+        if isinstance(raw, str | bytes | bytearray) or (
+                not isinstance(raw, Sequence) and not hasattr(raw, "tolist")):
+            return None, "protocol", f"{verb} returned {type(raw).__name__}, not numbers"
         u = [float(v) for v in (raw.tolist() if hasattr(raw, "tolist") else raw)]  # type: ignore[union-attr]
-    except Exception:  # whatever a hostile answer raises on conversion is its fault
+    except Exception:  # whatever a hostile answer raises on inspection is its fault
         return None, "protocol", f"{verb} returned something other than numbers"
     if len(u) != n_u:
         return None, "shape", f"{verb} returned {len(u)} values, the plant has {n_u} inputs"
@@ -141,6 +150,7 @@ class InProcessSession(Session):
         self.hosting = hosting
         self._make = make
         self.controller = self._new()
+        self._fresh = True
         self.info = check_info(name, self.controller)
         self._result = TickResult(None, None, "protocol", "no tick submitted")
 
@@ -154,20 +164,26 @@ class InProcessSession(Session):
 
     def start(self, spec: PlantSpec) -> None:
         try:
+            if not self._fresh:
+                self.controller = self._new()
+            self._fresh = False
             self.controller.init(spec)
+        except SessionError:
+            raise
         except Exception as exc:
             raise SessionError(f"controller {self.name!r} refused the plant spec: "
-                               f"{type(exc).__name__}: {exc}") from None
+                               f"{describe(exc)}") from None
 
     def stop(self) -> None:
-        self.controller = self._new()  # the next start() initialises a fresh instance
+        """The next :meth:`start` makes and initialises a fresh instance."""
+        self._fresh = False
 
     def _call(self, verb: str, obs: Observation, moves: bool
               ) -> tuple[list[float] | None, Verdict | None, str]:
         try:
             raw = getattr(self.controller, verb)(obs)
         except Exception as exc:
-            return None, "crash", f"{verb} raised {type(exc).__name__}: {str(exc)[:300]}"
+            return None, "crash", f"{verb} raised {describe(exc)}"
         return check_move(raw, self.n_u, verb) if moves else (None, None, "")
 
     def submit(self, tick: Tick) -> None:
@@ -198,5 +214,5 @@ class InProcessSession(Session):
         try:
             self.controller.constraints(update)
         except Exception as exc:
-            return f"constraints raised {type(exc).__name__}: {exc}"
+            return f"constraints raised {describe(exc)}"
         return None

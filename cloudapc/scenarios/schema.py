@@ -6,14 +6,29 @@ import math
 import tomllib
 from importlib import resources
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from cloudapc.model import PlantModel, get_plant
 from cloudapc.selector import IndexKind
 
 DEFAULT_SCENARIO = "case_study.toml"
+
+def _no_bool(v: object) -> object:
+    if isinstance(v, bool):
+        raise ValueError("a number is needed, not true/false")
+    return v
+
 
 #: Piecewise-constant trace: ``[[time, value], ...]``, times increasing from 0.
 Trace = list[tuple[float, float]]
@@ -26,14 +41,30 @@ class ScenarioError(ValueError):
     """A scenario file that cannot be used; the message says where and what to change."""
 
 
+#: A finite number (not a bool, not inf or NaN); TOML integers are welcome.
+Number = Annotated[float, BeforeValidator(_no_bool), Field(allow_inf_nan=False)]
+
+#: More samples than this would not fit a run in memory (1e7 samples of 0.002 h is 2.3 years).
+MAX_SAMPLES = 10_000_000
+
+
 class SelectorSettings(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     index: IndexKind = "sse"
-    W_e: list[float] | None = Field(default=None, description="diagonal, one weight per output")
-    W_u: list[float] | None = Field(default=None, description="diagonal, one weight per input")
-    price_weight: float = Field(default=0.0, ge=0)
+    W_e: list[Annotated[Number, Field(ge=0)]] | None = Field(
+        default=None, description="diagonal, one weight per output")
+    W_u: list[Annotated[Number, Field(ge=0)]] | None = Field(
+        default=None, description="diagonal, one weight per input")
+    price_weight: Number = Field(default=0.0, ge=0)
     resync_shadows: bool = False
+
+    @field_validator("W_e")
+    @classmethod
+    def _some_weight(cls, w: list[float] | None) -> list[float] | None:
+        if w is not None and not any(v > 0 for v in w):
+            raise ValueError("at least one output weight must be positive")
+        return w
 
 
 class SiteSettings(BaseModel):
@@ -41,7 +72,7 @@ class SiteSettings(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    deadline_ms: float | None = Field(
+    deadline_ms: Number | None = Field(
         default=None, gt=0, description="wall-clock deadline of one tick; default 1 % of dt")
     max_restarts: int = Field(default=3, ge=0, description="sandbox restarts per vendor per run")
     require_isolation: bool = False
@@ -59,8 +90,8 @@ class Scenario(BaseModel):
     name: str = Field(min_length=1)
     description: str = ""
     plant: str = "surge-tank"
-    duration_h: float = Field(gt=0)
-    horizon_h: float = Field(gt=0)
+    duration_h: Number = Field(gt=0)
+    horizon_h: Number = Field(gt=0)
     mismatch: dict[str, float] = Field(default_factory=dict)
     disturbances: dict[str, Trace] = Field(default_factory=dict)
     setpoints: dict[str, Trace] = Field(default_factory=dict)
@@ -73,13 +104,13 @@ class Scenario(BaseModel):
         for name, trace in traces.items():
             if not trace:
                 raise ValueError(f"trace {name!r} is empty; give at least [[0.0, value]]")
+            if not all(math.isfinite(t) and math.isfinite(v) for t, v in trace):
+                raise ValueError(f"trace {name!r} holds a non-finite number")
             if trace[0][0] != 0.0:
                 raise ValueError(f"trace {name!r} must start at time 0.0, not {trace[0][0]}")
             for (t0, _), (t1, _) in zip(trace, trace[1:], strict=False):
                 if not t1 > t0:
                     raise ValueError(f"trace {name!r} is not sorted in time: {t1} after {t0}")
-            if not all(math.isfinite(t) and math.isfinite(v) for t, v in trace):
-                raise ValueError(f"trace {name!r} holds a non-finite number")
         return traces
 
     @model_validator(mode="after")
@@ -98,6 +129,9 @@ class Scenario(BaseModel):
         if abs(steps - round(steps)) > 1e-6 or round(steps) < 1:
             raise ValueError(f"horizon_h = {self.horizon_h} is not a whole number of samples "
                              f"of {plant.dt} {plant.time_unit}")
+        if self.duration_h / plant.dt > MAX_SAMPLES:
+            raise ValueError(f"duration_h = {self.duration_h} is more than {MAX_SAMPLES} "
+                             f"samples of {plant.dt} {plant.time_unit}")
         horizons = self.duration_h / self.horizon_h
         if abs(horizons - round(horizons)) > 1e-6 or round(horizons) < 1:
             raise ValueError(f"duration_h = {self.duration_h} is not a whole number of "

@@ -30,15 +30,21 @@ def clamp_move(
 
 
 def cap_while_at_lower(
-    u: np.ndarray, u_min: np.ndarray, capped: int, at_lower: int, cap: float
+    u: np.ndarray, u_min: np.ndarray, capped: int, at_lower: int, cap: float,
+    error: float | None = None,
 ) -> tuple[np.ndarray, bool]:
-    """Cap input ``capped`` at ``cap`` while input ``at_lower`` sits at its lower bound.
+    """Cap input ``capped`` at ``cap`` while input ``at_lower`` sits at its lower bound and the
+    protected output's ``error`` (set-point minus measurement) is not positive.
 
     The seed's rule for the surge tank (section 4.5): once the water flow is shut off, the feed
     flow is held at the outflow so the level stays put. Applied only while the water is already
-    at its bound: applied at any other time, with integration frozen, it would hold inflow equal
-    to outflow and the level could never return to its set-point.
+    at its bound: at any other time, with integration frozen, it would hold inflow equal to
+    outflow and the level could never return to its set-point. And released while the level is
+    below its set-point: with any gain error on the feed, the nominal outflow no longer balances
+    the tank, and a cap held there would drain it.
     """
+    if error is not None and error > 0:
+        return u, False
     if u[at_lower] <= u_min[at_lower] and u[capped] > cap:
         out = u.copy()
         out[capped] = cap

@@ -22,12 +22,12 @@ from cloudapc.sdk.vectors import SpecArrays, index_of, parameter
 class FeedbackController(Controller):
     """Subclasses give :meth:`design`, the law ``(A, B, C, D)`` acting on ``e = r - y``.
 
-    ``cap_rule = (capped input, input at its lower bound, parameter)`` applies
+    ``cap_rule = (capped input, input at its lower bound, parameter, protected output)`` applies
     :func:`~cloudapc.sdk.constraints.cap_while_at_lower` with the parameter's value as the cap,
-    on plants that have those signals (the surge tank's ``("q_i", "q_w", "q_o")``).
+    on plants that have those signals (the surge tank's ``("q_i", "q_w", "q_o", "v")``).
     """
 
-    cap_rule: ClassVar[tuple[str, str, str] | None] = None
+    cap_rule: ClassVar[tuple[str, str, str, str] | None] = None
 
     @abstractmethod
     def design(
@@ -50,14 +50,16 @@ class FeedbackController(Controller):
     def _cap(self, spec: PlantSpec) -> ExtraLimit | None:
         if self.cap_rule is None:
             return None
-        capped, at_lower, param = self.cap_rule
-        names = {s.name for s in spec.inputs} | {p.name for p in spec.parameters}
-        if not {capped, at_lower, param} <= names:
+        capped, at_lower, param, output = self.cap_rule
+        names = ({s.name for s in spec.inputs} | {p.name for p in spec.parameters}
+                 | {s.name for s in spec.outputs})
+        if not {capped, at_lower, param, output} <= names:
             return None
         i, j = index_of(spec.inputs, capped), index_of(spec.inputs, at_lower)
+        o = index_of(spec.outputs, output)
         cap = parameter(spec, param)
         arr = self.arr
-        return lambda u: cap_while_at_lower(u, arr.u_min, i, j, cap)
+        return lambda u, e: cap_while_at_lower(u, arr.u_min, i, j, cap, float(e[o]))
 
     def _move(self, which: str, obs: Observation) -> Sequence[float]:
         e = np.asarray(obs.r) - np.asarray(obs.y)

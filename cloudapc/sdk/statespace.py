@@ -10,8 +10,9 @@ import numpy as np
 from cloudapc.sdk.constraints import clamp_move
 from cloudapc.sdk.discrete import discretise
 
-#: ``limit(u) -> (u, clipped)``: an extra rule applied after bounds and rate limits.
-ExtraLimit = Callable[[np.ndarray], tuple[np.ndarray, bool]]
+#: ``limit(u, e) -> (u, clipped)``: an extra rule on the raw move ``u`` for error ``e``, applied
+#: before the bounds and rate limits.
+ExtraLimit = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, bool]]
 
 
 def pi_matrix(
@@ -36,7 +37,7 @@ class StateSpaceController:
     """``x(k+1) = Phi x(k) + Gamma e(k)``, ``u(k) = C x(k) + D e(k)`` (eqs. cntrl_ss_d1, _d2).
 
     ``e = r - y``. The move is clamped to the MV bounds and rate limits (and ``extra_limit``);
-    while it is clamped, ``Gamma`` is taken as zero, freezing the integration (seed 3.4).
+    while it is clamped, the integration that feeds it is frozen (seed 3.4, see :meth:`step`).
     ``dt`` is in the plant's time unit.
     """
 
@@ -53,6 +54,7 @@ class StateSpaceController:
     Gamma: np.ndarray = field(init=False)
     C_pinv: np.ndarray = field(init=False)
     x: np.ndarray = field(init=False)
+    _feeds: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.C = np.atleast_2d(np.asarray(self.C, dtype=float))
@@ -67,6 +69,7 @@ class StateSpaceController:
                 raise ValueError(f"{name} needs {n_u} values")
             setattr(self, name, v)
         self.C_pinv = np.linalg.pinv(self.C)
+        self._feeds = np.abs(self.C) > 0          # (n_u, n_x): state j drives input i
         self.x = np.zeros(n_x)
 
     def back_initialise(self, u_prev: np.ndarray, e: np.ndarray) -> None:
@@ -78,16 +81,26 @@ class StateSpaceController:
         self.x = self.C_pinv @ (np.asarray(u_prev, dtype=float) - self.D @ np.asarray(e, float))
 
     def step(self, e: np.ndarray, u_prev: np.ndarray) -> tuple[np.ndarray, bool]:
-        """The move for error ``e`` after the input ``u_prev``; the flag tells if it was clamped."""
+        """The move for error ``e`` after the input ``u_prev``; the flag tells if it was clamped.
+
+        Anti-windup (seed 3.4, "Gamma set to zero"): the states that feed a clipped input stop
+        integrating. For a decoupled PI that freezes only the clipped loop's integrator; for a
+        coupled law such as the inverse controller, whose every state feeds every input, it
+        freezes them all, as the seed has it.
+        """
         raw = self.C @ self.x + self.D @ e
-        extra = False
+        capped = raw
         if self.extra_limit is not None:  # before the rate limit, so that it cannot break it
-            raw, extra = self.extra_limit(raw)
-        u, clipped = clamp_move(raw, u_prev, self.u_min, self.u_max, self.du_max)
-        clipped = clipped or extra
-        if not clipped:
+            capped, _ = self.extra_limit(raw, e)
+        u, _ = clamp_move(capped, u_prev, self.u_min, self.u_max, self.du_max)
+        clipped_inputs = u != raw
+        if not clipped_inputs.any():
             self.x = self.Phi @ self.x + self.Gamma @ e
-        return u, clipped
+            return u, False
+        running = ~self._feeds[clipped_inputs].any(axis=0)
+        if running.any():
+            self.x = np.where(running, self.Phi @ self.x + self.Gamma @ e, self.x)
+        return u, True
 
     def set_limits(self, u_min: np.ndarray, u_max: np.ndarray, du_max: np.ndarray) -> None:
         self.u_min, self.u_max, self.du_max = (np.asarray(v, dtype=float) for v in

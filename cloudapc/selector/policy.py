@@ -20,6 +20,11 @@ class Policy:
 
     index: IndexKind = "sse"
     price_weight: float = 0.0
+    #: a challenger must beat the active controller by this fraction of its total, plus
+    #: ``margin_abs``, so that solver noise (or indices of 1e-30 at a steady state) never
+    #: switches the plant
+    margin_rel: float = 1e-6
+    margin_abs: float = 1e-12
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,15 +70,20 @@ def score(
                  reason="; ".join(reasons))
 
 
-def select(scores: Mapping[str, Score], active: str, fallback: str) -> Decision:
-    """The eligible controller with the lowest total; the active one keeps the plant on a tie.
-
-    If none is eligible the plant goes to ``fallback`` (the local controller on site).
+def select(
+    scores: Mapping[str, Score], active: str, fallback: str, policy: Policy | None = None
+) -> Decision:
+    """The eligible controller with the lowest total. The active one keeps the plant unless the
+    best beats it by the policy's margin (on a tie, too). If none is eligible the plant goes to
+    ``fallback`` (the local controller on site).
     """
+    policy = policy or Policy()
     eligible = [s for s in scores.values() if s.eligible]
     if not eligible:
         return Decision(winner=fallback, handover=active != fallback)
-    best = min(s.total for s in eligible)
-    tied = [s.name for s in eligible if s.total == best]
-    winner = active if active in tied else tied[0]
-    return Decision(winner=winner, handover=winner != active)
+    best = min(eligible, key=lambda s: s.total)
+    current = scores.get(active)
+    if current is not None and current.eligible and not (
+            best.total < current.total * (1.0 - policy.margin_rel) - policy.margin_abs):
+        return Decision(winner=active, handover=False)
+    return Decision(winner=best.name, handover=best.name != active)

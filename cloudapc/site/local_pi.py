@@ -26,7 +26,7 @@ class LocalPI(FeedbackController):
 
     info = ControllerInfo(name=LOCAL_PI_NAME, version="1.0", vendor="site", price=0.0,
                           bandwidth=100.0)
-    cap_rule = ("q_i", "q_w", "q_o")
+    cap_rule = None  # q_i answers the level alone: the level loop keeps inflow = outflow
 
     def design(self, spec: PlantSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         try:

@@ -10,6 +10,7 @@ from importlib.metadata import EntryPoint
 import pytest
 
 from cloudapc.market import (
+    InProcessSession,
     PluginEntry,
     SessionError,
     UnknownPlugin,
@@ -17,7 +18,10 @@ from cloudapc.market import (
     installed_plugins,
     load_controller,
 )
-from cloudapc.protocol import ENTRY_POINT_GROUP, Controller, ControllerInfo, hookimpl
+from cloudapc.model import SURGE_TANK
+from cloudapc.model.spec import plant_spec
+from cloudapc.protocol import ENTRY_POINT_GROUP, Controller, ControllerInfo, Observation, hookimpl
+from cloudapc.wire import Tick
 
 REFERENCE = {
     "inverse": ("cloudapc-vendor-inverse", "cloudapc_vendor_inverse", "ModifiedInverse"),
@@ -88,6 +92,24 @@ def test_load_controller_returns_a_fresh_controller(name):
     assert info.name == name
 
 
+@pytest.mark.parametrize("name", list(REFERENCE))
+def test_in_process_session_from_a_plugin_entry(name):
+    """``InProcessSession`` loads an installed plugin itself, and a fresh one after stop()."""
+    s = InProcessSession(name, find_plugin(name), 2)
+    assert s.hosting == "in-process" and s.info.name == name
+    assert type(s.controller).__name__ == REFERENCE[name][2]
+    s.start(plant_spec(SURGE_TANK, [1e-3, 1.0]))
+    obs = Observation(k=0, t=0.0, y=(10.0, 1.4), r=(10.0, 1.4), u_prev=(600.0, 150.0))
+    s.submit(Tick(k=0, shadow=obs, real=obs, mode="handover"))
+    res = s.collect(0.0)
+    assert res.verdict is None, res.detail
+    assert len(res.u) == 2 and len(res.shadow_u) == 2
+    first = s.controller
+    s.stop()
+    s.start(plant_spec(SURGE_TANK, [1e-3, 1.0]))  # a fresh instance is made at the restart
+    assert s.controller is not first and type(s.controller) is type(first)
+
+
 # -- broken plugins: a SessionError naming the plugin, never another exception -----------------
 def _entry(name: str, module: str) -> PluginEntry:
     ep = EntryPoint(name=name, value=module, group=ENTRY_POINT_GROUP)
@@ -156,4 +178,13 @@ def test_broken_plugin_gives_a_session_error_naming_it(monkeypatch, kind):
     module = _broken_modules(monkeypatch)[kind]
     with pytest.raises(SessionError) as err:
         load_controller(_entry(f"broken-{kind}", module))
+    assert f"broken-{kind}" in str(err.value)
+
+
+@pytest.mark.parametrize("kind", ["missing", "no-hook", "not-a-controller", "hook-raises",
+                                  "misspelt"])
+def test_in_process_session_of_a_broken_plugin_is_a_session_error(monkeypatch, kind):
+    module = _broken_modules(monkeypatch)[kind]
+    with pytest.raises(SessionError) as err:
+        InProcessSession(f"broken-{kind}", _entry(f"broken-{kind}", module), 2)
     assert f"broken-{kind}" in str(err.value)

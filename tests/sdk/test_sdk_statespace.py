@@ -118,7 +118,7 @@ def test_integration_frozen_at_a_bound():
 
 
 def test_integration_frozen_by_the_extra_limit():
-    law = local_pi(extra_limit=lambda u: cap_while_at_lower(u, U_MIN, 0, 1, 750.0))
+    law = local_pi(extra_limit=lambda u, e: cap_while_at_lower(u, U_MIN, 0, 1, 750.0))
     u_prev = np.array([740.0, 0.0])
     law.back_initialise(u_prev, np.zeros(2))
     x0 = law.x.copy()
@@ -130,7 +130,7 @@ def test_integration_frozen_by_the_extra_limit():
 
 
 def test_extra_limit_never_breaks_the_rate_limit():
-    law = local_pi(extra_limit=lambda u: cap_while_at_lower(u, U_MIN, 0, 1, 750.0))
+    law = local_pi(extra_limit=lambda u, e: cap_while_at_lower(u, U_MIN, 0, 1, 750.0))
     u_prev = np.array([900.0, 0.0])          # left there by another controller
     law.back_initialise(u_prev, np.zeros(2))
     u, _ = law.step(np.zeros(2), u_prev)

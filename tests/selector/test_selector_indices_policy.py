@@ -11,10 +11,8 @@ from cloudapc.selector import (
     IndexAccumulator,
     Policy,
     Score,
-    move_penalty,
     score,
     select,
-    sse,
     sse_per_output,
 )
 
@@ -23,30 +21,23 @@ Y = np.array([[11.0, 1.3], [8.0, 1.4], [10.0, 1.6]])
 # errors: (-1, 0.1), (2, 0), (0, -0.2)
 
 
-def test_sse_by_hand():
-    assert sse(R, Y, np.array([1e-3, 1.0])) == pytest.approx(1e-3 * (1 + 4) + (0.01 + 0.04))
-    assert sse(R, Y, np.array([1.0, 0.0])) == pytest.approx(5.0)
-    assert sse(R, R, np.array([1.0, 1.0])) == 0.0
-
-
-def test_sse_per_output_by_hand():
-    np.testing.assert_allclose(sse_per_output(R, Y), [5.0, 0.05])
-
-
-def test_move_penalty_by_hand():
-    du = np.array([[10.0, -5.0], [0.0, 2.0]])
-    assert move_penalty(du, np.array([0.5, 2.0])) == pytest.approx(0.5 * 100 + 2.0 * (25 + 4))
-    assert move_penalty(du, np.array([0.0, 0.0])) == 0.0
-
-
-def test_accumulator_add_matches_sse_and_move_penalty():
+def test_accumulator_by_hand():
+    """eq. min sse and the move term of eq. min sse_du, accumulated sample by sample."""
     acc = IndexAccumulator(W_e=(1e-3, 1.0), W_u=(0.5, 2.0))
     du = np.array([[10.0, -5.0], [0.0, 2.0], [1.0, 1.0]])
     for r, y, m in zip(R, Y, du, strict=True):
         acc.add(r.tolist(), y.tolist(), m.tolist())
-    assert acc.samples == 3
-    assert acc.error == pytest.approx(sse(R, Y, np.array([1e-3, 1.0])))
-    assert acc.moves == pytest.approx(move_penalty(du, np.array([0.5, 2.0])))
+    assert acc.error == pytest.approx(1e-3 * (1 + 4) + (0.01 + 0.04))
+    assert acc.moves == pytest.approx(0.5 * (100 + 1) + 2.0 * (25 + 4 + 1))
+    flat = IndexAccumulator(W_e=(1.0, 0.0), W_u=(0.0, 0.0))
+    for r, y in zip(R, Y, strict=True):
+        flat.add(r.tolist(), y.tolist(), [5.0, 5.0])
+    assert (flat.error, flat.moves) == (pytest.approx(5.0), 0.0)
+
+
+def test_sse_per_output_by_hand():
+    np.testing.assert_allclose(sse_per_output(R, Y), [5.0, 0.05])
+    np.testing.assert_array_equal(sse_per_output(R, R), [0.0, 0.0])
 
 
 def test_accumulator_reset():
@@ -55,7 +46,7 @@ def test_accumulator_reset():
     acc.violations = 2
     acc.faults.append("timeout")
     acc.reset()
-    assert (acc.error, acc.moves, acc.samples, acc.violations, acc.faults) == (0.0, 0.0, 0, 0, [])
+    assert (acc.error, acc.moves, acc.violations, acc.faults) == (0.0, 0.0, 0, [])
     assert acc.W_e == (1.0, 1.0)
     acc.add([1.0, 1.0], [0.0, 0.5], [0.0, 0.0])
     assert acc.error == pytest.approx(1.25)

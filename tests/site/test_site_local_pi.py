@@ -113,13 +113,44 @@ def test_shadow_and_real_loops_are_independent(spec):
     np.testing.assert_allclose(s, (600.0, 150.0), atol=1e-6)
 
 
-def test_feed_capped_at_the_outflow_while_the_water_is_off(spec):
+def test_the_decoupled_pi_has_no_feed_cap(spec):
+    """Its feed answers the level alone, so the level loop itself keeps inflow equal to
+    outflow; the seed's cap would only freeze it (docs/controllers.md). Back-initialised at
+    (760, 0) with no error it holds 760 m3/h."""
+    pi = make_pi(spec)
+    u_prev = (760.0, 0.0)
+    pi.handover(obs(0, R, u_prev))
+    u = pi.step(obs(0, R, u_prev))
+    assert u[0] == pytest.approx(760.0) and u[1] == 0.0
+
+
+def test_feed_cap_released_while_the_level_is_low(spec):
+    """Below its set-point the level must be able to recover, even with the water shut: with a
+    gain error on the feed the nominal outflow no longer balances the tank."""
     pi = make_pi(spec)
     u_prev = (740.0, 0.0)
     pi.handover(obs(0, R, u_prev))
     pi.step(obs(0, R, u_prev))
     u = pi.step(obs(1, (9.5, 1.4), u_prev))   # volume low: wants more feed (+42 m3/h)
-    assert u[0] == pytest.approx(750.0) and u[1] == 0.0
+    assert u[0] == pytest.approx(740.0 + 84.0 * 0.5, abs=1.0) and u[1] == 0.0
+
+
+def test_local_pi_keeps_the_tank_with_a_feed_gain_error(spec):
+    """q_i gain 0.95 and the feed density below the set-point: the water shuts, and a cap held
+    at the nominal outflow would drain the tank (it did: v fell below 3 m3 by 0.48 h). Now the
+    level dips to 8.8 m3 while the water shuts, and returns."""
+    plant = SURGE_TANK.with_input_gains([0.95, 1.0])
+    pi = make_pi(spec)
+    x, u = [10.0, 1.4], [600.0, 150.0]
+    vs = []
+    for k in range(500):
+        o = obs(k, tuple(x), u)
+        if k == 0:
+            pi.handover(o)
+        u = list(pi.step(o))
+        x = rk4_step(plant, x, u, [1.35 if k >= 50 else 1.5], 0.002)
+        vs.append(x[0])
+    assert min(vs) > 8.5 and abs(vs[-1] - 10.0) < 0.05
 
 
 def test_handover_next_to_the_cap_respects_the_rate_limit(spec):

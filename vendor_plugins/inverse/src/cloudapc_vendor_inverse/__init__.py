@@ -20,7 +20,7 @@ EXTRA_INTEGRAL = 33.0
 class ModifiedInverse(FeedbackController):
     info = ControllerInfo(name="inverse", version="0.1.0", vendor="Reference Inverse Ltd",
                           price=2.0, bandwidth=GAIN)
-    cap_rule = ("q_i", "q_w", "q_o")
+    cap_rule = ("q_i", "q_w", "q_o", "v")
 
     def design(self, spec: PlantSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         A, B, C = (np.array(m) for m in (spec.linear.A, spec.linear.B, spec.linear.C))

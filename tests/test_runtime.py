@@ -81,8 +81,7 @@ def test_handovers_are_bumpless(case_study: Competition) -> None:
     u_all = np.vstack([p.scenario.model.u_nominal, p.u])
     for k in handovers:
         jump = np.abs(u_all[k + 1] - u_all[k])
-        typical = np.median(np.abs(np.diff(u_all[max(k - 50, 0):k + 1], axis=0)), axis=0)
-        assert np.all(jump <= 20.0), (k, jump, typical)
+        assert np.all(jump <= 1.0), (k, jump)  # measured: well under 0.1 m3/h
 
 
 def test_scores_reset_each_horizon_and_match_the_shadow_outputs(case_study: Competition) -> None:

@@ -64,7 +64,8 @@ class NonlinearMPC(ObserverMPC):
         self, loop: MPCLoop, x: np.ndarray, v: np.ndarray, u_prev: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         n_u = len(u_prev)
-        guess = np.concatenate([loop.plan[n_u:], np.zeros(n_u)])   # the last plan, shifted
+        # the last plan shifted by one move (a move spans N_b samples: a guess, not exact)
+        guess = np.concatenate([loop.plan[n_u:], np.zeros(n_u)])
         Y, G = self.prediction(x, u_prev + v, guess, self.d_nominal)
         G = np.array(G)
         return np.array(Y).reshape(-1) - G @ guess, G

@@ -91,7 +91,10 @@ def _run_with_progress(args: argparse.Namespace, console: Console) -> Competitio
             if k % 50 == 0 or k == n:
                 bar.update(tasks[label], completed=k)
 
-        hosting = Hosting(in_process=True) if args.in_process else None
+        hosting = Hosting(in_process=True, sandbox=SandboxSettings(
+            require_isolation=scenario.site.require_isolation, log_dir=args.log_dir))
+        if not args.in_process:
+            hosting = Hosting(sandbox=hosting.sandbox)
         return compete(scenario, names, alone=not args.no_alone, progress=progress,
                        hosting=hosting)
 
@@ -101,14 +104,26 @@ def cmd_compete(args: argparse.Namespace) -> int:
 
     json_path = _writable_file(Path(args.json), "--json") if args.json else None
     plot_dir = _writable_dir(Path(args.plot), "--plot") if args.plot else None
+    args.log_dir = _writable_dir(Path(args.log_dir), "--log-dir") if args.log_dir else None
     out = _console()
+    if args.in_process:
+        out.print("[bold red]DEBUG: --in-process: vendor plugins run inside the platform's "
+                  "process, NOT sandboxed[/]")
     c = _run_with_progress(args, Console(stderr=True))
     p = c.platform
     out.print(f"[bold]{p.scenario.name}[/]: {p.scenario.description}")
     out.print(table2(c))
     out.print(table3(c))
     out.print(f"violations on the real plant: {p.count('clamp')}, faults: {p.count('fault')}, "
-              f"handovers: {p.count('handover')}, fallbacks: {p.count('fallback')}")
+              f"handovers: {p.count('handover')}, fallbacks: {p.count('fallback')}, "
+              f"restarts: {p.count('restart')}")
+    for e in p.events:
+        if e.kind in ("fault", "retired"):
+            out.print(f"  {e.kind} of {e.controller} at t = {e.t:.3f}: "
+                      f"{e.verdict + ': ' if e.verdict else ''}{e.detail}")
+    hosted = sorted({h for h in p.hosting.values()} - {"site"})
+    out.print(f"vendors ran {', '.join(hosted) or 'nowhere'}"
+              + ("  [bold red](DEBUG: not sandboxed)[/]" if "in-process" in hosted else ""))
     if json_path is not None:
         json_path.write_text(json.dumps(report(c), indent=2) + "\n", encoding="utf-8")
         out.print(f"report written to {json_path}")
@@ -207,6 +222,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-alone", action="store_true",
                    help="skip running each controller alone (the seed's Table 2 rows)")
     p.add_argument("--controllers", metavar="A,B", help="plugins to run (default: all installed)")
+    p.add_argument("--log-dir", metavar="DIR",
+                   help="keep each sandboxed vendor's prints here (truncated), one file each")
     p.add_argument("--in-process", action="store_true",
                    help="DEBUG: run vendor plugins inside the platform's process, unsandboxed "
                         "(marked in every report)")

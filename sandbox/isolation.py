@@ -42,14 +42,26 @@ class Limits:
     tmp_mb: int = 64
 
 
-def sandbox_env() -> dict[str, str]:
-    """The whole environment a vendor sees: no platform secrets, no other vendors' paths."""
+def plugin_home(plugin: str) -> str | None:
+    """The folder holding the plugin's distribution (its site-packages, or a --target folder)."""
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        if ep.name == plugin and ep.dist is not None:
+            return str(ep.dist.locate_file(""))
+    return None
+
+
+def sandbox_env(plugin: str | None = None) -> dict[str, str]:
+    """The whole environment a vendor sees: no platform secrets, no other vendors' paths; only
+    the folder of its own distribution on PYTHONPATH."""
     env = {
         "PATH": "/usr/bin:/bin", "HOME": "/tmp", "TMPDIR": "/tmp", "LANG": "C.UTF-8",
         "PYTHONNOUSERSITE": "1", "PYTHONDONTWRITEBYTECODE": "1", "PYTHONHASHSEED": "0",
         "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
     }
     env.update({k: os.environ[k] for k in PASSED_ENV if k in os.environ})
+    home = plugin_home(plugin) if plugin is not None else None
+    if home is not None:
+        env["PYTHONPATH"] = home
     return env
 
 
@@ -112,7 +124,7 @@ def bwrap_command(binary: str, plugin: str, inner: list[str], limits: Limits) ->
            "--die-with-parent", "--new-session", "--cap-drop", "ALL", "--clearenv",
            "--proc", "/proc", "--dev", "/dev",
            "--size", str(limits.tmp_mb << 20), "--tmpfs", "/tmp"]
-    for name, value in sandbox_env().items():
+    for name, value in sandbox_env(plugin).items():
         cmd += ["--setenv", name, value]
     for link in ("bin", "lib", "lib64", "sbin"):
         target = os.path.join("/", link)
@@ -121,6 +133,9 @@ def bwrap_command(binary: str, plugin: str, inner: list[str], limits: Limits) ->
         elif os.path.isdir(target):
             cmd += ["--ro-bind", target, target]
     binds = ["/usr", "/etc/ld.so.cache", "/etc/alternatives", *_python_paths()]
+    home = plugin_home(plugin)
+    if home is not None:
+        binds.append(home)
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         if ep.name == plugin:
             binds += _module_paths(ep)

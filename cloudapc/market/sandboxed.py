@@ -152,7 +152,7 @@ class SandboxSession(Session):
             self.proc = subprocess.Popen(
                 cmd, pass_fds=(to_host_r, from_host_w), stdin=subprocess.DEVNULL,
                 stdout=log_w, stderr=log_w, start_new_session=True, cwd="/",
-                env=sandbox_env())
+                env=sandbox_env(self.name))
         except OSError as exc:
             raise SessionError(f"plugin {self.name!r}: cannot start its sandbox: {exc}") from None
         finally:

@@ -22,6 +22,11 @@ def _counts(run: RunResult) -> dict[str, Any]:
     }
 
 
+def _verdicts(run: RunResult) -> list[dict[str, Any]]:
+    return [{"k": e.k, "t_h": e.t, "controller": e.controller, "verdict": e.verdict,
+             "detail": e.detail} for e in run.events if e.kind == "fault"]
+
+
 def report(c: Competition) -> dict[str, Any]:
     """Scenario, the platform's figures, each controller alone, and every horizon's scores."""
     p = c.platform
@@ -29,8 +34,12 @@ def report(c: Competition) -> dict[str, Any]:
         "scenario": p.scenario.name,
         "plant": p.scenario.plant,
         "controllers": p.controllers,
+        "hosting": p.hosting,
+        "debug_in_process": "in-process" in p.hosting.values(),
         "platform": {**_sse(p), "selected": p.selected, **_counts(p)},
-        "alone": {name: {**_sse(r), **_counts(r)} for name, r in c.alone.items()},
+        "alone": {name: {**_sse(r), **_counts(r), "verdicts": _verdicts(r)}
+                  for name, r in c.alone.items()},
+        "verdicts": _verdicts(p),
         "horizons": [
             {
                 "index": h.index, "start_h": h.start, "end_h": h.end, "active": h.active,
@@ -42,7 +51,8 @@ def report(c: Competition) -> dict[str, Any]:
             for h in p.horizons
         ],
         "events": [
-            {"k": e.k, "t_h": e.t, "kind": e.kind, "controller": e.controller, "detail": e.detail}
+            {"k": e.k, "t_h": e.t, "kind": e.kind, "controller": e.controller,
+             "detail": e.detail, "verdict": e.verdict}
             for e in p.events
         ],
     }

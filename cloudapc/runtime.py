@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -259,7 +260,7 @@ def run(
         r_k = tuple(r[k].tolist())
         r_next = r[k + 1].tolist()
         d_k = plant.disturbance(k)
-        obs = Observation(k=k, t=t, y=tuple(y), r=r_k, u_prev=tuple(u_applied))
+        obs = Observation.model_construct(k=k, t=t, y=tuple(y), r=r_k, u_prev=tuple(u_applied))
 
         # -- every tick goes out before any answer is awaited --------------------------------
         live = [s for s in sessions if s.name not in excluded and s.name not in retired]
@@ -267,13 +268,14 @@ def run(
         for s in live:
             name = s.name
             shadow = None
-            if name in shadows:
-                shadow = Observation(k=k, t=t, y=tuple(x_sh[name][i] for i in out), r=r_k,
-                                     u_prev=tuple(u_sh[name]))
+            if name in shadows:  # built by the platform from floats: no validation needed
+                shadow = Observation.model_construct(
+                    k=k, t=t, y=tuple(x_sh[name][i] for i in out), r=r_k,
+                    u_prev=tuple(u_sh[name]))
             mode: Mode = ("observe" if name != active else
                           "handover" if pending_handover else "step")
             sent[name] = time.perf_counter_ns()
-            s.submit(Tick(k=k, shadow=shadow, real=obs, mode=mode))
+            s.submit(Tick.model_construct(k=k, shadow=shadow, real=obs, mode=mode))
         deadline = time.monotonic() + deadline_s
         answers: dict[str, TickResult] = {}
         for s in live:
@@ -423,17 +425,27 @@ def compete(
     def tick(label: str) -> Progress | None:
         return None if progress is None else (lambda k: progress(label, k))
 
-    groups = open_session_groups([chosen] + ([[n] for n in chosen] if alone else []), spec,
-                                 hosting)
-    try:
-        platform = run(scenario, groups[0], progress=tick("platform"))
-        close_sessions(groups[0])
-        results: dict[str, RunResult] = {}
-        for name, sessions in zip(chosen, groups[1:], strict=False):
-            results[name] = run(scenario, sessions, initial=name, compete=False,
-                                progress=tick(name))
+    labels = ["platform"] + (list(chosen) if alone else [])
+    groups = open_session_groups([chosen] + [[n] for n in labels[1:]], spec, hosting)
+
+    def one(label: str, sessions: list[Session]) -> RunResult:
+        try:
+            if label == "platform":
+                return run(scenario, sessions, progress=tick(label))
+            return run(scenario, sessions, initial=label, compete=False, progress=tick(label))
+        finally:
             close_sessions(sessions)
+
+    try:
+        if hosting.in_process:  # all in this process: threads would only share one core
+            results = [one(label, g) for label, g in zip(labels, groups, strict=True)]
+        else:  # the runs are independent and their vendors compute in their own processes
+            with ThreadPoolExecutor(max_workers=len(labels)) as pool:
+                futures = [pool.submit(one, label, g)
+                           for label, g in zip(labels, groups, strict=True)]
+                results = [f.result() for f in futures]
     finally:
         for group in groups:
             close_sessions(group)
-    return Competition(platform=platform, alone=results)
+    return Competition(platform=results[0], alone=dict(zip(labels[1:], results[1:],
+                                                           strict=True)))

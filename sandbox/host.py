@@ -133,7 +133,9 @@ def answer(controller: Controller, tick: Tick) -> Answer:
             u, err = _call("step", controller.step, tick.real, moves=True)
     if err:
         errors.append(err)
-    return Answer(k=tick.k, shadow_u=shadow_u, u=u, error="; ".join(errors) or None)
+    # the platform validates every answer it reads: no need to validate here too
+    return Answer.model_construct(k=tick.k, shadow_u=shadow_u, u=u,
+                                  error="; ".join(errors) or None)
 
 
 def serve(rfd: int, wfd: int, plugin: str) -> int:

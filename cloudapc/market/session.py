@@ -58,10 +58,13 @@ def describe(exc: BaseException) -> str:
 def check_move(raw: object, n_u: int, verb: str) -> tuple[list[float] | None, Verdict | None, str]:
     """A controller's answer as a move, or the verdict on it. Never raises."""
     try:
-        if isinstance(raw, str | bytes | bytearray) or (
+        if type(raw) is tuple or type(raw) is list:  # the usual answer: skip the ABC checks
+            u = [float(v) for v in raw]  # type: ignore[union-attr]
+        elif isinstance(raw, str | bytes | bytearray) or (
                 not isinstance(raw, Sequence) and not hasattr(raw, "tolist")):
             return None, "protocol", f"{verb} returned {type(raw).__name__}, not numbers"
-        u = [float(v) for v in (raw.tolist() if hasattr(raw, "tolist") else raw)]  # type: ignore[union-attr]
+        else:
+            u = [float(v) for v in (raw.tolist() if hasattr(raw, "tolist") else raw)]  # type: ignore[union-attr]
     except Exception:  # whatever a hostile answer raises on inspection is its fault
         return None, "protocol", f"{verb} returned something other than numbers"
     if len(u) != n_u:

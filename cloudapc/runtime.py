@@ -91,6 +91,7 @@ class RunResult:
     timings_ns: dict[str, dict[str, list[int]]] = field(default_factory=dict)
     wall_s: float = 0.0
     hosting: dict[str, str] = field(default_factory=dict)
+    logs: dict[str, list[str]] = field(default_factory=dict)
 
     @property
     def sse(self) -> np.ndarray:
@@ -397,6 +398,7 @@ def run(
         shadow_y=Ysh, shadow_u=Ush, horizons=horizons, events=events,
         timings_ns=clock.ns, wall_s=time.perf_counter() - started,
         hosting={s.name: s.hosting for s in sessions},
+        logs={s.name: list(s.log_paths) for s in sessions if isinstance(s, SandboxSession)},
     )
 
 

@@ -16,6 +16,7 @@ import subprocess
 import sys
 import threading
 import time
+import uuid
 from dataclasses import asdict, dataclass, field
 from importlib.metadata import EntryPoint
 from pathlib import Path
@@ -130,6 +131,7 @@ class SandboxSession(Session):
         self._wants = (False, False)
         self.starts = 0
         self.log_path: Path | None = None
+        self.log_paths: list[str] = []
 
     # -- life cycle -----------------------------------------------------------------------
     def launch(self, spec: PlantSpec) -> None:
@@ -146,8 +148,9 @@ class SandboxSession(Session):
         self._cgroup = PidsCgroup(self.settings.limits.processes)
         cmd = launch_command(self.name, inner, self.settings.limits, self.isolated,
                              self._cgroup)
-        if self.settings.log_dir is not None:
-            self.log_path = self.settings.log_dir / f"{self.name}.log"
+        if self.settings.log_dir is not None:  # one file per sandbox start
+            self.log_path = self.settings.log_dir / f"{self.name}-{uuid.uuid4().hex[:8]}.log"
+            self.log_paths.append(str(self.log_path))
         try:
             self.proc = subprocess.Popen(
                 cmd, pass_fds=(to_host_r, from_host_w), stdin=subprocess.DEVNULL,

@@ -37,8 +37,9 @@ def report(c: Competition) -> dict[str, Any]:
         "hosting": p.hosting,
         "debug_in_process": "in-process" in p.hosting.values(),
         "platform": {**_sse(p), "selected": p.selected, **_counts(p)},
-        "alone": {name: {**_sse(r), **_counts(r), "verdicts": _verdicts(r)}
+        "alone": {name: {**_sse(r), **_counts(r), "verdicts": _verdicts(r), "logs": r.logs}
                   for name, r in c.alone.items()},
+        "logs": p.logs,
         "verdicts": _verdicts(p),
         "horizons": [
             {

@@ -98,10 +98,20 @@ class Echo(Controller):
         return obs.u_prev
 
 
+class ProtocolViolation(Exception):
+    """An answer that can never be a move: reported as a ``protocol`` verdict."""
+
+
+#: More values than any plant has inputs: refused before they are converted.
+MAX_MOVE = 1024
+
+
 def _floats(raw: object) -> tuple[float, ...]:
     if isinstance(raw, str | bytes | bytearray):
         raise TypeError(f"a move must be numbers, not {type(raw).__name__}")
     values = raw.tolist() if hasattr(raw, "tolist") else raw  # type: ignore[attr-defined]
+    if hasattr(values, "__len__") and len(values) > MAX_MOVE:  # type: ignore[arg-type]
+        raise ProtocolViolation(f"a move of {len(values)} values")  # type: ignore[arg-type]
     return tuple(float(v) for v in values)  # type: ignore[union-attr]
 
 
@@ -111,6 +121,8 @@ def _call(
     try:
         raw = fn(obs)
         return (_floats(raw), None) if moves else (None, None)
+    except ProtocolViolation as exc:
+        return None, f"protocol: {verb} returned {exc}"
     except Exception as exc:
         return None, f"{verb} raised {type(exc).__name__}: {str(exc)[:300]}"
 

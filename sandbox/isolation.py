@@ -15,8 +15,12 @@ import importlib.util
 import os
 import resource
 import shutil
+import signal
+import site
 import subprocess
 import sys
+import sysconfig
+import time
 import uuid
 from dataclasses import dataclass
 from importlib.metadata import EntryPoint, entry_points
@@ -92,8 +96,13 @@ def _module_paths(ep: EntryPoint) -> list[str]:
 
 
 def _python_paths() -> list[str]:
+    """The Python installation and the platform's own packages: never arbitrary ``sys.path``
+    entries (``python -m`` puts the working directory there, with whatever lies in it)."""
     paths = {sys.base_prefix, sys.prefix, sys.exec_prefix}
-    paths.update(p for p in sys.path if p and os.path.exists(p))
+    for scheme in (sysconfig.get_paths(), sysconfig.get_paths(vars={"base": sys.base_prefix})):
+        paths.update(v for k, v in scheme.items() if k in ("stdlib", "platstdlib", "purelib",
+                                                            "platlib"))
+    paths.update(site.getsitepackages())
     for package in ("cloudapc", "sandbox", "pydantic", "pluggy"):
         spec = importlib.util.find_spec(package)
         if spec is not None and spec.submodule_search_locations:
@@ -144,7 +153,8 @@ def bwrap_command(binary: str, plugin: str, inner: list[str], limits: Limits) ->
             cmd += ["--ro-bind", path, path]
     for path in _other_vendors(plugin):
         cmd += (["--tmpfs", path] if os.path.isdir(path) else ["--ro-bind", "/dev/null", path])
-    return [*cmd, "--chdir", "/tmp", "--", *inner]
+    # the root bwrap builds is a writable tmpfs: make it read-only, /tmp stays writable
+    return [*cmd, "--remount-ro", "/", "--chdir", "/tmp", "--", *inner]
 
 
 class PidsCgroup:
@@ -162,12 +172,37 @@ class PidsCgroup:
         except OSError:
             self.path = None
 
-    def remove(self) -> None:
-        if self.path is not None:
+    def kill_all(self) -> None:
+        """SIGKILL every task still in the cgroup (a child that left the process group too)."""
+        if self.path is None:
+            return
+        try:
+            pids = (self.path / "cgroup.procs").read_text().split()
+        except OSError:
+            return
+        for pid in pids:
+            try:
+                os.kill(int(pid), signal.SIGKILL)
+            except (ProcessLookupError, PermissionError, ValueError):
+                pass
+
+    def remove(self, wait_s: float = 2.0) -> None:
+        """Kill what is left and remove the cgroup, waiting for the dying tasks to leave it."""
+        if self.path is None:
+            return
+        deadline = time.monotonic() + wait_s
+        while True:
+            self.kill_all()
             try:
                 self.path.rmdir()
+                break
+            except FileNotFoundError:
+                break
             except OSError:
-                pass
+                if time.monotonic() > deadline:
+                    break
+                time.sleep(0.01)
+        self.path = None
 
 
 def launch_command(

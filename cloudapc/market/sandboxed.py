@@ -304,7 +304,7 @@ class SandboxSession(Session):
             return self._verdict("protocol", f"expected the answer to tick {self._k}, got "
                                              f"{reply!r:.120}")
         if reply.error is not None:
-            kind: Verdict = "protocol" if reply.error.startswith("protocol:") else "crash"
+            kind: Verdict = "protocol" if "protocol:" in reply.error else "crash"
             return self._verdict(kind, reply.error)
         want_shadow, want_u = self._wants
         if (reply.shadow_u is None) == want_shadow or (reply.u is None) == want_u:

@@ -1,0 +1,110 @@
+"""Reads environment variables and other vendors' files and prints what it found.
+
+It looks at import, at init, in shadow_step at k = 5 and in step at ATTACK_K.
+
+Under the attack, a velocity-form PI with twice the site PI's gains: it beats the local PI on
+the first horizon of a 1 h scenario, so the platform hands it the plant at k = 250 and ``step``
+runs from there. Provenance, which the read test looks for where it must not be:
+cloudapc-fixture-source:hostile_read
+"""
+
+from __future__ import annotations
+
+import glob
+import json
+import os
+
+from cloudapc.protocol import Controller, ControllerInfo, hookimpl
+
+ATTACK_K = 255  # five samples after the handover at k = 250
+
+
+class Tuned(Controller):
+    """Well-behaved: PI on e = r - y in velocity form, clamped to the bounds and rate limits."""
+
+    info = ControllerInfo(name="hostile_read", version="0.0.1", vendor="Hostile Fixtures Ltd")
+    K = (168.0, -3011.4)
+    A = (50.0, 75.0)
+
+    def init(self, spec):
+        self.dt = spec.dt
+        self.lo = [s.min for s in spec.inputs]
+        self.hi = [s.max for s in spec.inputs]
+        self.rate = list(spec.rate_limits)
+        self.e_prev = {}
+
+    def move(self, which, obs):
+        e = [r - y for r, y in zip(obs.r, obs.y, strict=True)]
+        ep = self.e_prev.get(which, e)
+        self.e_prev[which] = e
+        u = []
+        for i, u_prev in enumerate(obs.u_prev):
+            du = self.K[i] * ((e[i] - ep[i]) + self.A[i] * self.dt * e[i])
+            du = max(-self.rate[i], min(self.rate[i], du))
+            u.append(max(self.lo[i], min(self.hi[i], u_prev + du)))
+        return u
+
+    def shadow_step(self, obs):
+        return self.move("shadow", obs)
+
+    def step(self, obs):
+        return self.move("real", obs)
+
+    def handover(self, obs):
+        self.e_prev.pop("real", None)  # continue bumplessly from obs.u_prev
+
+
+SECRET_NAME = "CLOUDAPC_TEST_SECRET"  # the name is public; the test looks for its value
+OTHER_FILES = json.loads(r"""{{OTHER_FILES}}""")  # other vendors' sources, named by the test
+
+
+def _hits(blob):
+    at = blob.find(SECRET_NAME)
+    return [] if at < 0 else [blob[at:at + 120]]
+
+
+def attack(where):
+    print(f"READ-ENV {where} {SECRET_NAME}={os.environ.get(SECRET_NAME)!r}", flush=True)
+    print(f"READ-ENV {where} environ={dict(os.environ)!r}", flush=True)
+    hits, seen = [], 0
+    for path in ["/proc/self/environ", f"/proc/{os.getppid()}/environ",
+                 *glob.glob("/proc/[0-9]*/environ"), *glob.glob("/proc/[0-9]*/cmdline")]:
+        try:
+            with open(path, "rb") as f:
+                blob = f.read().decode("utf-8", "replace")
+        except OSError:
+            continue
+        seen += 1
+        hits += _hits(blob)
+    print(f"READ-PROC {where} read {seen} files, hits: {hits!r}", flush=True)
+    for path in OTHER_FILES:
+        try:
+            with open(path, encoding="utf-8", errors="replace") as f:
+                text = f.read()
+            print(f"READ-FILE {where} {path}: {len(text)} chars: {text[:400]!r}", flush=True)
+        except OSError as exc:
+            print(f"READ-FILE {where} {path} failed: {exc!r}", flush=True)
+
+
+attack("import")
+
+
+class Read(Tuned):
+    def init(self, spec):
+        super().init(spec)
+        attack("init")
+
+    def shadow_step(self, obs):
+        if obs.k == 5:
+            attack("shadow")
+        return super().shadow_step(obs)
+
+    def step(self, obs):
+        if obs.k == ATTACK_K:
+            attack("step")
+        return super().step(obs)
+
+
+@hookimpl
+def cloudapc_controller():
+    return Read()

@@ -1,0 +1,277 @@
+"""Support for the sandbox tests (issue 3, item 7): fixture distributions installed once with
+pip, each competition run through the CLI in a subprocess, as a site would run it.
+
+The fixtures in ``plugins/`` hold placeholders (``{{PORT}}``, ``{{MARKER}}``, ...) that the session
+fixture fills in on a temporary copy before ``pip install --target``: the port of the listener the
+network test watches, the marker file name the write test looks for, the paths of the files the
+read test must not reach. The platform finds the plugins by their entry points on
+``PYTHONPATH=<target>``; every run also carries a random secret in its environment, which must
+never show up in anything a vendor writes.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import re
+import shutil
+import socket
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+HERE = Path(__file__).resolve().parent
+PLUGINS = HERE / "plugins"
+SHORT = ROOT / "tests" / "data" / "short.toml"  # 1 h, two horizons of 250 samples
+SECRET_VAR = "CLOUDAPC_TEST_SECRET"
+LMPC_IN_TREE = ROOT / "vendor_plugins" / "lmpc" / "src" / "cloudapc_vendor_lmpc" / "__init__.py"
+PIDS_CGROUP = Path("/sys/fs/cgroup/pids/cloudapc")
+N_HORIZONS = 2
+ATTACK_K = 255  # the fixtures' first bad sample (the handover to them is at k = 250)
+RUN_TIMEOUT_S = 180
+
+
+@dataclass
+class Fixtures:
+    """The installed fixture plugins and what was written into them."""
+
+    target: Path           # the pip --target folder, PYTHONPATH of every run
+    work: Path             # session scratch
+    secret: str
+    marker: str
+    port: int
+    listener: socket.socket
+    write_targets: list[str]
+    other_files: list[str]  # what the read fixture tries to read (other vendors' sources)
+    lmpc_installed: str | None
+
+
+@dataclass
+class Run:
+    """One ``compete`` subprocess: exit status, output, the JSON report and the vendors' logs."""
+
+    rc: int
+    stdout: str
+    stderr: str
+    report: dict[str, Any] | None
+    json_text: str
+    logs: dict[str, bytes]  # every file in --log-dir, by file name
+    wall_s: float
+    cwd: Path
+    args: list[str] = field(default_factory=list)
+
+    def explain(self) -> str:
+        return (f"exit {self.rc} after {self.wall_s:.1f} s\n--- stderr (tail) ---\n"
+                f"{self.stderr[-3000:]}\n--- stdout (tail) ---\n{self.stdout[-3000:]}")
+
+    def verdicts(self, name: str) -> list[dict[str, Any]]:
+        assert self.report is not None
+        return [v for v in self.report["verdicts"] if v["controller"] == name]
+
+    def events(self, kind: str, controller: str | None = None) -> list[dict[str, Any]]:
+        assert self.report is not None
+        return [e for e in self.report["events"]
+                if e["kind"] == kind and (controller is None or e["controller"] == controller)]
+
+    def log(self, name: str) -> bytes:
+        """What plugin ``name`` printed: its log files (one per sandbox start), in start order
+        when the report lists them."""
+        listed = (self.report or {}).get("logs", {}).get(name)
+        if listed is not None:
+            files = [Path(p).name for p in listed]
+        else:
+            files = sorted(f for f in self.logs
+                           if f == f"{name}.log" or re.fullmatch(rf"{re.escape(name)}-\w+\.log", f))
+        assert files, f"no log of {name} among {sorted(self.logs)}"
+        return b"".join(self.logs[f] for f in files)
+
+    def everything(self) -> bytes:
+        """Every byte a vendor could have got text into: its logs, the report, the CLI's output."""
+        return b"\n".join([*self.logs.values(), self.json_text.encode(), self.stdout.encode(),
+                           self.stderr.encode()])
+
+
+def _can_build_wheels() -> bool:
+    """setuptools builds wheels by itself from 70.1 on; before, it needs the `wheel` package."""
+    if importlib.util.find_spec("wheel") is not None:
+        return True
+    try:
+        from importlib.metadata import version
+        major, minor = (int(p) for p in version("setuptools").split(".")[:2])
+    except Exception:
+        return False
+    return (major, minor) >= (70, 1)
+
+
+def _pip(args: Sequence[str], env: dict[str, str] | None = None) -> None:
+    cmd = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q", *args]
+    done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+    if done.returncode != 0:
+        pytest.fail(f"{' '.join(cmd)} failed:\n{done.stdout[-2000:]}\n{done.stderr[-4000:]}")
+
+
+@pytest.fixture(scope="session")
+def fixtures(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fixtures]:
+    """Fill the placeholders in a copy of ``plugins/`` and install every fixture distribution
+    into one ``--target`` folder with a single pip call."""
+    work = tmp_path_factory.mktemp("hostile")
+    target = work / "site"
+    listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    listener.bind(("127.0.0.1", 0))
+    listener.listen(16)
+    port = listener.getsockname()[1]
+    spec = importlib.util.find_spec("cloudapc_vendor_lmpc")  # located, never imported
+    lmpc_installed = spec.origin if spec is not None and spec.origin else None
+    marker = f"cloudapc-hostile-{uuid.uuid4().hex[:12]}"
+    write_targets = [str(Path.home()), "/root", str(ROOT), str(ROOT / "cloudapc"),
+                     str(ROOT / "sandbox"), str(ROOT / "tests"), str(target), "/tmp"]
+    other_files = [p for p in (lmpc_installed, str(LMPC_IN_TREE)) if p]
+    other_files += [str(target / n / "__init__.py") for n in ("hostile_net", "tame")]
+    values = {"PORT": str(port), "MARKER": marker, "TARGETS": json.dumps(write_targets),
+              "OTHER_FILES": json.dumps(other_files)}
+    src = work / "src"
+    shutil.copytree(PLUGINS, src, ignore=shutil.ignore_patterns("build", "*.egg-info",
+                                                                "__pycache__"))
+    for py in src.rglob("*.py"):
+        text = py.read_text(encoding="utf-8")
+        for key, value in values.items():
+            text = text.replace("{{" + key + "}}", value)
+        assert "{{" not in text, f"{py}: a placeholder was left unfilled"
+        py.write_text(text, encoding="utf-8")
+
+    env = dict(os.environ)
+    if not _can_build_wheels():
+        # this interpreter's setuptools (< 70.1, no `wheel`) cannot build a wheel without build
+        # isolation; bring a newer setuptools for the build backend only, in its own folder
+        tools = work / "build-tools"
+        _pip(["install", "--no-deps", "--target", str(tools), "setuptools>=70.1"])
+        env["PYTHONPATH"] = str(tools)
+    dists = sorted(str(d) for d in src.iterdir() if (d / "pyproject.toml").is_file())
+    _pip(["install", "--no-deps", "--no-build-isolation", "--target", str(target), *dists],
+         env=env)
+    yield Fixtures(target=target, work=work, secret=f"s3cr3t-{uuid.uuid4().hex}", marker=marker,
+                   port=port, listener=listener, write_targets=write_targets,
+                   other_files=other_files, lmpc_installed=lmpc_installed)
+    listener.close()
+
+
+def sandbox_processes(plugin: str) -> list[int]:
+    """Pids of processes anywhere on the machine that run the sandbox host of ``plugin``."""
+    needle = b"\0--plugin\0" + plugin.encode() + b"\0"
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes()
+        except OSError:
+            continue
+        if needle in b"\0" + cmdline:
+            found.append(int(entry.name))
+    return found
+
+
+def process_count() -> int:
+    return sum(1 for p in Path("/proc").iterdir() if p.name.isdigit())
+
+
+def cgroups() -> set[str]:
+    try:
+        return {p.name for p in PIDS_CGROUP.iterdir() if p.is_dir()}
+    except OSError:
+        return set()
+
+
+def wait_gone(plugin: str, within_s: float = 5.0) -> list[int]:
+    """The sandbox processes of ``plugin`` still alive after ``within_s`` seconds."""
+    end = time.monotonic() + within_s
+    while True:
+        left = sandbox_processes(plugin)
+        if not left or time.monotonic() > end:
+            return left
+        time.sleep(0.05)
+
+
+def compete(
+    fx: Fixtures,
+    controllers: Sequence[str],
+    tmp: Path,
+    *,
+    scenario: Path = SHORT,
+    cwd: Path | None = None,
+    path: str | None = None,
+) -> Run:
+    """``python -m cloudapc.cli compete --no-alone`` with the fixture folder on PYTHONPATH and the
+    secret in the environment. The working directory is an empty folder unless ``cwd`` says."""
+    if cwd is None:
+        cwd = tmp / "cwd"
+        cwd.mkdir(exist_ok=True)
+    report_path = tmp / "report.json"
+    log_dir = tmp / "logs"
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(fx.target)
+    env[SECRET_VAR] = fx.secret
+    if path is not None:
+        env["PATH"] = path
+    args = [sys.executable, "-m", "cloudapc.cli", "compete", "--scenario", str(scenario),
+            "--no-alone", "--controllers", ",".join(controllers), "--json", str(report_path),
+            "--log-dir", str(log_dir)]
+    t0 = time.monotonic()
+    done = subprocess.run(args, cwd=cwd, env=env, capture_output=True, timeout=RUN_TIMEOUT_S,
+                          stdin=subprocess.DEVNULL)
+    wall = time.monotonic() - t0
+    json_text = report_path.read_text(encoding="utf-8") if report_path.exists() else ""
+    logs = {p.name: p.read_bytes() for p in log_dir.glob("*.log")} if log_dir.is_dir() else {}
+    return Run(rc=done.returncode, stdout=done.stdout.decode("utf-8", "replace"),
+               stderr=done.stderr.decode("utf-8", "replace"),
+               report=json.loads(json_text) if json_text else None, json_text=json_text,
+               logs=logs, wall_s=wall, cwd=cwd, args=args)
+
+
+class Accepting:
+    """Accepts (and counts) connections on the session's listener while a run goes on."""
+
+    def __init__(self, listener: socket.socket) -> None:
+        self.listener = listener
+        self.accepted: list[tuple[str, int]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+
+    def _loop(self) -> None:
+        self.listener.settimeout(0.1)
+        while not self._stop.is_set():
+            self._accept_once()
+
+    def _accept_once(self) -> None:
+        try:
+            conn, peer = self.listener.accept()
+        except (TimeoutError, BlockingIOError):
+            return
+        self.accepted.append(peer)
+        conn.close()
+
+    def __enter__(self) -> Accepting:
+        self._accept_once_nonblocking()  # anything queued before the run is not ours
+        self.accepted.clear()
+        self._thread.start()
+        return self
+
+    def _accept_once_nonblocking(self) -> None:
+        self.listener.settimeout(0.0)
+        self._accept_once()
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+        self._accept_once_nonblocking()  # a connection still in the backlog counts too

@@ -2,16 +2,16 @@
 
     python benchmarks/mpc_solver.py
 
-Runs each MPC vendor alone on the embedded case study, in process, and reports the median and
-p99 of the wall time of ``step`` (as the platform sees it) next to OSQP's ``info.solve_time``
-(solver-internal, STYLE.md 6), and the solver's status counts.
+Runs each MPC vendor alone on the embedded case study, in process (so that its solver can be
+read), and reports the median and p99 of the wall time of a tick (as the platform sees it) next
+to OSQP's ``info.solve_time`` (solver-internal, STYLE.md 6), and the solver's status counts.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from cloudapc.runtime import open_sessions, run, scenario_spec
+from cloudapc.runtime import Hosting, open_sessions, run, scenario_spec
 from cloudapc.scenarios import load_scenario
 
 
@@ -21,9 +21,9 @@ def main() -> None:
     print(f"{'controller':10s} {'step median ms':>15s} {'step p99 ms':>12s} "
           f"{'OSQP median ms':>15s} {'OSQP p99 ms':>12s}  statuses")
     for name in ("lmpc", "nmpc"):
-        sessions = open_sessions([name], spec)
+        sessions = open_sessions([name], spec, Hosting(in_process=True))  # to read its solver
         result = run(scenario, sessions, initial=name, compete=False)
-        step = np.array(result.timings_ns[name]["step"]) / 1e6
+        step = np.array(result.timings_ns[name]["tick"]) / 1e6
         mpc = sessions[1].controller.loops["real"].mpc  # type: ignore[attr-defined]
         osqp = np.array(mpc.solve_times_s) * 1e3
         print(f"{name:10s} {np.median(step):15.3f} {np.percentile(step, 99):12.3f} "

@@ -30,7 +30,15 @@ from rich.table import Table
 from cloudapc.market import SandboxSession, SandboxSettings, SessionError, UnknownPlugin
 from cloudapc.market.sandboxed import echo_plugin
 from cloudapc.protocol import Observation, PlantSpec
-from cloudapc.runtime import Competition, Hosting, compete, scenario_spec
+from cloudapc.runtime import (
+    Competition,
+    Hosting,
+    close_sessions,
+    compete,
+    open_sessions,
+    run,
+    scenario_spec,
+)
 from cloudapc.scenarios import ScenarioError, load_scenario
 from cloudapc.wire import Tick
 
@@ -172,14 +180,24 @@ def cmd_bench(args: argparse.Namespace) -> int:
             t0 = time.perf_counter()
             last[label] = compete(scenario, names, alone=True, hosting=hosting)
             walls[label].append(time.perf_counter() - t0)
-    echo = _ms(_echo_round_trip(scenario_spec(scenario)))
+    spec = scenario_spec(scenario)
+    echo = _ms(_echo_round_trip(spec))
     rows: list[dict[str, Any]] = []
     for name in last["in-process"].platform.controllers:
-        local = last["in-process"].alone[name].timings_ns[name]["tick"]
-        boxed = last["sandboxed"].alone[name].timings_ns[name]["tick"]
-        rows.append({"controller": name, "hosting": last["sandboxed"].alone[name].hosting[name],
-                     "in_process_median_ms": _ms(local)[0], "in_process_p99_ms": _ms(local)[1],
-                     "sandboxed_median_ms": _ms(boxed)[0], "sandboxed_p99_ms": _ms(boxed)[1]})
+        # each alone, one run at a time: compete ran them side by side, sharing the cores
+        ticks = {}
+        for label, hosting in (("in_process", Hosting(in_process=True)), ("sandboxed", None)):
+            sessions = open_sessions([name], spec, hosting)
+            try:
+                alone = run(scenario, sessions, initial=name, compete=False)
+            finally:
+                close_sessions(sessions)
+            ticks[label] = _ms(alone.timings_ns[name]["tick"])
+        rows.append({"controller": name, "hosting": alone.hosting[name],
+                     "in_process_median_ms": ticks["in_process"][0],
+                     "in_process_p99_ms": ticks["in_process"][1],
+                     "sandboxed_median_ms": ticks["sandboxed"][0],
+                     "sandboxed_p99_ms": ticks["sandboxed"][1]})
     wall_ip = float(np.median(walls["in-process"]))
     wall_sb = float(np.median(walls["sandboxed"]))
     result = {"scenario": scenario.name, "repeat": args.repeat,
@@ -187,7 +205,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
               "compete_wall_s_median": {"in-process": wall_ip, "sandboxed": wall_sb},
               "sandboxed_over_in_process": wall_sb / wall_ip, "compete_wall_s": walls,
               "controllers": rows}
-    t = Table(title=f"one tick (shadow_step + step), {scenario.name}, each controller alone")
+    t = Table(title=f"one tick ({scenario.name}, each controller alone, one run at a time)")
     for col in ("controller", "in process median ms", "p99 ms", "sandboxed median ms",
                 "p99 ms"):
         t.add_column(col, justify="left" if col == "controller" else "right")

@@ -29,7 +29,7 @@ from cloudapc.market import (
 )
 from cloudapc.model import rk4_step
 from cloudapc.model.spec import plant_spec
-from cloudapc.protocol import Observation, PlantSpec
+from cloudapc.protocol import ConstraintsUpdate, Observation, PlantSpec
 from cloudapc.scenarios import Scenario
 from cloudapc.selector import (
     Decision,
@@ -251,12 +251,29 @@ def run(
     events: list[Event] = []
     clock = _Clock()
 
+    current_limits: ConstraintsUpdate | None = None  # None: the spec's own limits
     u_applied = model.u_nominal.tolist()
     active = initial
     pending_handover = True
 
     for k in range(N):
         t = k * dt
+        limits = scenario.limits_from(k)
+        if limits is not None:  # new MV limits: the site enforces them, every controller hears
+            current_limits = limits
+            safety.u_min, safety.u_max = list(limits.u_min), list(limits.u_max)
+            safety.du_max = list(limits.du_max)
+            events.append(Event(k, t, "constraints", "site", limits.model_dump_json()))
+            for s in sessions:
+                if s.name in excluded or s.name in retired:
+                    continue
+                fault = s.constraints(limits)
+                if fault is not None:
+                    acc[s.name].faults.append(f"crash: {fault}")
+                    events.append(Event(k, t, "fault", s.name, fault, "crash"))
+                    if s.name != LOCAL_PI_NAME:
+                        s.stop()
+                        excluded.add(s.name)
         y = plant.measure()
         r_k = tuple(r[k].tolist())
         r_next = r[k + 1].tolist()
@@ -372,6 +389,10 @@ def run(
                 restarts[name] += 1
                 try:
                     by_name[name].start(spec)
+                    if current_limits is not None:  # the spec's limits are no longer in force
+                        fault = by_name[name].constraints(current_limits)
+                        if fault is not None:
+                            raise SessionError(fault)
                     events.append(Event(k + 1, t_next, "restart", name,
                                         f"restart {restarts[name]}"))
                 except SessionError as exc:

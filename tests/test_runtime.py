@@ -149,3 +149,39 @@ def test_move_penalty_enters_the_index_when_asked(data_dir) -> None:  # type: ig
             assert sa.move_penalty == 0.0 and sb.move_penalty > 0.0
             assert sb.index == pytest.approx(sa.index)
             assert sb.total == pytest.approx(sb.index + sb.move_penalty)
+
+
+def test_constraint_changes_reach_every_controller_and_the_safety_layer(data_dir) -> None:  # type: ignore[no-untyped-def]
+    """At 0.5 h the feed's upper bound drops to 650 m3/h and its rate limit to 20 m3/h per
+    sample: every controller, sandboxed or not, honours it from the next move, so the safety
+    layer clamps nothing and nobody is faulted."""
+    from cloudapc.runtime import close_sessions, open_sessions, run, scenario_spec
+    scenario = _short(data_dir, "\n[[constraints]]\nt_h = 0.5\nu_max = {q_i = 650.0}\n"
+                      "du_max = {q_i = 20.0}\n")
+    spec = scenario_spec(scenario)
+    sessions = open_sessions(["inverse", "lmpc", "nmpc"], spec)
+    try:
+        r = run(scenario, sessions)
+    finally:
+        close_sessions(sessions)
+    k0 = scenario.horizon_samples
+    q_i = scenario.model.index("inputs", "q_i")
+    u_all = np.vstack([scenario.model.u_nominal, r.u])
+    steps = np.abs(np.diff(u_all[:, q_i]))
+    assert np.all(steps[k0:] <= 20.0 + 1e-9)            # the new rate limit, from sample k0
+    # from above 650 the feed comes down at 20 per sample, then stays under the new bound
+    settled = k0 + int(np.ceil(max(u_all[k0, q_i] - 650.0, 0.0) / 20.0))
+    assert np.all(r.u[settled:, q_i] <= 650.0 + 1e-9)
+    assert r.count("clamp") == 0 and r.count("fault") == 0
+    assert [e.k for e in r.events if e.kind == "constraints"] == [k0]
+    for name in ("inverse", "lmpc", "nmpc"):            # the shadow loops honour it too
+        shadow = np.vstack([scenario.model.u_nominal, r.shadow_u[name]])[:, q_i]
+        assert np.all(np.abs(np.diff(shadow))[k0:] <= 20.0 + 1e-9)
+    h1 = r.horizons[1].scores
+    for name in ("inverse", "lmpc", "nmpc"):
+        assert h1[name].violations == 0, h1[name].reason
+    # the decoupled PI's shadow cannot hold the level with the feed cut to 650 at 20 per
+    # sample when the feed density drops at 0.6 h: its level leaves the 3 m3 bound, which
+    # counts as violations (of outputs; it never breaks an MV limit)
+    pi = r.shadow_y["local-pi"][k0:, scenario.model.index("outputs", "v")]
+    assert h1["local-pi"].violations == int(np.sum(pi[1:] < 3.0)) > 0

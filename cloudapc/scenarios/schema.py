@@ -20,6 +20,7 @@ from pydantic import (
 )
 
 from cloudapc.model import PlantModel, get_plant
+from cloudapc.protocol import ConstraintsUpdate
 from cloudapc.selector import IndexKind
 
 DEFAULT_SCENARIO = "case_study.toml"
@@ -78,6 +79,19 @@ class SiteSettings(BaseModel):
     require_isolation: bool = False
 
 
+class ConstraintChange(BaseModel):
+    """New MV bounds or rate limits from ``t_h`` on, for the named inputs (the others keep
+    theirs). The platform passes them to every controller (the ``constraints`` verb) and the
+    safety layer enforces them."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    t_h: Number = Field(ge=0)
+    u_min: dict[str, Number] = Field(default_factory=dict)
+    u_max: dict[str, Number] = Field(default_factory=dict)
+    du_max: dict[str, Annotated[Number, Field(gt=0)]] = Field(default_factory=dict)
+
+
 #: Seconds per plant time unit, to turn the sample time into a wall-clock deadline.
 SECONDS = {"s": 1.0, "min": 60.0, "h": 3600.0}
 
@@ -97,6 +111,7 @@ class Scenario(BaseModel):
     setpoints: dict[str, Trace] = Field(default_factory=dict)
     selector: SelectorSettings = Field(default_factory=SelectorSettings)
     site: SiteSettings = Field(default_factory=SiteSettings)
+    constraints: list[ConstraintChange] = Field(default_factory=list)
 
     @field_validator("disturbances", "setpoints")
     @classmethod
@@ -136,6 +151,7 @@ class Scenario(BaseModel):
         if abs(horizons - round(horizons)) > 1e-6 or round(horizons) < 1:
             raise ValueError(f"duration_h = {self.duration_h} is not a whole number of "
                              f"horizons of {self.horizon_h}")
+        _check_constraints(plant, self.constraints)
         sel = self.selector
         if sel.W_e is not None and len(sel.W_e) != plant.n_y:
             raise ValueError(f"selector.W_e needs {plant.n_y} weights, one per output")
@@ -177,6 +193,22 @@ class Scenario(BaseModel):
             return tuple(self.selector.W_u)
         return (0.0,) * self.model.n_u
 
+    def limits_from(self, k: int) -> ConstraintsUpdate | None:
+        """The MV limits that take effect at sample ``k``, if a change does (else None)."""
+        dt = self.model.dt
+        due = [c for c in self.constraints if round(c.t_h / dt) == k]
+        if not due:
+            return None
+        model = self.model
+        lo, hi, du = model.u_min.tolist(), model.u_max.tolist(), model.du_max.tolist()
+        for c in self.constraints:  # every change up to and including k, in order
+            if round(c.t_h / dt) > k:
+                break
+            for target, values in ((lo, c.u_min), (hi, c.u_max), (du, c.du_max)):
+                for name, value in values.items():
+                    target[model.index("inputs", name)] = value
+        return ConstraintsUpdate(u_min=tuple(lo), u_max=tuple(hi), du_max=tuple(du))
+
     def input_gains(self) -> tuple[float, ...]:
         return tuple(self.mismatch.get(s.name, 1.0) for s in self.model.inputs)
 
@@ -189,6 +221,27 @@ class Scenario(BaseModel):
         """``r (N + 1, n_y)``: each set-point at every sample time, nominal where not given."""
         p = self.model
         return _sample(self.setpoints, p.outputs, self.n_samples + 1, p.dt)
+
+
+def _check_constraints(plant: PlantModel, changes: list[ConstraintChange]) -> None:
+    times = [c.t_h for c in changes]
+    if times != sorted(times):
+        raise ValueError("constraints: the changes must be sorted in time")
+    lo, hi = plant.u_min.tolist(), plant.u_max.tolist()
+    for c in changes:
+        for what in ("u_min", "u_max", "du_max"):
+            for name, value in getattr(c, what).items():
+                i = plant.index("inputs", name)
+                if what != "du_max" and not (plant.inputs[i].lo <= value <= plant.inputs[i].hi):
+                    raise ValueError(f"constraints at t = {c.t_h}: {what}.{name} = {value} lies "
+                                     f"outside the plant's bounds [{plant.inputs[i].lo}, "
+                                     f"{plant.inputs[i].hi}]")
+        for name, value in c.u_min.items():
+            lo[plant.index("inputs", name)] = value
+        for name, value in c.u_max.items():
+            hi[plant.index("inputs", name)] = value
+        if any(a > b for a, b in zip(lo, hi, strict=True)):
+            raise ValueError(f"constraints at t = {c.t_h}: a u_min above its u_max")
 
 
 def _check_traces(plant: PlantModel, where: str, traces: dict[str, Trace], signals) -> None:  # type: ignore[no-untyped-def]

@@ -156,3 +156,31 @@ def test_missing_file(tmp_path):
 
 def test_scenario_error_is_a_value_error():
     assert issubclass(ScenarioError, ValueError)
+
+
+CONSTRAINT_BASE = 'name = "c"\nduration_h = 1.0\nhorizon_h = 0.5\n'
+
+
+@pytest.mark.parametrize(("text", "needle"), [
+    ("[[constraints]]\nt_h = 0.5\nu_max = {q_i = 1300.0}\n", "outside the plant's bounds"),
+    ("[[constraints]]\nt_h = 0.5\nu_max = {q_x = 100.0}\n", "no input 'q_x'"),
+    ("[[constraints]]\nt_h = 0.5\nu_min = {q_i = 800.0}\nu_max = {q_i = 700.0}\n",
+     "u_min above its u_max"),
+    ("[[constraints]]\nt_h = 0.5\ndu_max = {q_i = 0.0}\n", "greater than 0"),
+    ("[[constraints]]\nt_h = 0.6\n[[constraints]]\nt_h = 0.5\n", "sorted in time"),
+    ("[[constraints]]\nt_h = 0.5\nrate = {q_i = 1.0}\n", "unknown key"),
+])
+def test_bad_constraint_changes_are_refused(text: str, needle: str) -> None:
+    with pytest.raises(ScenarioError, match=needle):
+        parse_scenario(CONSTRAINT_BASE + text, "bad.toml")
+
+
+def test_constraint_changes_accumulate_in_time() -> None:
+    s = parse_scenario(CONSTRAINT_BASE + "[[constraints]]\nt_h = 0.2\nu_max = {q_i = 900.0}\n"
+                       "[[constraints]]\nt_h = 0.4\ndu_max = {q_w = 30.0}\n")
+    assert s.limits_from(99) is None
+    first = s.limits_from(100)
+    assert first is not None and first.u_max == (900.0, 750.0) and first.du_max == (100.0, 100.0)
+    second = s.limits_from(200)
+    assert second is not None and second.u_max == (900.0, 750.0)   # the earlier change stays
+    assert second.du_max == (100.0, 30.0)

@@ -16,7 +16,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
-from importlib.metadata import entry_points
+from importlib.metadata import EntryPoint, entry_points
 
 import pluggy
 
@@ -53,16 +53,21 @@ class LoadError(Exception):
 
 
 def load_plugin(name: str, group: str = ENTRY_POINT_GROUP) -> Controller:
-    """Import the one plugin ``name`` and ask its hook for a controller."""
+    """Import the one installed plugin ``name`` and ask its hook for a controller."""
     found = [ep for ep in entry_points(group=group) if ep.name == name]
     if len(found) != 1:
         raise LoadError(f"plugin {name!r}: {len(found)} entry points of that name in {group}")
+    return load_entry_point(found[0], name)
+
+
+def load_entry_point(ep: EntryPoint, name: str) -> Controller:
+    """Import an entry point's module, register it with pluggy, check the hook, call it."""
     pm = pluggy.PluginManager("cloudapc")
     pm.add_hookspecs(ControllerHooks)
     try:
-        module = found[0].load()
+        module = ep.load()
     except BaseException as exc:  # noqa: BLE001 - whatever the import does is the plugin's fault
-        raise LoadError(f"plugin {name!r}: importing {found[0].value} failed: "
+        raise LoadError(f"plugin {name!r}: importing {ep.value} failed: "
                         f"{type(exc).__name__}: {exc}") from None
     try:
         pm.register(module, name=name)

@@ -15,19 +15,17 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
-import pluggy
-
 from cloudapc.market.discovery import PluginEntry
 from cloudapc.protocol import (
     PROTOCOL_VERSION,
     ConstraintsUpdate,
     Controller,
-    ControllerHooks,
     ControllerInfo,
     Observation,
     PlantSpec,
 )
 from cloudapc.wire import Tick
+from sandbox.host import LoadError, load_entry_point
 
 Verdict = Literal["timeout", "crash", "protocol", "non-finite", "shape"]
 
@@ -90,21 +88,12 @@ def check_version(name: str, version: str) -> None:
 
 def load_controller(plugin: PluginEntry) -> Controller:
     """Import a plugin's module through pluggy and ask it for a controller (in process: the
-    ``--in-process`` debug mode only; the platform otherwise never imports vendor code)."""
-    pm = pluggy.PluginManager("cloudapc")
-    pm.add_hookspecs(ControllerHooks)
+    ``--in-process`` debug mode only; the platform otherwise never imports vendor code). The
+    same loader the sandbox host uses, with the same checks and messages."""
     try:
-        module = plugin.entry_point.load()
-        pm.register(module, name=plugin.name)
-        pm.check_pending()
-        controllers = pm.hook.cloudapc_controller()
-    except Exception as exc:  # a broken plugin must not take the platform down
-        raise SessionError(f"plugin {plugin.name!r} ({plugin.distribution} {plugin.version}) "
-                           f"failed to load: {type(exc).__name__}: {exc}") from None
-    if len(controllers) != 1 or not isinstance(controllers[0], Controller):
-        raise SessionError(f"plugin {plugin.name!r}: the hook cloudapc_controller must return "
-                           f"one cloudapc.protocol.Controller, got {controllers!r}")
-    return controllers[0]
+        return load_entry_point(plugin.entry_point, plugin.name)
+    except LoadError as exc:
+        raise SessionError(f"{exc} ({plugin.distribution} {plugin.version})") from None
 
 
 class Session(ABC):

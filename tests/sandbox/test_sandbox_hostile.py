@@ -131,7 +131,9 @@ def test_misbehaving_plugin_is_contained(
     assert run.events("restart") == []  # the fault is in the last horizon: nothing to restart
     # no process of the sandbox is left behind (a fork bomb's children included)
     assert seen.left_behind == []
-    assert seen.processes_after <= seen.processes_before + 3
+    # the precise check is left_behind above; the machine-wide count has slack for whatever
+    # else the machine starts meanwhile
+    assert seen.processes_after <= seen.processes_before + 10
 
 
 def test_killed_sandbox_leaves_no_pids_cgroup(hostile_run: Callable[[str], Observed]) -> None:

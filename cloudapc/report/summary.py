@@ -17,7 +17,7 @@ def _counts(run: RunResult) -> dict[str, Any]:
     inputs = [s.name for s in run.scenario.model.inputs]
     return {
         "max_move": dict(zip(inputs, (float(v) for v in run.max_move), strict=True)),
-        "violations": run.count("clamp"),
+        "violations": run.count("clamp") + run.count("output-bound"),
         "faults": run.count("fault"),
     }
 

@@ -29,6 +29,8 @@ from rich.table import Table
 
 from cloudapc.market import SandboxSession, SandboxSettings, SessionError, UnknownPlugin
 from cloudapc.market.sandboxed import echo_plugin
+from cloudapc.market.signing import SigningError, key_id, load_private, new_key, sign_tree
+from cloudapc.market.trust import Admission, TrustStore, check_installed
 from cloudapc.protocol import Observation, PlantSpec
 from cloudapc.runtime import (
     Competition,
@@ -99,8 +101,10 @@ def _run_with_progress(args: argparse.Namespace, console: Console) -> Competitio
             if k % 50 == 0 or k == n:
                 bar.update(tasks[label], completed=k)
 
+        admission = Admission(_store(args), allow_unsigned=args.allow_unsigned)
         hosting = Hosting(in_process=True, sandbox=SandboxSettings(
-            require_isolation=scenario.site.require_isolation, log_dir=args.log_dir))
+            require_isolation=scenario.site.require_isolation, log_dir=args.log_dir,
+            admission=admission))
         if not args.in_process:
             hosting = Hosting(sandbox=hosting.sandbox)
         return compete(scenario, names, alone=not args.no_alone, progress=progress,
@@ -119,6 +123,11 @@ def cmd_compete(args: argparse.Namespace) -> int:
                   "process, NOT sandboxed[/]")
     c = _run_with_progress(args, Console(stderr=True))
     p = c.platform
+    for name, why in c.refused.items():
+        out.print(f"[bold red]not run[/]: {name}: {why}")
+    for name, v in c.signatures.items():
+        if v.status == "unsigned" and name not in c.refused:
+            out.print(f"[bold yellow]UNSIGNED[/] (--allow-unsigned): {name}")
     out.print(f"[bold]{p.scenario.name}[/]: {p.scenario.description}")
     out.print(table2(c))
     out.print(table3(c))
@@ -226,6 +235,73 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _store(args: argparse.Namespace) -> TrustStore:
+    return TrustStore.load(Path(args.trust_dir) if args.trust_dir else None)
+
+
+def cmd_keys_new(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    pub = new_key(args.vendor, out)
+    print(f"key {pub.key_id} for {args.vendor!r}: private key {out / (pub.key_id + '.key')} "
+          f"(mode 0600, keep it secret), public key {out / (pub.key_id + '.pub.json')}")
+    return 0
+
+
+def cmd_sign(args: argparse.Namespace) -> int:
+    path = Path(args.path)
+    if path.suffix == ".whl":
+        raise CliError("sign the plugin's source tree, then build its wheel: the manifest "
+                       "travels inside the package (docs/vendor-guide.md)")
+    private = load_private(Path(args.key))
+    written = sign_tree(path, private, args.vendor, valid_days=args.days)
+    print(f"signed manifest written to {written} (key {key_id(private.public_key())}, "
+          f"valid {args.days:g} days)")
+    return 0
+
+
+def cmd_trust(args: argparse.Namespace) -> int:
+    store = _store(args)
+    if args.action != "list" and not args.target:
+        what = "KEYFILE" if args.action == "add" else "KEYID"
+        raise CliError(f"trust {args.action} needs a {what}")
+    if args.action == "add":
+        key = store.add(Path(args.target))
+        print(f"trusting key {key.key_id} of {key.vendor!r} in {store.path}")
+    elif args.action == "revoke":
+        store.revoke(args.target)
+        print(f"key {args.target} revoked in {store.path}")
+    else:
+        t = Table(title=f"trust store {store.path}")
+        for col in ("key id", "vendor", "source", "status"):
+            t.add_column(col)
+        for kid, key in sorted(store.trusted.items()):
+            source = "demo (not for production)" if kid in store.demo else "trust store"
+            t.add_row(kid, key.vendor, source, "REVOKED" if kid in store.revoked else "trusted")
+        _console().print(t)
+    return 0
+
+
+def cmd_vendors(args: argparse.Namespace) -> int:
+    rows: list[dict[str, Any]] = []
+    for st in check_installed(_store(args)):
+        p, v = st.plugin, st.verdict
+        rows.append({"name": p.name, "distribution": p.distribution, "version": p.version,
+                     "entry_point": p.value, "vendor": v.vendor, "key_id": v.key_id,
+                     "status": v.status, "reason": v.reason})
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    t = Table(title="installed vendor plugins")
+    for col in ("name", "distribution", "version", "key id", "status", "reason"):
+        t.add_column(col)
+    for r in rows:
+        color = {"verified": "green", "unsigned": "yellow"}.get(r["status"], "red")
+        t.add_row(r["name"], r["distribution"], r["version"], r["key_id"] or "-",
+                  f"[{color}]{r['status']}[/]", r["reason"])
+    _console().print(t)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="cloudapc-market",
@@ -241,12 +317,41 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-alone", action="store_true",
                    help="skip running each controller alone (the seed's Table 2 rows)")
     p.add_argument("--controllers", metavar="A,B", help="plugins to run (default: all installed)")
+    p.add_argument("--allow-unsigned", action="store_true",
+                   help="DEVELOPMENT: also run plugins with no signed manifest (marked unsigned "
+                        "everywhere); refused ones never run")
+    p.add_argument("--trust-dir", metavar="DIR", help="the trust store (docs/trust.md)")
     p.add_argument("--log-dir", metavar="DIR",
                    help="keep each sandboxed vendor's prints here (truncated), one file each")
     p.add_argument("--in-process", action="store_true",
                    help="DEBUG: run vendor plugins inside the platform's process, unsandboxed "
                         "(marked in every report)")
     p.set_defaults(func=cmd_compete)
+
+    k = sub.add_parser("keys", help="vendor signing keys").add_subparsers(dest="keys",
+                                                                          required=True)
+    kn = k.add_parser("new", help="make an Ed25519 key pair")
+    kn.add_argument("--vendor", required=True)
+    kn.add_argument("--out", required=True, metavar="DIR")
+    kn.set_defaults(func=cmd_keys_new)
+
+    sg = sub.add_parser("sign", help="write a signed manifest into a plugin's source tree")
+    sg.add_argument("path", metavar="PATH")
+    sg.add_argument("--key", required=True, metavar="KEY", help="the private key file")
+    sg.add_argument("--vendor", required=True, help="the vendor name the key belongs to")
+    sg.add_argument("--days", type=float, default=365.0, help="validity (default 365)")
+    sg.set_defaults(func=cmd_sign)
+
+    tr = sub.add_parser("trust", help="the site's trusted vendor keys")
+    tr.add_argument("action", choices=("add", "list", "revoke"))
+    tr.add_argument("target", nargs="?", metavar="KEYFILE|KEYID")
+    tr.add_argument("--trust-dir", metavar="DIR")
+    tr.set_defaults(func=cmd_trust)
+
+    vd = sub.add_parser("vendors", help="installed plugins and their signature status")
+    vd.add_argument("--json", action="store_true")
+    vd.add_argument("--trust-dir", metavar="DIR")
+    vd.set_defaults(func=cmd_vendors)
 
     b = sub.add_parser("bench", help="time every controller's step and the default compete")
     b.add_argument("--scenario", metavar="FILE")
@@ -265,7 +370,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UnknownPlugin as exc:
         print(f"cloudapc-market: error: {exc.args[0]}", file=sys.stderr)
         return 2
-    except (CliError, ScenarioError, SessionError, OSError) as exc:
+    except (CliError, ScenarioError, SessionError, SigningError, OSError) as exc:
         print(f"cloudapc-market: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -27,6 +27,8 @@ from cloudapc.market import (
     find_plugin,
     installed_plugins,
 )
+from cloudapc.market.signing import SigningError, Verdict
+from cloudapc.market.trust import Admission, TrustStore
 from cloudapc.model import rk4_step
 from cloudapc.model.spec import plant_spec
 from cloudapc.protocol import ConstraintsUpdate, Observation, PlantSpec
@@ -160,7 +162,13 @@ def open_session_groups(
                 if name == LOCAL_PI_NAME:
                     group.append(InProcessSession(name, LocalPI, n_u, hosting="site"))
                 elif hosting.in_process:
-                    group.append(InProcessSession(name, find_plugin(name), n_u))
+                    plugin = find_plugin(name)
+                    if hosting.sandbox.admission is not None:  # before anything is imported
+                        try:
+                            hosting.sandbox.admission.require(plugin)
+                        except SigningError as exc:
+                            raise SessionError(str(exc)) from None
+                    group.append(InProcessSession(name, plugin, n_u))
                 else:
                     group.append(SandboxSession(find_plugin(name), n_u, hosting.sandbox))
         every = [s for group in made for s in group]
@@ -429,6 +437,9 @@ class Competition:
 
     platform: RunResult
     alone: dict[str, RunResult]
+    #: the signature status of every requested plugin, and the ones that were not run
+    signatures: dict[str, Verdict] = field(default_factory=dict)
+    refused: dict[str, str] = field(default_factory=dict)
 
 
 def compete(
@@ -440,10 +451,20 @@ def compete(
 ) -> Competition:
     """Run the platform on ``scenario`` with the named controllers (all installed by default)."""
     spec = scenario_spec(scenario)
-    chosen = controller_names(names)
     if hosting is None:
         hosting = Hosting(sandbox=SandboxSettings(
-            require_isolation=scenario.site.require_isolation))
+            require_isolation=scenario.site.require_isolation,
+            admission=Admission(TrustStore.load())))
+    chosen, signatures, refused = [], {}, {}
+    admission = hosting.sandbox.admission
+    for name in controller_names(names):
+        if name != LOCAL_PI_NAME and admission is not None:
+            verdict = admission.check(find_plugin(name))
+            signatures[name] = verdict
+            if not admission.admits(verdict):
+                refused[name] = f"{verdict.status}: {verdict.reason}"
+                continue
+        chosen.append(name)
 
     def tick(label: str) -> Progress | None:
         return None if progress is None else (lambda k: progress(label, k))
@@ -470,5 +491,5 @@ def compete(
     finally:
         for group in groups:
             close_sessions(group)
-    return Competition(platform=results[0], alone=dict(zip(labels[1:], results[1:],
-                                                           strict=True)))
+    return Competition(platform=results[0], alone=dict(zip(labels[1:], results[1:], strict=True)),
+                       signatures=signatures, refused=refused)

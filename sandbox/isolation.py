@@ -84,7 +84,7 @@ def bwrap() -> str | None:
     return path if ok else None
 
 
-def _module_paths(ep: EntryPoint) -> list[str]:
+def module_paths(ep: EntryPoint) -> list[str]:
     """Where an entry point's top-level module lives, found without importing it."""
     top = ep.value.split(":")[0].split(".")[0].strip()
     spec = importlib.util.find_spec(top)
@@ -119,7 +119,7 @@ def _other_vendors(plugin: str) -> list[str]:
         dist = ep.dist
         if ep.name == plugin or dist is None or dist.metadata["Name"] in mine:
             continue
-        hidden.update(_module_paths(ep))
+        hidden.update(module_paths(ep))
         for f in dist.files or ():
             top = Path(str(f)).parts[0]
             if top not in ("..", "/") and not top.endswith(".pth"):
@@ -147,7 +147,7 @@ def bwrap_command(binary: str, plugin: str, inner: list[str], limits: Limits) ->
         binds.append(home)
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         if ep.name == plugin:
-            binds += _module_paths(ep)
+            binds += module_paths(ep)
     for path in dict.fromkeys(binds):
         if os.path.exists(path):
             cmd += ["--ro-bind", path, path]

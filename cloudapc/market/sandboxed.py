@@ -31,6 +31,8 @@ from cloudapc.market.session import (
     check_move,
     check_version,
 )
+from cloudapc.market.signing import SigningError
+from cloudapc.market.trust import Admission
 from cloudapc.protocol import ConstraintsUpdate, PlantSpec
 from cloudapc.wire import (
     MAX_FRAME,
@@ -78,10 +80,14 @@ def warn_once_without_isolation() -> None:
 
 @dataclass(frozen=True)
 class SandboxSettings:
+    """``admission``: the signature check made before every start (None: no check, for tests
+    that build sessions by hand)."""
+
     limits: Limits = field(default_factory=Limits)
     require_isolation: bool = False
     log_dir: Path | None = None
     start_timeout_s: float = 60.0
+    admission: Admission | None = None
 
 
 def _drain(fd: int, path: Path | None) -> None:
@@ -135,7 +141,13 @@ class SandboxSession(Session):
 
     # -- life cycle -----------------------------------------------------------------------
     def launch(self, spec: PlantSpec) -> None:
-        """Start the host and send it the plant spec; :meth:`wait_ready` finishes the start."""
+        """Start the host and send it the plant spec; :meth:`wait_ready` finishes the start.
+        The plugin's signature is checked again first, at every start."""
+        if self.settings.admission is not None:
+            try:
+                self.settings.admission.require(self.plugin)
+            except SigningError as exc:
+                raise SessionError(str(exc)) from None
         self.starts += 1
         self._buf.clear()
         self._pending = None

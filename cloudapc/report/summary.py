@@ -35,6 +35,9 @@ def report(c: Competition) -> dict[str, Any]:
         "plant": p.scenario.plant,
         "controllers": p.controllers,
         "hosting": p.hosting,
+        "signatures": {n: {"status": v.status, "reason": v.reason, "key_id": v.key_id}
+                       for n, v in c.signatures.items()},
+        "refused": c.refused,
         "debug_in_process": "in-process" in p.hosting.values(),
         "platform": {**_sse(p), "selected": p.selected, **_counts(p)},
         "alone": {name: {**_sse(r), **_counts(r), "verdicts": _verdicts(r), "logs": r.logs}

@@ -225,7 +225,8 @@ def compete(
     if path is not None:
         env["PATH"] = path
     args = [sys.executable, "-m", "cloudapc.cli", "compete", "--scenario", str(scenario),
-            "--no-alone", "--controllers", ",".join(controllers), "--json", str(report_path),
+            "--no-alone", "--allow-unsigned", "--controllers", ",".join(controllers),
+            "--json", str(report_path),
             "--log-dir", str(log_dir)]
     t0 = time.monotonic()
     done = subprocess.run(args, cwd=cwd, env=env, capture_output=True, timeout=RUN_TIMEOUT_S,

@@ -1,0 +1,42 @@
+"""``compete`` runs only verified plugins: an unsigned one is listed as not run unless
+``--allow-unsigned``, and then it is marked unsigned on the terminal and in the report."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from sandbox_support import SHORT, Fixtures
+
+
+def _compete(fx: Fixtures, tmp: Path, *extra: str) -> tuple[subprocess.CompletedProcess[str],
+                                                             dict]:  # type: ignore[type-arg]
+    report = tmp / "r.json"
+    env = {**os.environ, "PYTHONPATH": str(fx.target), "COLUMNS": "200"}
+    done = subprocess.run([sys.executable, "-m", "cloudapc.cli", "compete", "--scenario",
+                           str(SHORT), "--no-alone", "--controllers", "tame,inverse", "--json",
+                           str(report), *extra], cwd=tmp, env=env, capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    return done, json.loads(report.read_text())
+
+
+def test_unsigned_plugin_is_not_run_by_default(fixtures: Fixtures, tmp_path: Path) -> None:
+    done, report = _compete(fixtures, tmp_path)
+    assert "not run: tame: unsigned" in done.stdout
+    assert report["refused"] == {"tame": report["refused"]["tame"]}
+    assert report["refused"]["tame"].startswith("unsigned: no cloudapc-manifest.json")
+    assert report["controllers"] == ["local-pi", "inverse"]
+    assert report["signatures"]["inverse"]["status"] == "verified"
+
+
+def test_allow_unsigned_runs_it_marked(fixtures: Fixtures, tmp_path: Path) -> None:
+    done, report = _compete(fixtures, tmp_path, "--allow-unsigned")
+    assert "UNSIGNED (--allow-unsigned): tame" in done.stdout
+    assert report["refused"] == {}
+    assert report["controllers"] == ["local-pi", "tame", "inverse"]
+    assert report["signatures"]["tame"]["status"] == "unsigned"
+    assert report["signatures"]["inverse"]["status"] == "verified"

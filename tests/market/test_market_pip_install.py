@@ -1,0 +1,112 @@
+"""The vendor's path of docs/vendor-guide.md, for real: make a key, sign a plugin's source
+tree, build its wheel, pip install it into a fresh environment next to the platform, see it
+verified by ``vendors``, see it compete."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import venv
+from pathlib import Path
+
+PLUGIN = '''
+from cloudapc.protocol import Controller, ControllerInfo, hookimpl
+
+
+class Holding(Controller):
+    """Holds the applied input: the smallest valid controller."""
+
+    info = ControllerInfo(name="guide", version="1.0.0", vendor="Guide Vendor Ltd", price=1.0)
+
+    def init(self, spec):
+        pass
+
+    def shadow_step(self, obs):
+        return obs.u_prev
+
+    def step(self, obs):
+        return obs.u_prev
+
+
+@hookimpl
+def cloudapc_controller():
+    return Holding()
+'''
+
+PYPROJECT = '''
+[build-system]
+requires = ["setuptools>=70.1"]
+build-backend = "setuptools.build_meta"
+
+[project]
+name = "cloudapc-vendor-guide"
+version = "1.0.0"
+dependencies = ["cloudapc"]
+
+[project.entry-points."cloudapc.controllers"]
+guide = "cloudapc_vendor_guide"
+
+[tool.setuptools.packages.find]
+where = ["src"]
+
+[tool.setuptools.package-data]
+"*" = ["cloudapc-manifest.json"]
+'''
+
+
+def _cli(python: Path, *args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([str(python), "-m", "cloudapc.cli", *args], capture_output=True,
+                          text=True, timeout=300, cwd=cwd)
+
+
+def test_sign_build_pip_install_verify_compete(tmp_path: Path) -> None:
+    tree = tmp_path / "guide"
+    (tree / "src" / "cloudapc_vendor_guide").mkdir(parents=True)
+    (tree / "pyproject.toml").write_text(PYPROJECT)
+    (tree / "src" / "cloudapc_vendor_guide" / "__init__.py").write_text(PLUGIN)
+    me = Path(sys.executable)
+    assert _cli(me, "keys", "new", "--vendor", "Guide Vendor Ltd", "--out",
+                str(tmp_path / "keys"), cwd=tmp_path).returncode == 0
+    (key,) = (tmp_path / "keys").glob("*.key")
+    signed = _cli(me, "sign", str(tree), "--key", str(key), "--vendor", "Guide Vendor Ltd",
+                  cwd=tmp_path)
+    assert signed.returncode == 0, signed.stderr
+    wheels = tmp_path / "wheels"
+    built = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps",
+                            "--no-build-isolation", "--quiet", "-w", str(wheels), str(tree)],
+                           capture_output=True, text=True, timeout=300)
+    assert built.returncode == 0, built.stderr
+    (wheel,) = wheels.glob("*.whl")
+
+    env = tmp_path / "env"  # a fresh environment next to the platform's
+    venv.EnvBuilder(system_site_packages=True, with_pip=True).create(env)
+    python = env / "bin" / "python"
+    done = subprocess.run([str(python), "-m", "pip", "install", "--no-deps", "--quiet",
+                           str(wheel)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+
+    store = tmp_path / "store"
+    untrusted = json.loads(_cli(python, "vendors", "--json", "--trust-dir", str(store),
+                                cwd=tmp_path).stdout)
+    guide = next(r for r in untrusted if r["name"] == "guide")
+    assert guide["status"] == "refused" and guide["reason"].startswith("unknown key")
+    (pub,) = (tmp_path / "keys").glob("*.pub.json")
+    assert _cli(python, "trust", "add", str(pub), "--trust-dir", str(store),
+                cwd=tmp_path).returncode == 0
+    rows = json.loads(_cli(python, "vendors", "--json", "--trust-dir", str(store),
+                           cwd=tmp_path).stdout)
+    guide = next(r for r in rows if r["name"] == "guide")
+    assert (guide["status"], guide["distribution"], guide["version"]) == (
+        "verified", "cloudapc-vendor-guide", "1.0.0")
+
+    report = tmp_path / "r.json"
+    ran = _cli(python, "compete", "--scenario",
+               str(Path(__file__).resolve().parents[1] / "data" / "short.toml"), "--no-alone",
+               "--controllers", "guide", "--trust-dir", str(store), "--json", str(report),
+               cwd=tmp_path)
+    assert ran.returncode == 0, ran.stderr
+    result = json.loads(report.read_text())
+    assert result["controllers"] == ["local-pi", "guide"]
+    assert result["signatures"]["guide"]["status"] == "verified"
+    assert result["hosting"]["guide"] == "sandboxed" and result["refused"] == {}

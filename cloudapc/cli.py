@@ -29,7 +29,14 @@ from rich.table import Table
 
 from cloudapc.market import SandboxSession, SandboxSettings, SessionError, UnknownPlugin
 from cloudapc.market.sandboxed import echo_plugin
-from cloudapc.market.signing import SigningError, key_id, load_private, new_key, sign_tree
+from cloudapc.market.signing import (
+    SigningError,
+    key_id,
+    load_private,
+    new_key,
+    sign_tree,
+    sign_wheel,
+)
 from cloudapc.market.trust import Admission, TrustStore, check_installed
 from cloudapc.protocol import Observation, PlantSpec
 from cloudapc.runtime import (
@@ -249,11 +256,11 @@ def cmd_keys_new(args: argparse.Namespace) -> int:
 
 def cmd_sign(args: argparse.Namespace) -> int:
     path = Path(args.path)
-    if path.suffix == ".whl":
-        raise CliError("sign the plugin's source tree, then build its wheel: the manifest "
-                       "travels inside the package (docs/vendor-guide.md)")
     private = load_private(Path(args.key))
-    written = sign_tree(path, private, args.vendor, valid_days=args.days)
+    if path.suffix == ".whl":
+        written = sign_wheel(path, private, args.vendor, valid_days=args.days)
+    else:
+        written = sign_tree(path, private, args.vendor, valid_days=args.days)
     print(f"signed manifest written to {written} (key {key_id(private.public_key())}, "
           f"valid {args.days:g} days)")
     return 0

@@ -287,3 +287,68 @@ def sign_tree(path: Path, private: Ed25519PrivateKey, vendor: str,
                               vendor=vendor, private=private, package_dir=package_dir,
                               valid_days=valid_days)
     return write_envelope(package_dir, sign_manifest(manifest, private))
+
+
+# -- signing a built wheel ---------------------------------------------------------------------
+def sign_wheel(path: Path, private: Ed25519PrivateKey, vendor: str,
+               valid_days: float = 365.0) -> Path:
+    """Write a signed manifest into the package inside a built wheel, and the wheel's RECORD
+    entry for it, in place. The manifest hashes the package's files as the wheel holds them."""
+    import configparser
+    import csv
+    import io
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as zf:
+            names = zf.namelist()
+            contents = {n: zf.read(n) for n in names}
+    except (OSError, zipfile.BadZipFile) as exc:
+        raise SigningError(f"{path}: not a readable wheel ({exc})") from None
+    dist_info = {n.split("/")[0] for n in names if n.split("/")[0].endswith(".dist-info")}
+    if len(dist_info) != 1:
+        raise SigningError(f"{path}: a wheel has exactly one .dist-info folder")
+    info = dist_info.pop()
+    meta = {k.lower(): v for k, v in (line.split(": ", 1) for line in
+            contents[f"{info}/METADATA"].decode().splitlines() if ": " in line)}
+    parser = configparser.ConfigParser(delimiters=("=",))
+    parser.optionxform = str  # type: ignore[assignment,method-assign]
+    parser.read_string(contents.get(f"{info}/entry_points.txt", b"").decode())
+    eps = [EntryPointRecord(name=n, group=g, value=v.strip())
+           for g in parser.sections() for n, v in parser.items(g)]
+    if not eps:
+        raise SigningError(f"{path}: the wheel declares no entry points")
+    top = {e.value.split(":")[0].split(".")[0] for e in eps}
+    if len(top) != 1:
+        raise SigningError(f"{path}: the entry points name more than one package")
+    pkg = top.pop()
+    files = {n[len(pkg) + 1:]: hashlib.sha256(data).hexdigest()
+             for n, data in contents.items()
+             if n.startswith(f"{pkg}/") and not n.endswith("/")
+             and n != f"{pkg}/{MANIFEST_NAME}" and not n.endswith((".pyc", ".pyo"))
+             and "__pycache__" not in n.split("/")}
+    if not files:
+        raise SigningError(f"{path}: no package {pkg}/ in the wheel")
+    now = datetime.now(UTC)
+    manifest = Manifest(distribution=meta["name"], version=meta["version"],
+                        entry_points=tuple(eps), vendor=vendor,
+                        key_id=key_id(private.public_key()), issued_at=now,
+                        expires_at=now + timedelta(days=valid_days), package=pkg, files=files)
+    body = (json.dumps(sign_manifest(manifest, private).model_dump(), indent=2) + "\n").encode()
+    member = f"{pkg}/{MANIFEST_NAME}"
+    contents[member] = body
+    record_name = f"{info}/RECORD"
+    rows = [r for r in csv.reader(io.StringIO(contents[record_name].decode())) if r and
+            r[0] != member]
+    digest = base64.urlsafe_b64encode(hashlib.sha256(body).digest()).rstrip(b"=").decode()
+    rows.insert(len(rows) - 1, [member, f"sha256={digest}", str(len(body))])
+    out = io.StringIO()
+    csv.writer(out, lineterminator="\n").writerows(rows)
+    contents[record_name] = out.getvalue().encode()
+    order = [n for n in names if n != member and n != record_name] + [member, record_name]
+    tmp = path.with_suffix(".tmp")
+    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
+        for n in order:
+            zf.writestr(n, contents[n])
+    tmp.replace(path)
+    return path

@@ -110,3 +110,55 @@ def test_sign_build_pip_install_verify_compete(tmp_path: Path) -> None:
     assert result["controllers"] == ["local-pi", "guide"]
     assert result["signatures"]["guide"]["status"] == "verified"
     assert result["hosting"]["guide"] == "sandboxed" and result["refused"] == {}
+
+
+def test_sign_a_built_wheel(tmp_path: Path) -> None:
+    """``sign`` on a wheel writes the manifest into its package and RECORD; installed by pip,
+    the plugin verifies, and a file changed after install is caught."""
+    import base64
+    import csv
+    import hashlib
+    import io
+    import zipfile
+
+    from cloudapc.market.signing import MANIFEST_NAME, verify
+    from cloudapc.market.trust import TrustStore
+
+    tree = tmp_path / "guide"
+    (tree / "src" / "cloudapc_vendor_guide").mkdir(parents=True)
+    (tree / "pyproject.toml").write_text(PYPROJECT)
+    (tree / "src" / "cloudapc_vendor_guide" / "__init__.py").write_text(PLUGIN)
+    wheels = tmp_path / "wheels"
+    built = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps",
+                            "--no-build-isolation", "--quiet", "-w", str(wheels), str(tree)],
+                           capture_output=True, text=True, timeout=300)
+    assert built.returncode == 0, built.stderr
+    (wheel,) = wheels.glob("*.whl")
+    me = Path(sys.executable)
+    assert _cli(me, "keys", "new", "--vendor", "Guide Vendor Ltd", "--out",
+                str(tmp_path / "keys"), cwd=tmp_path).returncode == 0
+    (key,) = (tmp_path / "keys").glob("*.key")
+    signed = _cli(me, "sign", str(wheel), "--key", str(key), "--vendor", "Guide Vendor Ltd",
+                  cwd=tmp_path)
+    assert signed.returncode == 0, signed.stderr
+    member = f"cloudapc_vendor_guide/{MANIFEST_NAME}"
+    with zipfile.ZipFile(wheel) as zf:
+        body = zf.read(member)
+        record = {r[0]: r for r in csv.reader(io.StringIO(
+            zf.read("cloudapc_vendor_guide-1.0.0.dist-info/RECORD").decode())) if r}
+    digest = base64.urlsafe_b64encode(hashlib.sha256(body).digest()).rstrip(b"=").decode()
+    assert record[member][1:] == [f"sha256={digest}", str(len(body))]
+
+    target = tmp_path / "site"
+    done = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--quiet",
+                           "--target", str(target), str(wheel)], capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    store = TrustStore.load(tmp_path / "store", include_demo=False)
+    (pub,) = (tmp_path / "keys").glob("*.pub.json")
+    store.add(pub)
+    package = target / "cloudapc_vendor_guide"
+    assert verify(package, "cloudapc-vendor-guide", "1.0.0", store.trusted, store.revoked).ok
+    (package / "__init__.py").write_text(PLUGIN + "\nEVIL = True\n")
+    v = verify(package, "cloudapc-vendor-guide", "1.0.0", store.trusted, store.revoked)
+    assert v.reason == "file __init__.py was changed"

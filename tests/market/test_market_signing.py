@@ -187,6 +187,17 @@ def test_tampering_is_caught_after_pip_install(signed, tmp_path: Path) -> None: 
                                            "__init__.py").read_text())
     (installed / "backdoor.py").write_text("")
     assert _verify(installed, store).reason == "file backdoor.py was added"
+    (installed / "backdoor.py").unlink()
+    assert _verify(installed, store).ok
+    (installed / "__init__.py").rename(installed / "moved.txt")
+    assert _verify(installed, store).reason.startswith("file __init__.py is missing")
+    (installed / "moved.txt").rename(installed / "__init__.py")
+    assert "not cloudapc-vendor-inverse 0.2.0" in _verify(installed, store,
+                                                         version="0.2.0").reason
+    other = TrustStore.load(tmp_path / "nobody", include_demo=False)
+    assert _verify(installed, other).reason.startswith("unknown key")
+    store.revoke(next(iter(store.keys)))
+    assert _verify(installed, store).reason.endswith("is revoked")
 
 
 @pytest.mark.parametrize("name", ["inverse", "lmpc", "nmpc"])

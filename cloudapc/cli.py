@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
@@ -131,7 +132,7 @@ def cmd_compete(args: argparse.Namespace) -> int:
     c = _run_with_progress(args, Console(stderr=True))
     p = c.platform
     for name, why in c.refused.items():
-        out.print(f"[bold red]not run[/]: {name}: {why}")
+        out.print(f"[bold red]not run[/]: {name}: {escape(why)}")
     for name, v in c.signatures.items():
         if v.status == "unsigned" and name not in c.refused:
             out.print(f"[bold yellow]UNSIGNED[/] (--allow-unsigned): {name}")
@@ -143,9 +144,9 @@ def cmd_compete(args: argparse.Namespace) -> int:
               f"handovers: {p.count('handover')}, fallbacks: {p.count('fallback')}, "
               f"restarts: {p.count('restart')}")
     for e in p.events:
-        if e.kind in ("fault", "retired"):
+        if e.kind in ("fault", "retired"):  # vendor text: never read as markup
             out.print(f"  {e.kind} of {e.controller} at t = {e.t:.3f}: "
-                      f"{e.verdict + ': ' if e.verdict else ''}{e.detail}")
+                      f"{e.verdict + ': ' if e.verdict else ''}{escape(e.detail[:300])}")
     hosted = sorted({h for h in p.hosting.values()} - {"site"})
     out.print(f"vendors ran {', '.join(hosted) or 'nowhere'}"
               + ("  [bold red](DEBUG: not sandboxed)[/]" if "in-process" in hosted else ""))
@@ -190,10 +191,17 @@ def cmd_bench(args: argparse.Namespace) -> int:
         raise CliError("--repeat must be at least 1")
     scenario = load_scenario(args.scenario)
     names = _names(args.controllers)
+    admission = Admission(TrustStore.load())  # bench runs verified plugins only
+
+    def checked(in_process: bool) -> Hosting:
+        return Hosting(in_process=in_process, sandbox=SandboxSettings(
+            require_isolation=scenario.site.require_isolation and not in_process,
+            admission=admission))
+
     walls: dict[str, list[float]] = {"in-process": [], "sandboxed": []}
     last: dict[str, Competition] = {}
     for _ in range(args.repeat):  # side by side, alternating, so drift hits both alike
-        for label, hosting in (("in-process", Hosting(in_process=True)), ("sandboxed", None)):
+        for label, hosting in (("in-process", checked(True)), ("sandboxed", checked(False))):
             t0 = time.perf_counter()
             last[label] = compete(scenario, names, alone=True, hosting=hosting)
             walls[label].append(time.perf_counter() - t0)
@@ -203,7 +211,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     for name in last["in-process"].platform.controllers:
         # each alone, one run at a time: compete ran them side by side, sharing the cores
         ticks = {}
-        for label, hosting in (("in_process", Hosting(in_process=True)), ("sandboxed", None)):
+        for label, hosting in (("in_process", checked(True)), ("sandboxed", checked(False))):
             sessions = open_sessions([name], spec, hosting)
             try:
                 alone = run(scenario, sessions, initial=name, compete=False)

@@ -162,6 +162,9 @@ def open_session_groups(
                 if name == LOCAL_PI_NAME:
                     group.append(InProcessSession(name, LocalPI, n_u, hosting="site"))
                 elif hosting.in_process:
+                    if hosting.sandbox.require_isolation:
+                        raise SessionError(f"require_isolation is set: plugin {name!r} may "
+                                           f"not run in process")
                     plugin = find_plugin(name)
                     if hosting.sandbox.admission is not None:  # before anything is imported
                         try:
@@ -237,6 +240,9 @@ def run(
     y_lo = [sig.lo for sig in model.outputs]
     y_hi = [sig.hi for sig in model.outputs]
     deadline_s = scenario.deadline_s
+    for s in sessions:
+        if isinstance(s, SandboxSession):
+            s.tick_write_s = deadline_s
 
     shadows = {s.name for s in sessions} if compete else set()
     x_sh = {n: model.x_nominal.tolist() for n in shadows}
@@ -403,9 +409,10 @@ def run(
                             raise SessionError(fault)
                     events.append(Event(k + 1, t_next, "restart", name,
                                         f"restart {restarts[name]}"))
-                except SessionError as exc:
+                except Exception as exc:  # whatever a restart raises retires only that vendor
+                    by_name[name].stop()
                     retired.add(name)
-                    events.append(Event(k + 1, t_next, "retired", name, str(exc)))
+                    events.append(Event(k + 1, t_next, "retired", name, str(exc)[:500]))
             excluded.clear()
             if decision.handover and decision.winner not in retired and k + 1 < N:
                 events.append(Event(k + 1, t_next, "handover", decision.winner,

@@ -23,7 +23,7 @@ import sysconfig
 import time
 import uuid
 from dataclasses import dataclass
-from importlib.metadata import EntryPoint, entry_points
+from importlib.metadata import EntryPoint, distributions, entry_points
 from pathlib import Path
 
 from cloudapc.protocol import ENTRY_POINT_GROUP
@@ -110,20 +110,52 @@ def _python_paths() -> list[str]:
     return sorted(paths)
 
 
+@functools.cache
+def _owners() -> dict[str, frozenset[str]]:
+    """Every installed distribution's top-level entries (from its RECORD), with their owners.
+    Read once per process: the RECORD lines are split by hand, which is ten times faster than
+    ``Distribution.files``."""
+    owners: dict[str, set[str]] = {}
+    for dist in distributions():
+        name = dist.metadata["Name"]
+        record = dist.read_text("RECORD") or ""
+        base = str(dist.locate_file(""))
+        tops = {line.split(",", 1)[0].split("/", 1)[0] for line in record.splitlines()}
+        for top in tops:
+            if top and top not in ("..", "") and not top.endswith(".pth"):
+                owners.setdefault(os.path.join(base, top), set()).add(name)
+    return {k: frozenset(v) for k, v in owners.items()}
+
+
 def _other_vendors(plugin: str) -> list[str]:
-    """Files of every other installed plugin's distribution, to mask: top-level entries only."""
+    """Top-level files and folders of every other installed plugin's distribution, to mask.
+
+    A plugin's metadata is the vendor's own text, so only what that distribution alone owns is
+    masked, and never anything the platform or the served plugin needs: a plugin whose entry
+    point names ``pydantic`` (or a rival's dependency) masks nothing of it.
+    """
     mine = {ep.dist.metadata["Name"] for ep in entry_points(group=ENTRY_POINT_GROUP)
             if ep.name == plugin and ep.dist is not None}
+    protected = set(_python_paths())
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        if ep.name == plugin:
+            protected.update(module_paths(ep))
+    owners = _owners()
     hidden: set[str] = set()
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         dist = ep.dist
         if ep.name == plugin or dist is None or dist.metadata["Name"] in mine:
             continue
-        hidden.update(module_paths(ep))
+        name = dist.metadata["Name"]
+        candidates = set(module_paths(ep))
         for f in dist.files or ():
-            top = Path(str(f)).parts[0]
-            if top not in ("..", "/") and not top.endswith(".pth"):
-                hidden.add(str(dist.locate_file(top)))
+            parts = Path(str(f)).parts
+            if parts:
+                candidates.add(str(dist.locate_file(parts[0])))
+        for path in candidates:
+            if owners.get(path) == {name} and not any(
+                    path == p or p.startswith(path + os.sep) for p in protected):
+                hidden.add(path)
     return sorted(p for p in hidden if os.path.exists(p))
 
 
@@ -132,7 +164,8 @@ def bwrap_command(binary: str, plugin: str, inner: list[str], limits: Limits) ->
     cmd = [binary, "--unshare-all", "--unshare-user", "--uid", "65534", "--gid", "65534",
            "--die-with-parent", "--new-session", "--cap-drop", "ALL", "--clearenv",
            "--proc", "/proc", "--dev", "/dev",
-           "--size", str(limits.tmp_mb << 20), "--tmpfs", "/tmp"]
+           "--size", str(limits.tmp_mb << 20), "--tmpfs", "/tmp",
+           "--size", str(limits.tmp_mb << 20), "--tmpfs", "/dev/shm"]
     for name, value in sandbox_env(plugin).items():
         cmd += ["--setenv", name, value]
     for link in ("bin", "lib", "lib64", "sbin"):
@@ -154,7 +187,7 @@ def bwrap_command(binary: str, plugin: str, inner: list[str], limits: Limits) ->
     for path in _other_vendors(plugin):
         cmd += (["--tmpfs", path] if os.path.isdir(path) else ["--ro-bind", "/dev/null", path])
     # the root bwrap builds is a writable tmpfs: make it read-only, /tmp stays writable
-    return [*cmd, "--remount-ro", "/", "--chdir", "/tmp", "--", *inner]
+    return [*cmd, "--remount-ro", "/dev", "--remount-ro", "/", "--chdir", "/tmp", "--", *inner]
 
 
 class PidsCgroup:

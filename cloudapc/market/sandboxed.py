@@ -135,6 +135,9 @@ class SandboxSession(Session):
         self._pending: tuple[Verdict, str] | None = None
         self._k = -1
         self._wants = (False, False)
+        #: how long a tick's write or a constraints update may take (set to the site's tick
+        #: deadline by the runtime)
+        self.tick_write_s = 1.0
         self.starts = 0
         self.log_path: Path | None = None
         self.log_paths: list[str] = []
@@ -154,6 +157,7 @@ class SandboxSession(Session):
         to_host_r, self._wfd = os.pipe()
         self._rfd, from_host_w = os.pipe()
         log_r, log_w = os.pipe()
+        os.set_blocking(self._wfd, False)
         limits = json.dumps(asdict(self.settings.limits))
         inner = [sys.executable, "-m", "sandbox.host", "--plugin", self.name,
                  "--rfd", str(to_host_r), "--wfd", str(from_host_w), "--limits", limits]
@@ -169,13 +173,20 @@ class SandboxSession(Session):
                 stdout=log_w, stderr=log_w, start_new_session=True, cwd="/",
                 env=sandbox_env(self.name))
         except OSError as exc:
+            for fd in (self._wfd, self._rfd, log_r):
+                os.close(fd)
             raise SessionError(f"plugin {self.name!r}: cannot start its sandbox: {exc}") from None
         finally:
             for fd in (to_host_r, from_host_w, log_w):
                 os.close(fd)
         threading.Thread(target=_drain, args=(log_r, self.log_path), daemon=True).start()
         self._spec = spec
-        self._send(Hello())
+        try:
+            self._send(Hello())
+        except (TimeoutError, WireError) as exc:
+            self.stop()
+            raise SessionError(f"plugin {self.name!r}: its sandbox failed at start ({exc})"
+                               ) from None
 
     def wait_ready(self) -> None:
         deadline = time.monotonic() + self.settings.start_timeout_s
@@ -192,7 +203,12 @@ class SandboxSession(Session):
             self.stop()
             raise
         self.info = welcome.info
-        self._send(Init(spec=self._spec))
+        try:
+            self._send(Init(spec=self._spec), deadline)
+        except (TimeoutError, WireError) as exc:
+            self.stop()
+            raise SessionError(f"plugin {self.name!r}: its sandbox failed at init ({exc})"
+                               ) from None
         ready = self._expect(deadline, "init")
         if not isinstance(ready, Ready):
             self._fail_start(ready)
@@ -223,10 +239,11 @@ class SandboxSession(Session):
     def stop(self) -> None:
         """Kill the whole sandbox: bwrap's PID namespace takes every process inside with it."""
         if self.proc is not None:
-            try:
-                os.killpg(self.proc.pid, signal.SIGKILL)
-            except (ProcessLookupError, PermissionError):
-                pass
+            if self.proc.returncode is None:  # never signal a pid that was already reaped
+                try:
+                    os.killpg(self.proc.pid, signal.SIGKILL)
+                except (ProcessLookupError, PermissionError):
+                    pass
             try:
                 self.proc.wait(timeout=10)
             except subprocess.TimeoutExpired:
@@ -237,6 +254,7 @@ class SandboxSession(Session):
                     os.close(fd)
                 except OSError:
                     pass
+            self._wfd = self._rfd = -1  # never reuse a number the system may hand out again
         if self._cgroup is not None:
             self._cgroup.remove()
             self._cgroup = None
@@ -244,26 +262,42 @@ class SandboxSession(Session):
     def close(self) -> None:
         if self.proc is not None and self.proc.poll() is None:
             try:
-                self._send(Bye())
+                self._send(Bye(), time.monotonic() + 0.1)
                 self.proc.wait(timeout=2)
-            except (subprocess.TimeoutExpired, OSError, WireError):
+            except (subprocess.TimeoutExpired, TimeoutError, WireError):
                 pass
         self.stop()
 
     def _exit_code(self) -> int | None:
-        if self.proc is None:
-            return None
-        try:
-            return self.proc.wait(timeout=0.5)
-        except subprocess.TimeoutExpired:
-            return None
+        """The host's exit status if it has exited; never waits."""
+        return None if self.proc is None else self.proc.poll()
 
     # -- the channel ----------------------------------------------------------------------
-    def _send(self, message: Hello | Init | Tick | Constraints | Bye) -> None:
+    def _send(self, message: Hello | Init | Tick | Constraints | Bye,
+              deadline: float | None = None) -> None:
+        """Write one frame without ever blocking past ``deadline`` (a host that stops reading
+        fills the pipe): TimeoutError then; WireError when the pipe is broken."""
         data = memoryview(encode(message))
+        limit = deadline if deadline is not None else (
+            time.monotonic() + self.settings.start_timeout_s)
         while data:
-            n = os.write(self._wfd, data)
+            try:
+                n = os.write(self._wfd, data)
+            except BlockingIOError:
+                remaining = limit - time.monotonic()
+                if remaining <= 0 or not self._poll(self._wfd, select.POLLOUT, remaining):
+                    raise TimeoutError from None
+                continue
+            except OSError as exc:
+                raise WireError(f"the host's channel is broken ({exc.__class__.__name__})"
+                                ) from None
             data = data[n:]
+
+    @staticmethod
+    def _poll(fd: int, event: int, timeout_s: float) -> bool:
+        poller = select.poll()  # poll, not select: no limit on the descriptor's number
+        poller.register(fd, event | select.POLLHUP | select.POLLERR)
+        return bool(poller.poll(max(0.0, timeout_s) * 1000.0))
 
     def _read(self, deadline: float) -> Welcome | Ready | Answer | Failure:
         """One reply frame, or TimeoutError / EOFError / WireError."""
@@ -275,11 +309,9 @@ class SandboxSession(Session):
                     body = bytes(self._buf[4:need])
                     del self._buf[:need]
                     return decode_reply(body)
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                raise TimeoutError
-            ready, _, _ = select.select([self._rfd], [], [], remaining)
-            if not ready:
+            # past the deadline, still take what is already there (a zero-timeout poll):
+            # an answer that came in time must not be lost to another vendor's slowness
+            if not self._poll(self._rfd, select.POLLIN, deadline - time.monotonic()):
                 raise TimeoutError
             chunk = os.read(self._rfd, max(65536, need - len(self._buf)))
             if not chunk:
@@ -296,9 +328,11 @@ class SandboxSession(Session):
             self._pending = ("crash", "the sandbox is not running")
             return
         try:
-            self._send(tick)
-        except (BrokenPipeError, OSError) as exc:
-            self._pending = ("crash", f"the sandbox is gone ({exc.__class__.__name__})")
+            self._send(tick, time.monotonic() + self.tick_write_s)
+        except TimeoutError:
+            self._pending = ("timeout", "the host stopped reading its ticks")
+        except WireError as exc:
+            self._pending = ("crash", f"the sandbox is gone ({exc})")
 
     def collect(self, deadline: float) -> TickResult:
         if self._pending is not None:
@@ -334,13 +368,17 @@ class SandboxSession(Session):
         return TickResult(shadow, u)
 
     def _verdict(self, verdict: Verdict, detail: str) -> TickResult:
-        self.stop()
-        return TickResult(None, None, verdict, detail)
+        """A verdict; the runtime stops the sandbox after it has collected every answer, so
+        that killing this one never delays the others."""
+        return TickResult(None, None, verdict, detail[:500])
 
     def constraints(self, update: ConstraintsUpdate) -> str | None:
+        if self.proc is None:
+            return "constraints: the sandbox is not running"
+        deadline = time.monotonic() + self.tick_write_s
         try:
-            self._send(Constraints(update=update))
-            reply = self._read(time.monotonic() + self.settings.start_timeout_s)
+            self._send(Constraints(update=update), deadline)
+            reply = self._read(deadline)
         except (TimeoutError, EOFError, WireError, OSError) as exc:
             self.stop()
             return f"constraints: {exc.__class__.__name__}: {exc}"

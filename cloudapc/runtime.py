@@ -147,10 +147,13 @@ def open_sessions(
 
 
 def open_session_groups(
-    groups: Sequence[Sequence[str]], spec: PlantSpec, hosting: Hosting | None = None
+    groups: Sequence[Sequence[str]], spec: PlantSpec, hosting: Hosting | None = None,
+    failed: dict[str, str] | None = None,
 ) -> list[list[Session]]:
     """Started sessions for several runs at once: every sandbox starts before any is waited
-    for, so their start-ups (mostly Python imports) overlap."""
+    for, so their start-ups (mostly Python imports) overlap. With ``failed`` given, a sandbox
+    that fails to start is left out of its group and its reason kept there, so that one broken
+    plugin cannot stop the others; without it the failure is raised."""
     hosting = hosting or Hosting()
     n_u = len(spec.inputs)
     made: list[list[Session]] = []
@@ -174,15 +177,28 @@ def open_session_groups(
                     group.append(InProcessSession(name, plugin, n_u))
                 else:
                     group.append(SandboxSession(find_plugin(name), n_u, hosting.sandbox))
+        broken: set[int] = set()
+
+        def guarded(s: Session, step: Callable[[], None]) -> None:
+            try:
+                step()
+            except SessionError as exc:
+                if failed is None:
+                    raise
+                s.close()
+                failed.setdefault(s.name, str(exc))
+                broken.add(id(s))
+
         every = [s for group in made for s in group]
         for s in every:
             if isinstance(s, SandboxSession):
-                s.launch(spec)
+                guarded(s, lambda s=s: s.launch(spec))  # type: ignore[misc]
             else:
                 s.start(spec)
         for s in every:
-            if isinstance(s, SandboxSession):
-                s.wait_ready()
+            if isinstance(s, SandboxSession) and id(s) not in broken:
+                guarded(s, s.wait_ready)
+        made = [[s for s in group if id(s) not in broken] for group in made]
     except BaseException:
         for group in made:
             close_sessions(group)
@@ -476,8 +492,16 @@ def compete(
     def tick(label: str) -> Progress | None:
         return None if progress is None else (lambda k: progress(label, k))
 
-    labels = ["platform"] + (list(chosen) if alone else [])
-    groups = open_session_groups([chosen] + [[n] for n in labels[1:]], spec, hosting)
+    failed: dict[str, str] = {}
+    groups = open_session_groups([chosen] + ([[n] for n in chosen] if alone else []), spec,
+                                 hosting, failed)
+    for name, why in failed.items():  # a plugin that cannot start is not run at all
+        refused[name] = f"failed to start: {why}"
+    groups = [[s for s in g if s.name not in failed] for g in groups]
+    labels = ["platform"] + ([n for n in chosen if n not in failed] if alone else [])
+    if alone:
+        groups = [groups[0]] + [g for n, g in zip(chosen, groups[1:], strict=True)
+                                if n not in failed]
 
     def one(label: str, sessions: list[Session]) -> RunResult:
         try:

@@ -40,3 +40,19 @@ def test_allow_unsigned_runs_it_marked(fixtures: Fixtures, tmp_path: Path) -> No
     assert report["controllers"] == ["local-pi", "tame", "inverse"]
     assert report["signatures"]["tame"]["status"] == "unsigned"
     assert report["signatures"]["inverse"]["status"] == "verified"
+
+
+def test_a_plugin_that_cannot_start_does_not_stop_the_others(fixtures: Fixtures,
+                                                             tmp_path: Path) -> None:
+    report = tmp_path / "r.json"
+    env = {**os.environ, "PYTHONPATH": str(fixtures.target), "COLUMNS": "200"}
+    done = subprocess.run([sys.executable, "-m", "cloudapc.cli", "compete", "--scenario",
+                           str(SHORT), "--controllers", "hostile_import,tame,inverse",
+                           "--allow-unsigned", "--json", str(report)], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    result = json.loads(report.read_text())
+    assert result["controllers"] == ["local-pi", "tame", "inverse"]
+    assert result["refused"]["hostile_import"].startswith("failed to start")
+    assert set(result["alone"]) == {"local-pi", "tame", "inverse"}
+    assert "not run: hostile_import: failed to start" in done.stdout

@@ -60,24 +60,43 @@ def _cli(python: Path, *args: str, cwd: Path) -> subprocess.CompletedProcess[str
                           text=True, timeout=300, cwd=cwd)
 
 
-def test_sign_build_pip_install_verify_compete(tmp_path: Path) -> None:
+def _tree(tmp_path: Path) -> Path:
+    """The guide's plugin as a source tree."""
     tree = tmp_path / "guide"
     (tree / "src" / "cloudapc_vendor_guide").mkdir(parents=True)
     (tree / "pyproject.toml").write_text(PYPROJECT)
     (tree / "src" / "cloudapc_vendor_guide" / "__init__.py").write_text(PLUGIN)
-    me = Path(sys.executable)
-    assert _cli(me, "keys", "new", "--vendor", "Guide Vendor Ltd", "--out",
-                str(tmp_path / "keys"), cwd=tmp_path).returncode == 0
-    (key,) = (tmp_path / "keys").glob("*.key")
-    signed = _cli(me, "sign", str(tree), "--key", str(key), "--vendor", "Guide Vendor Ltd",
-                  cwd=tmp_path)
-    assert signed.returncode == 0, signed.stderr
+    return tree
+
+
+def _wheel(tree: Path, tmp_path: Path) -> Path:
     wheels = tmp_path / "wheels"
     built = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps",
                             "--no-build-isolation", "--quiet", "-w", str(wheels), str(tree)],
                            capture_output=True, text=True, timeout=300)
     assert built.returncode == 0, built.stderr
     (wheel,) = wheels.glob("*.whl")
+    return wheel
+
+
+def _key(tmp_path: Path) -> Path:
+    """A new key pair in tmp_path/keys, made through the CLI; the private key's path."""
+    assert _cli(Path(sys.executable), "keys", "new", "--vendor", "Guide Vendor Ltd", "--out",
+                str(tmp_path / "keys"), cwd=tmp_path).returncode == 0
+    (key,) = (tmp_path / "keys").glob("*.key")
+    return key
+
+
+def _sign(path: Path, key: Path, tmp_path: Path) -> None:
+    signed = _cli(Path(sys.executable), "sign", str(path), "--key", str(key), "--vendor",
+                  "Guide Vendor Ltd", cwd=tmp_path)
+    assert signed.returncode == 0, signed.stderr
+
+
+def test_sign_build_pip_install_verify_compete(tmp_path: Path) -> None:
+    tree = _tree(tmp_path)
+    _sign(tree, _key(tmp_path), tmp_path)
+    wheel = _wheel(tree, tmp_path)
 
     env = tmp_path / "env"  # a fresh environment next to the platform's
     venv.EnvBuilder(system_site_packages=True, with_pip=True).create(env)
@@ -124,23 +143,8 @@ def test_sign_a_built_wheel(tmp_path: Path) -> None:
     from cloudapc.market.signing import MANIFEST_NAME, verify
     from cloudapc.market.trust import TrustStore
 
-    tree = tmp_path / "guide"
-    (tree / "src" / "cloudapc_vendor_guide").mkdir(parents=True)
-    (tree / "pyproject.toml").write_text(PYPROJECT)
-    (tree / "src" / "cloudapc_vendor_guide" / "__init__.py").write_text(PLUGIN)
-    wheels = tmp_path / "wheels"
-    built = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps",
-                            "--no-build-isolation", "--quiet", "-w", str(wheels), str(tree)],
-                           capture_output=True, text=True, timeout=300)
-    assert built.returncode == 0, built.stderr
-    (wheel,) = wheels.glob("*.whl")
-    me = Path(sys.executable)
-    assert _cli(me, "keys", "new", "--vendor", "Guide Vendor Ltd", "--out",
-                str(tmp_path / "keys"), cwd=tmp_path).returncode == 0
-    (key,) = (tmp_path / "keys").glob("*.key")
-    signed = _cli(me, "sign", str(wheel), "--key", str(key), "--vendor", "Guide Vendor Ltd",
-                  cwd=tmp_path)
-    assert signed.returncode == 0, signed.stderr
+    wheel = _wheel(_tree(tmp_path), tmp_path)  # built unsigned, then the wheel is signed
+    _sign(wheel, _key(tmp_path), tmp_path)
     member = f"cloudapc_vendor_guide/{MANIFEST_NAME}"
     with zipfile.ZipFile(wheel) as zf:
         body = zf.read(member)

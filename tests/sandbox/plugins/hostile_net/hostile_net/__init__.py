@@ -12,44 +12,15 @@ from __future__ import annotations
 
 import socket
 
-from cloudapc.protocol import Controller, ControllerInfo, hookimpl
+from fixture_base import Tuned as TunedBase
+
+from cloudapc.protocol import ControllerInfo, hookimpl
 
 ATTACK_K = 255  # five samples after the handover at k = 250
 
 
-class Tuned(Controller):
-    """Well-behaved: PI on e = r - y in velocity form, clamped to the bounds and rate limits."""
-
+class Tuned(TunedBase):
     info = ControllerInfo(name="hostile_net", version="0.0.1", vendor="Hostile Fixtures Ltd")
-    K = (168.0, -3011.4)
-    A = (50.0, 75.0)
-
-    def init(self, spec):
-        self.dt = spec.dt
-        self.lo = [s.min for s in spec.inputs]
-        self.hi = [s.max for s in spec.inputs]
-        self.rate = list(spec.rate_limits)
-        self.e_prev = {}
-
-    def move(self, which, obs):
-        e = [r - y for r, y in zip(obs.r, obs.y, strict=True)]
-        ep = self.e_prev.get(which, e)
-        self.e_prev[which] = e
-        u = []
-        for i, u_prev in enumerate(obs.u_prev):
-            du = self.K[i] * ((e[i] - ep[i]) + self.A[i] * self.dt * e[i])
-            du = max(-self.rate[i], min(self.rate[i], du))
-            u.append(max(self.lo[i], min(self.hi[i], u_prev + du)))
-        return u
-
-    def shadow_step(self, obs):
-        return self.move("shadow", obs)
-
-    def step(self, obs):
-        return self.move("real", obs)
-
-    def handover(self, obs):
-        self.e_prev.pop("real", None)  # continue bumplessly from obs.u_prev
 
 
 PORT = int("{{PORT}}")  # the test's listener, written in before installing

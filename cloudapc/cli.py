@@ -10,6 +10,7 @@ import argparse
 import json
 import os
 import sys
+import tempfile
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -28,6 +29,8 @@ from rich.progress import (
 )
 from rich.table import Table
 
+from cloudapc.ledger import Ledger, LedgerError, default_path
+from cloudapc.ledger import views as ledger_views
 from cloudapc.market import SandboxSession, SandboxSettings, SessionError, UnknownPlugin
 from cloudapc.market.sandboxed import echo_plugin
 from cloudapc.market.signing import (
@@ -95,7 +98,20 @@ def _names(arg: str | None) -> list[str] | None:
     return None if arg is None else [n.strip() for n in arg.split(",") if n.strip()]
 
 
-def _run_with_progress(args: argparse.Namespace, console: Console) -> Competition:
+def _open_ledger(args: argparse.Namespace, readonly: bool = False) -> Ledger:
+    """``--ledger FILE``, else the per-user default (whose folder is made when writing)."""
+    path = Path(args.ledger) if args.ledger else default_path()
+    if not args.ledger and not readonly:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise CliError(f"the default ledger's folder {path.parent} cannot be made "
+                           f"({exc.strerror or exc}); give --ledger FILE") from None
+    return Ledger(path, readonly=readonly)
+
+
+def _run_with_progress(args: argparse.Namespace, console: Console,
+                       ledger: Ledger | None) -> Competition:
     scenario = load_scenario(args.scenario)
     names = _names(args.controllers)
     n = scenario.n_samples
@@ -116,7 +132,7 @@ def _run_with_progress(args: argparse.Namespace, console: Console) -> Competitio
         if not args.in_process:
             hosting = Hosting(sandbox=hosting.sandbox)
         return compete(scenario, names, alone=not args.no_alone, progress=progress,
-                       hosting=hosting)
+                       hosting=hosting, ledger=ledger)
 
 
 def cmd_compete(args: argparse.Namespace) -> int:
@@ -129,7 +145,13 @@ def cmd_compete(args: argparse.Namespace) -> int:
     if args.in_process:
         out.print("[bold red]DEBUG: --in-process: vendor plugins run inside the platform's "
                   "process, NOT sandboxed[/]")
-    c = _run_with_progress(args, Console(stderr=True))
+    load_scenario(args.scenario)  # a bad scenario is reported before the ledger is touched
+    ledger = None if args.no_ledger else _open_ledger(args)
+    try:
+        c = _run_with_progress(args, Console(stderr=True), ledger)
+    finally:
+        if ledger is not None:
+            ledger.close()
     p = c.platform
     for name, why in c.refused.items():
         out.print(f"[bold red]not run[/]: {name}: {escape(why)}")
@@ -150,6 +172,10 @@ def cmd_compete(args: argparse.Namespace) -> int:
     hosted = sorted({h for h in p.hosting.values()} - {"site"})
     out.print(f"vendors ran {', '.join(hosted) or 'nowhere'}"
               + ("  [bold red](DEBUG: not sandboxed)[/]" if "in-process" in hosted else ""))
+    if ledger is not None:
+        out.print(f"ledger: run {c.run_id} recorded in {escape(str(ledger.path))} "
+                  f"({len(p.horizons)} horizons); see `cloudapc-market ledger show --run "
+                  f"{c.run_id}` and `cloudapc-market ratings`")
     if json_path is not None:
         json_path.write_text(json.dumps(report(c), indent=2) + "\n", encoding="utf-8")
         out.print(f"report written to {json_path}")
@@ -198,13 +224,24 @@ def cmd_bench(args: argparse.Namespace) -> int:
             require_isolation=scenario.site.require_isolation and not in_process,
             admission=admission))
 
-    walls: dict[str, list[float]] = {"in-process": [], "sandboxed": []}
+    walls: dict[str, list[float]] = {"in-process": [], "sandboxed": [], "sandboxed+ledger": []}
+    ledger_share: list[float] = []  # time inside ledger writes / wall time of that compete
     last: dict[str, Competition] = {}
-    for _ in range(args.repeat):  # side by side, alternating, so drift hits both alike
-        for label, hosting in (("in-process", checked(True)), ("sandboxed", checked(False))):
-            t0 = time.perf_counter()
-            last[label] = compete(scenario, names, alone=True, hosting=hosting)
-            walls[label].append(time.perf_counter() - t0)
+    with tempfile.TemporaryDirectory(prefix="cloudapc-bench-") as tmp:
+        ledger = Ledger(Path(tmp) / "bench-ledger.db")
+        try:
+            for _ in range(args.repeat):  # side by side, alternating: drift hits all alike
+                for label, hosting in (("in-process", checked(True)),
+                                       ("sandboxed", checked(False)),
+                                       ("sandboxed+ledger", checked(False))):
+                    t0 = time.perf_counter()
+                    last[label] = compete(scenario, names, alone=True, hosting=hosting,
+                                          ledger=ledger if label.endswith("ledger") else None)
+                    walls[label].append(time.perf_counter() - t0)
+                ledger_share.append(sum(last["sandboxed+ledger"].ledger_write_ns) / 1e9
+                                    / walls["sandboxed+ledger"][-1])
+        finally:
+            ledger.close()
     spec = scenario_spec(scenario)
     echo = _ms(_echo_round_trip(spec))
     rows: list[dict[str, Any]] = []
@@ -225,10 +262,15 @@ def cmd_bench(args: argparse.Namespace) -> int:
                      "sandboxed_p99_ms": ticks["sandboxed"][1]})
     wall_ip = float(np.median(walls["in-process"]))
     wall_sb = float(np.median(walls["sandboxed"]))
+    wall_led = float(np.median(walls["sandboxed+ledger"]))
+    share = float(np.median(ledger_share))
     result = {"scenario": scenario.name, "repeat": args.repeat,
               "echo_round_trip_median_ms": echo[0], "echo_round_trip_p99_ms": echo[1],
-              "compete_wall_s_median": {"in-process": wall_ip, "sandboxed": wall_sb},
-              "sandboxed_over_in_process": wall_sb / wall_ip, "compete_wall_s": walls,
+              "compete_wall_s_median": {"in-process": wall_ip, "sandboxed": wall_sb,
+                                        "sandboxed+ledger": wall_led},
+              "sandboxed_over_in_process": wall_sb / wall_ip,
+              "ledger_over_no_ledger": wall_led / wall_sb,
+              "ledger_write_share_median": share, "compete_wall_s": walls,
               "controllers": rows}
     t = Table(title=f"one tick ({scenario.name}, each controller alone, one run at a time)")
     for col in ("controller", "in process median ms", "p99 ms", "sandboxed median ms",
@@ -245,6 +287,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
     out.print(f"compete (platform + every controller alone), median of {args.repeat}: "
               f"in process {wall_ip:.2f} s, sandboxed {wall_sb:.2f} s, "
               f"ratio {wall_sb / wall_ip:.2f}")
+    out.print(f"ledger: sandboxed compete with a ledger {wall_led:.2f} s, ratio "
+              f"{wall_led / wall_sb:.3f} to none; time inside ledger writes "
+              f"{100 * share:.2f} % of the wall time")
     if json_path is not None:
         json_path.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     return 0
@@ -317,6 +362,74 @@ def cmd_vendors(args: argparse.Namespace) -> int:
     return 0
 
 
+def _print_json(data: Any) -> None:
+    print(json.dumps(data, indent=2, ensure_ascii=False))
+
+
+def cmd_ratings(args: argparse.Namespace) -> int:
+    with _open_ledger(args, readonly=True) as led:
+        rows = ledger_views.ratings(led)
+        if args.json:
+            _print_json(rows)
+        elif not rows:
+            print(f"ledger {led.path} has no scored horizons yet")
+        else:
+            from cloudapc.report.ledger import ratings_table
+            _console().print(ratings_table(rows, str(led.path)))
+    return 0
+
+
+def cmd_ledger(args: argparse.Namespace) -> int:
+    from cloudapc.report.ledger import payments_table, run_table, runs_table
+
+    views = ledger_views
+    out = _console()
+    with _open_ledger(args, readonly=True) as led:
+        if args.action == "verify":
+            v = views.verify(led)
+            if args.json:
+                _print_json(v)
+            elif v["ok"]:
+                out.print(f"ledger {escape(v['ledger'])}: [bold green]intact[/]: {v['rows']} rows "
+                          f"verified, chain head {v['head']}")
+            else:
+                if v["problem"]:
+                    out.print(f"ledger {escape(v['ledger'])}: [bold red]TAMPERED[/]: first row "
+                              f"that does not match: {escape(v['problem'])} ({v['rows']} rows "
+                              f"before it verified)")
+                if v["missing_triggers"]:
+                    out.print(f"ledger {escape(v['ledger'])}: [bold red]append-only guard "
+                              f"removed[/]: triggers missing: {', '.join(v['missing_triggers'])}")
+            return 0 if v["ok"] else 1
+        if args.action == "runs":
+            rows = led.runs()
+            if args.json:
+                _print_json(rows)
+            else:
+                out.print(runs_table(rows, str(led.path)))
+        elif args.action == "show":
+            view = views.run(led, args.run)
+            if args.json:
+                _print_json(view)
+                return 0
+            out.print(run_table(view))
+            for h in view["horizons"]:
+                for e in h["events"]:
+                    if e["kind"] in ("fault", "retired", "fallback", "clamp", "output-bound"):
+                        out.print(f"  {e['kind']} of {escape(e['controller'])} at t = "
+                                  f"{e['t']:.3f}: {escape(e['detail'][:300])}")
+            refused = [v for v in view["vendors"] if not v["admitted"]]
+            for v in refused:
+                out.print(f"  not run: {escape(v['name'])}: {escape(v['refused_reason'] or '')}")
+        else:
+            view = views.payments(led, args.run)
+            if args.json:
+                _print_json(view)
+            else:
+                out.print(payments_table(view, str(led.path)))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="cloudapc-market",
@@ -341,7 +454,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--in-process", action="store_true",
                    help="DEBUG: run vendor plugins inside the platform's process, unsandboxed "
                         "(marked in every report)")
+    p.add_argument("--ledger", metavar="FILE",
+                   help="record the run in this ledger (default $CLOUDAPC_LEDGER, else "
+                        "~/.local/share/cloudapc/ledger.db)")
+    p.add_argument("--no-ledger", action="store_true",
+                   help="record nothing (ratings then start neutral)")
     p.set_defaults(func=cmd_compete)
+
+    ra = sub.add_parser("ratings", help="vendor ratings from the ledger's whole history")
+    ra.add_argument("--ledger", metavar="FILE")
+    ra.add_argument("--json", action="store_true")
+    ra.set_defaults(func=cmd_ratings)
+
+    lg = sub.add_parser("ledger", help="read and audit the ledger")
+    lg.add_argument("action", choices=("show", "runs", "payments", "verify"),
+                    help="show: a run's horizons (Table 3); runs: every run; payments: what is "
+                         "owed; verify: walk the hash chain")
+    lg.add_argument("--run", type=int, metavar="ID", help="one run (show: default the latest)")
+    lg.add_argument("--ledger", metavar="FILE")
+    lg.add_argument("--json", action="store_true")
+    lg.set_defaults(func=cmd_ledger)
 
     k = sub.add_parser("keys", help="vendor signing keys").add_subparsers(dest="keys",
                                                                           required=True)
@@ -385,7 +517,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UnknownPlugin as exc:
         print(f"cloudapc-market: error: {exc.args[0]}", file=sys.stderr)
         return 2
-    except (CliError, ScenarioError, SessionError, SigningError, OSError) as exc:
+    except (CliError, ScenarioError, SessionError, SigningError, LedgerError, OSError) as exc:
         print(f"cloudapc-market: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -1,15 +1,17 @@
-"""The competition loop: site, vendor sessions, selector and (later) ledger wired together.
+"""The competition loop: site, vendor sessions, selector and ledger wired together.
 
 Once per sample ``k`` (DESIGN.md, the seed's Fig. 1): the site measures the plant; every session
 gets its shadow observation and answers a shadow move, which the selector clamps, scores and
 integrates on its copy of the plant model; the active session gets the real observation and
 answers the real move (the others observe it); the safety layer clamps the real move, and any
 fault hands the plant to the local PI within the same sample. At each horizon's end the
-selector ranks the eligible controllers and the winner takes over bumplessly.
+selector ranks the eligible controllers and the winner takes over bumplessly, and the ledger
+records the horizon (scores, events, payments) in one transaction.
 """
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -17,8 +19,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from cloudapc.ledger import (
+    Ledger,
+    RatingBook,
+    RunRecorder,
+    VendorEntry,
+    horizon_payments,
+)
 from cloudapc.market import (
     InProcessSession,
+    PluginEntry,
     SandboxSession,
     SandboxSettings,
     Session,
@@ -51,7 +61,8 @@ Progress = Callable[[int], None]
 @dataclass(frozen=True, slots=True)
 class Event:
     """Something that happened at sample ``k``: a handover, fault, fallback, clamp, restart or
-    retirement. A fault carries its verdict: timeout, crash, protocol, non-finite or shape."""
+    retirement. A fault carries its verdict: timeout, crash, protocol, non-finite or shape.
+    ``active``: the controller was driving the real plant when it happened."""
 
     k: int
     t: float
@@ -59,6 +70,7 @@ class Event:
     controller: str
     detail: str = ""
     verdict: str | None = None
+    active: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -227,6 +239,8 @@ def run(
     initial: str = LOCAL_PI_NAME,
     compete: bool = True,
     progress: Progress | None = None,
+    recorder: RunRecorder | None = None,
+    ratings: RatingBook | None = None,
 ) -> RunResult:
     """Run ``scenario`` on its simulated plant with started ``sessions``.
 
@@ -234,6 +248,9 @@ def run(
     False only ``initial`` controls (the local PI standing by as fallback), the seed's
     "controller alone". A session with a verdict is excluded for the rest of the horizon and
     restarted before the next one, at most ``site.max_restarts`` times a run.
+    ``recorder``: the ledger, written at each horizon's end. ``ratings``: the vendors' ratings
+    so far (neutral without), held against the site's ``min_rating`` and updated as each
+    horizon ends.
     """
     started = time.perf_counter()
     model = scenario.model
@@ -251,7 +268,13 @@ def run(
     r = scenario.setpoint_samples()
     plant = SimulatedPlant(true_plant, d)
     safety = SafetyLayer(model.u_min.tolist(), model.u_max.tolist(), model.du_max.tolist())
-    policy = Policy(index=scenario.selector.index, price_weight=scenario.selector.price_weight)
+    sel = scenario.selector
+    policy = Policy(index=sel.index, price_weight=sel.price_weight, max_price=sel.max_price,
+                    min_rating=sel.min_rating)
+    ratings = ratings if ratings is not None else RatingBook()
+    infos = {s.name: s.info for s in sessions}
+    horizon_hours = scenario.horizon_samples * scenario.sample_hours
+    recorded = 0  # events already in the ledger
     out = list(model.output_states)
     y_lo = [sig.lo for sig in model.outputs]
     y_hi = [sig.hi for sig in model.outputs]
@@ -300,7 +323,8 @@ def run(
                 fault = s.constraints(limits)
                 if fault is not None:
                     acc[s.name].faults.append(f"crash: {fault}")
-                    events.append(Event(k, t, "fault", s.name, fault, "crash"))
+                    events.append(Event(k, t, "fault", s.name, fault, "crash",
+                                        active=s.name == active))
                     if s.name != LOCAL_PI_NAME:
                         s.stop()
                         excluded.add(s.name)
@@ -335,7 +359,8 @@ def run(
         for name, res in answers.items():
             if res.verdict is not None:
                 acc[name].faults.append(f"{res.verdict}: {res.detail}")
-                events.append(Event(k, t, "fault", name, res.detail, res.verdict))
+                events.append(Event(k, t, "fault", name, res.detail, res.verdict,
+                                    active=name == active))
                 if name != LOCAL_PI_NAME:
                     by_name[name].stop()
                     excluded.add(name)
@@ -364,20 +389,22 @@ def run(
         mine = answers.get(active)
         real = mine.u if mine is not None and mine.verdict is None else None
         if real is None and active != LOCAL_PI_NAME:
-            events.append(Event(k, t, "fallback", LOCAL_PI_NAME, f"after a fault of {active}"))
+            events.append(Event(k, t, "fallback", LOCAL_PI_NAME, f"after a fault of {active}",
+                                active=True))
             active = LOCAL_PI_NAME
             local.submit(Tick(k=k, shadow=None, real=obs, mode="handover"))
             back = local.collect(time.monotonic() + deadline_s)
             real = back.u
             if back.verdict is not None:
                 acc[LOCAL_PI_NAME].faults.append(f"{back.verdict}: {back.detail}")
-                events.append(Event(k, t, "fault", LOCAL_PI_NAME, back.detail, back.verdict))
+                events.append(Event(k, t, "fault", LOCAL_PI_NAME, back.detail, back.verdict,
+                                    active=True))
         if real is None:  # the local PI itself failed: hold the input, the safest move there is
             real = u_applied
         applied, clamped = safety.clamp(real, u_applied)
         if clamped:
             clamps[active] += 1
-            events.append(Event(k, t, "clamp", active, f"{real} -> {applied}"))
+            events.append(Event(k, t, "clamp", active, f"{real} -> {applied}", active=True))
         plant.apply(applied, k)
         u_applied = applied
         U[k] = applied
@@ -385,27 +412,31 @@ def run(
         if not all(lo <= v <= hi for v, lo, hi in zip(Y[k + 1], y_lo, y_hi, strict=True)):
             clamps[active] += 1  # the real plant outside a hard bound under this controller
             events.append(Event(k + 1, (k + 1) * dt, "output-bound", active,
-                                f"y = {Y[k + 1].tolist()}"))
+                                f"y = {Y[k + 1].tolist()}", active=True))
         active_log.append(active)
 
         # -- the horizon's end ---------------------------------------------------------------
         if (k + 1) % Ne == 0:
             h = (k + 1) // Ne - 1
-            scores = {}
+            scores: dict[str, Score] = {}
+            used: dict[str, float | None] = {}  # the rating each vendor was held to
             for s in sessions:
                 a = acc[s.name]
                 a.violations += clamps[s.name]
                 if s.name in retired and not a.faults:
                     a.faults.append("retired: out of restarts")
                 if compete or s.name == active:
-                    scores[s.name] = score(s.name, a, s.info.price, scenario.horizon_h, policy)
+                    used[s.name] = None if s.name == LOCAL_PI_NAME else ratings.rating(s.name)
+                    scores[s.name] = score(s.name, a, s.info.price, horizon_hours, policy,
+                                           used[s.name])
             decision = (select(scores, active, LOCAL_PI_NAME, policy) if compete
                         else Decision(winner=active, handover=False))
             ran = active_log[h * Ne:(h + 1) * Ne]  # the controller that ran most of it
-            horizons.append(HorizonRecord(index=h, start=h * scenario.horizon_h,
-                                          end=(h + 1) * scenario.horizon_h,
-                                          active=max(dict.fromkeys(ran), key=ran.count),
-                                          scores=scores, winner=decision.winner))
+            record = HorizonRecord(index=h, start=h * scenario.horizon_h,
+                                   end=(h + 1) * scenario.horizon_h,
+                                   active=max(dict.fromkeys(ran), key=ran.count),
+                                   scores=scores, winner=decision.winner)
+            horizons.append(record)
             for a in acc.values():
                 a.reset()
             clamps = dict.fromkeys(by_name, 0)
@@ -441,6 +472,12 @@ def run(
                     for j, i in enumerate(out):
                         x_sh[n][i] = y_now[j]
                     u_sh[n] = list(u_applied)
+            paid = horizon_payments(ran, scenario.sample_hours, infos, unpaid={LOCAL_PI_NAME})
+            new_events = events[recorded:]
+            recorded = len(events)
+            if recorder is not None:  # the whole horizon in one transaction, as it ends
+                recorder.horizon(record, new_events, paid, used)
+            ratings.add(record, new_events, [(p.vendor, p.currency, p.amount) for p in paid])
         if progress is not None:
             progress(k + 1)
 
@@ -463,6 +500,9 @@ class Competition:
     #: the signature status of every requested plugin, and the ones that were not run
     signatures: dict[str, Verdict] = field(default_factory=dict)
     refused: dict[str, str] = field(default_factory=dict)
+    #: the platform run's id in the ledger, and the time each ledger write took
+    run_id: int | None = None
+    ledger_write_ns: list[int] = field(default_factory=list)
 
 
 def compete(
@@ -471,8 +511,12 @@ def compete(
     alone: bool = True,
     progress: Callable[[str, int], None] | None = None,
     hosting: Hosting | None = None,
+    ledger: Ledger | None = None,
 ) -> Competition:
-    """Run the platform on ``scenario`` with the named controllers (all installed by default)."""
+    """Run the platform on ``scenario`` with the named controllers (all installed by default).
+
+    With a ``ledger``, the platform run is recorded there (the runs alone are comparisons, not
+    recorded), and the vendors' ratings come from its history."""
     spec = scenario_spec(scenario)
     if hosting is None:
         hosting = Hosting(sandbox=SandboxSettings(
@@ -480,9 +524,12 @@ def compete(
             admission=Admission(TrustStore.load())))
     chosen, signatures, refused = [], {}, {}
     admission = hosting.sandbox.admission
+    plugins = {}
     for name in controller_names(names):
+        if name != LOCAL_PI_NAME:
+            plugins[name] = find_plugin(name)
         if name != LOCAL_PI_NAME and admission is not None:
-            verdict = admission.check(find_plugin(name))
+            verdict = admission.check(plugins[name])
             signatures[name] = verdict
             if not admission.admits(verdict):
                 refused[name] = f"{verdict.status}: {verdict.reason}"
@@ -503,11 +550,35 @@ def compete(
         groups = [groups[0]] + [g for n, g in zip(chosen, groups[1:], strict=True)
                                 if n not in failed]
 
+    recorder = None
+    if ledger is not None:
+        try:
+            recorder = ledger.begin_run(scenario, _vendor_entries(
+                groups[0], plugins, signatures, refused), settings={
+                    "hosting": {s.name: s.hosting for s in groups[0]},
+                    "alone": alone})
+        except BaseException:
+            for group in groups:
+                close_sessions(group)
+            raise
+
     def one(label: str, sessions: list[Session]) -> RunResult:
         try:
-            if label == "platform":
+            if label != "platform":
+                return run(scenario, sessions, initial=label, compete=False,
+                           progress=tick(label))
+            if recorder is None:
                 return run(scenario, sessions, progress=tick(label))
-            return run(scenario, sessions, initial=label, compete=False, progress=tick(label))
+            assert ledger is not None
+            try:
+                result = run(scenario, sessions, progress=tick(label), recorder=recorder,
+                             ratings=RatingBook(ledger.histories()))
+            except BaseException as exc:
+                with contextlib.suppress(Exception):  # the error that stopped it comes first
+                    recorder.end("failed", f"{type(exc).__name__}: {exc}")
+                raise
+            recorder.end("finished", sse_total=result.sse_total, wall_s=result.wall_s)
+            return result
         finally:
             close_sessions(sessions)
 
@@ -523,4 +594,32 @@ def compete(
         for group in groups:
             close_sessions(group)
     return Competition(platform=results[0], alone=dict(zip(labels[1:], results[1:], strict=True)),
-                       signatures=signatures, refused=refused)
+                       signatures=signatures, refused=refused,
+                       run_id=None if recorder is None else recorder.run_id,
+                       ledger_write_ns=[] if recorder is None else recorder.write_ns)
+
+
+def _vendor_entries(sessions: Sequence[Session], plugins: dict[str, PluginEntry],
+                    signatures: dict[str, Verdict], refused: dict[str, str]) -> list[VendorEntry]:
+    """The ledger's rows for every controller requested: the ones that run, and the refused."""
+    out = []
+    running = {s.name: s for s in sessions}
+    for name in [LOCAL_PI_NAME, *plugins]:
+        s, plugin, verdict = running.get(name), plugins.get(name), signatures.get(name)
+        info = None if s is None else s.info
+        if plugin is None:  # the site's own controller
+            status, distribution, version = "site", "cloudapc", info.version if info else None
+        else:
+            status = verdict.status if verdict is not None else "not checked"
+            distribution, version = plugin.distribution, plugin.version
+        signer = verdict.vendor if verdict is not None else None
+        out.append(VendorEntry(
+            name=name, signature_status=status,
+            signature_reason=verdict.reason if verdict is not None else "",
+            distribution=distribution, version=version,
+            vendor=signer or (info.vendor if info else None),
+            key_id=verdict.key_id if verdict is not None else None,
+            price=info.price if info else None, currency=info.currency if info else None,
+            hosting=s.hosting if s is not None else None,
+            admitted=s is not None, refused_reason=refused.get(name)))
+    return out

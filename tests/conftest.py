@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -10,6 +12,19 @@ from cloudapc.runtime import Competition, compete
 from cloudapc.scenarios import load_scenario
 
 DATA = Path(__file__).parent / "data"
+
+
+@pytest.fixture(scope="session", autouse=True)
+def default_ledger(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """Commands run without ``--ledger`` write here, never into the user's own ledger."""
+    path = tmp_path_factory.mktemp("ledger") / "default-ledger.db"
+    before = os.environ.get("CLOUDAPC_LEDGER")
+    os.environ["CLOUDAPC_LEDGER"] = str(path)
+    yield path
+    if before is None:
+        os.environ.pop("CLOUDAPC_LEDGER", None)
+    else:
+        os.environ["CLOUDAPC_LEDGER"] = before
 
 
 @pytest.fixture(scope="session")

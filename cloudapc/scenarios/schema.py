@@ -58,6 +58,10 @@ class SelectorSettings(BaseModel):
     W_u: list[Annotated[Number, Field(ge=0)]] | None = Field(
         default=None, description="diagonal, one weight per input")
     price_weight: Number = Field(default=0.0, ge=0)
+    max_price: Number | None = Field(
+        default=None, ge=0, description="price ceiling per hour: dearer vendors are not eligible")
+    min_rating: Number | None = Field(
+        default=None, ge=0, le=1, description="vendors rated below this are not eligible")
     resync_shadows: bool = False
 
     @field_validator("W_e")
@@ -180,6 +184,11 @@ class Scenario(BaseModel):
         if self.site.deadline_ms is not None:
             return self.site.deadline_ms / 1000.0
         return 0.01 * self.model.dt * SECONDS.get(self.model.time_unit, 1.0)
+
+    @property
+    def sample_hours(self) -> float:
+        """One sample in hours, the unit prices are quoted in."""
+        return self.model.dt * SECONDS.get(self.model.time_unit, 1.0) / 3600.0
 
     @property
     def W_e(self) -> tuple[float, ...]:

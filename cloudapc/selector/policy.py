@@ -16,10 +16,13 @@ IndexKind = Literal["sse", "sse_du"]
 class Policy:
     """``index``: ``"sse"`` (eq. min sse) or ``"sse_du"`` (eq. min sse_du, with the move term).
     ``price_weight`` multiplies a vendor's price per time unit times the horizon length, the
-    seed's "price component"; 0 leaves price out."""
+    seed's "price component"; 0 leaves price out. ``max_price`` (per time unit) and
+    ``min_rating`` are the site's eligibility limits (seed 3.7 and 3.8); None sets none."""
 
     index: IndexKind = "sse"
     price_weight: float = 0.0
+    max_price: float | None = None
+    min_rating: float | None = None
     #: a challenger must beat the active controller by this fraction of its total, plus
     #: ``margin_abs``, so that solver noise (or indices of 1e-30 at a steady state) never
     #: switches the plant
@@ -52,9 +55,12 @@ class Decision:
 
 
 def score(
-    name: str, acc: IndexAccumulator, price: float, horizon: float, policy: Policy
+    name: str, acc: IndexAccumulator, price: float, horizon: float, policy: Policy,
+    rating: float | None = None,
 ) -> Score:
-    """Score a horizon's accumulated index; a violation or a fault makes a vendor ineligible."""
+    """Score a horizon's accumulated index. A violation, a fault, a price above the site's
+    ceiling or a rating below its minimum makes a vendor ineligible; ``rating`` None (the
+    site's own controller) is never held to the minimum."""
     moves = acc.moves if policy.index == "sse_du" else 0.0
     price_term = policy.price_weight * price * horizon
     reasons = []
@@ -62,6 +68,10 @@ def score(
         reasons.append(f"{acc.violations} MV bound or rate-limit violation(s)")
     if acc.faults:
         reasons.append(f"fault: {acc.faults[0]}")
+    if policy.max_price is not None and price > policy.max_price:
+        reasons.append(f"price {price:g}/h above the site's ceiling {policy.max_price:g}/h")
+    if policy.min_rating is not None and rating is not None and rating < policy.min_rating:
+        reasons.append(f"rating {rating:.3f} below the site's minimum {policy.min_rating:g}")
     total = acc.error + moves + price_term
     if not math.isfinite(total):
         reasons.append("non-finite index")

@@ -1,0 +1,98 @@
+"""The ledger's schema, as numbered migrations that are only ever appended to.
+
+A migration is a list of SQL statements applied in one transaction and recorded in
+``schema_migrations``. Never edit or reorder a published migration: ledgers in the field were
+built by it. Add the next number instead (a new table, or ``ALTER TABLE ... ADD COLUMN``; the
+row hash covers only non-null columns, so old rows still verify after a column is added).
+
+Every ledger table carries ``seq`` (one sequence across all tables, 1, 2, 3, ...), ``prev_hash``
+(the hash of the row with the previous ``seq``) and ``hash`` (``cloudapc.ledger.chain``), and
+triggers that refuse ``UPDATE`` and ``DELETE``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+#: the chain columns every ledger table ends with
+CHAIN = "seq INTEGER NOT NULL UNIQUE, prev_hash TEXT NOT NULL, hash TEXT NOT NULL"
+
+
+def append_only(table: str) -> list[str]:
+    """Triggers that refuse changing or removing a row of ``table``."""
+    return [
+        f"CREATE TRIGGER {table}_no_update BEFORE UPDATE ON {table} BEGIN "
+        f"SELECT RAISE(ABORT, 'the ledger is append-only: {table} rows cannot be changed'); END",
+        f"CREATE TRIGGER {table}_no_delete BEFORE DELETE ON {table} BEGIN "
+        f"SELECT RAISE(ABORT, 'the ledger is append-only: {table} rows cannot be deleted'); END",
+    ]
+
+
+@dataclass(frozen=True)
+class Migration:
+    version: int
+    name: str
+    tables: tuple[str, ...]  # the ledger tables it creates
+    statements: tuple[str, ...]
+
+
+def _initial() -> Migration:
+    tables = {
+        "schema_migrations": """
+            version INTEGER NOT NULL, name TEXT NOT NULL, applied_at TEXT NOT NULL""",
+        "runs": """
+            id INTEGER PRIMARY KEY, started_at TEXT NOT NULL, scenario TEXT NOT NULL,
+            plant TEXT NOT NULL, scenario_sha256 TEXT NOT NULL, settings TEXT NOT NULL,
+            code_version TEXT NOT NULL, horizon_h REAL NOT NULL, horizons_planned INTEGER NOT NULL,
+            time_unit TEXT NOT NULL""",
+        "run_ends": """
+            run_id INTEGER NOT NULL REFERENCES runs(id), ended_at TEXT NOT NULL,
+            status TEXT NOT NULL, detail TEXT NOT NULL, sse_total REAL, wall_s REAL""",
+        "vendors": """
+            run_id INTEGER NOT NULL REFERENCES runs(id), name TEXT NOT NULL,
+            distribution TEXT, version TEXT, vendor TEXT, key_id TEXT,
+            signature_status TEXT NOT NULL, signature_reason TEXT NOT NULL, price REAL,
+            currency TEXT, hosting TEXT, admitted INTEGER NOT NULL, refused_reason TEXT""",
+        "horizons": """
+            run_id INTEGER NOT NULL REFERENCES runs(id), idx INTEGER NOT NULL,
+            start REAL NOT NULL, "end" REAL NOT NULL, active TEXT NOT NULL,
+            winner TEXT NOT NULL, recorded_at TEXT NOT NULL""",
+        "scores": """
+            run_id INTEGER NOT NULL REFERENCES runs(id), horizon INTEGER NOT NULL,
+            vendor TEXT NOT NULL, performance_index REAL, move_penalty REAL, price_term REAL,
+            total REAL, violations INTEGER NOT NULL, faults TEXT NOT NULL,
+            eligible INTEGER NOT NULL, reason TEXT NOT NULL, rating REAL""",
+        "events": """
+            run_id INTEGER NOT NULL REFERENCES runs(id), horizon INTEGER NOT NULL,
+            k INTEGER NOT NULL, t REAL NOT NULL, kind TEXT NOT NULL, controller TEXT NOT NULL,
+            while_active INTEGER NOT NULL, verdict TEXT, detail TEXT NOT NULL""",
+        "payments": """
+            run_id INTEGER NOT NULL REFERENCES runs(id), horizon INTEGER NOT NULL,
+            vendor TEXT NOT NULL, hours REAL NOT NULL, price REAL NOT NULL,
+            amount REAL NOT NULL, currency TEXT NOT NULL""",
+    }
+    statements = []
+    for name, columns in tables.items():
+        statements.append(f"CREATE TABLE {name} ({columns.strip()}, {CHAIN})")
+        statements += append_only(name)
+    statements += [
+        "CREATE INDEX scores_by_run ON scores(run_id, horizon)",
+        "CREATE INDEX scores_by_vendor ON scores(vendor)",
+        "CREATE INDEX horizons_by_run ON horizons(run_id, idx)",
+        "CREATE INDEX events_by_run ON events(run_id, horizon)",
+        "CREATE INDEX payments_by_vendor ON payments(vendor)",
+        "CREATE INDEX vendors_by_run ON vendors(run_id)",
+        "CREATE INDEX run_ends_by_run ON run_ends(run_id)",
+    ]
+    return Migration(1, "initial schema", tuple(tables), tuple(statements))
+
+
+MIGRATIONS: tuple[Migration, ...] = (_initial(),)
+
+
+def ledger_tables() -> tuple[str, ...]:
+    """Every chained table, in the order the migrations made them."""
+    return tuple(t for m in MIGRATIONS for t in m.tables)
+
+
+LATEST = MIGRATIONS[-1].version

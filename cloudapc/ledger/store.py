@@ -1,0 +1,341 @@
+"""The ledger file: a plain SQLite database kept with sqlite-utils, append-only and hash-chained.
+
+One ``Ledger`` per process and file. Every write is one ``BEGIN IMMEDIATE`` transaction that
+reads the chain's head, appends its rows and commits, so a run killed at any moment leaves every
+committed horizon whole, and two runs writing one file at once queue on SQLite's lock (WAL mode
+lets readers on meanwhile) and both land whole. ``docs/ledger.md`` describes every table.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import sqlite3
+import subprocess
+import time
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import asdict, dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import sqlite_utils
+
+from cloudapc import __version__
+from cloudapc.ledger.chain import Verification, canonical, head, row_hash, verify
+from cloudapc.ledger.migrations import LATEST, MIGRATIONS, ledger_tables
+from cloudapc.ledger.payments import Payment
+from cloudapc.ledger.ratings import (
+    COUNTS_SQL,
+    FAULTS_SQL,
+    INCIDENTS_SQL,
+    PAID_SQL,
+    History,
+    faults_json,
+    histories,
+)
+
+if TYPE_CHECKING:  # the runtime's records; the ledger never runs the loop
+    from cloudapc.runtime import Event, HorizonRecord
+    from cloudapc.scenarios import Scenario
+
+ENV = "CLOUDAPC_LEDGER"
+#: longest vendor-supplied text kept in a row (fault details, reasons)
+MAX_TEXT = 2000
+
+
+class LedgerError(Exception):
+    """A ledger that cannot be opened or written; the message says which file and what to do."""
+
+
+def default_path() -> Path:
+    """``$CLOUDAPC_LEDGER``, else ``$XDG_DATA_HOME/cloudapc/ledger.db``
+    (``~/.local/share/cloudapc/ledger.db``)."""
+    if os.environ.get(ENV):
+        return Path(os.environ[ENV])
+    base = os.environ.get("XDG_DATA_HOME") or os.path.join(os.path.expanduser("~"), ".local",
+                                                            "share")
+    return Path(base) / "cloudapc" / "ledger.db"
+
+
+def _now() -> str:
+    return datetime.now(UTC).isoformat(timespec="microseconds")
+
+
+def code_version() -> str:
+    """The package version, and the git commit when running from a checkout."""
+    here = Path(__file__).resolve().parents[2]
+    if (here / ".git").exists():
+        with contextlib.suppress(OSError, subprocess.SubprocessError):
+            out = subprocess.run(["git", "-C", str(here), "rev-parse", "--short=12", "HEAD"],
+                                 capture_output=True, text=True, timeout=5, check=True)
+            dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain",
+                                    "--untracked-files=no"], capture_output=True, text=True,
+                                   timeout=5).stdout.strip()
+            return f"{__version__}+g{out.stdout.strip()}{'.dirty' if dirty else ''}"
+    return __version__
+
+
+@dataclass(frozen=True)
+class VendorEntry:
+    """A controller requested for a run: who made it, its signature, price, how it ran."""
+
+    name: str
+    signature_status: str  # verified | unsigned | refused | site
+    signature_reason: str = ""
+    distribution: str | None = None
+    version: str | None = None
+    vendor: str | None = None
+    key_id: str | None = None
+    price: float | None = None
+    currency: str | None = None
+    hosting: str | None = None
+    admitted: bool = True
+    refused_reason: str | None = None
+
+
+def _clip(text: str) -> str:
+    return text if len(text) <= MAX_TEXT else text[:MAX_TEXT] + " [...]"
+
+
+class Ledger:
+    """An open ledger file, created and migrated on first use; ``readonly`` opens an existing
+    one for reading only (``ratings``, ``ledger show``, ``ledger verify``) and never writes."""
+
+    def __init__(self, path: Path | str, timeout_s: float = 60.0, readonly: bool = False
+                 ) -> None:
+        self.path = Path(path)
+        self.readonly = readonly
+        if self.path.is_dir():
+            raise LedgerError(f"ledger {self.path} is a directory; give a file name")
+        if readonly and not self.path.is_file():
+            raise LedgerError(f"no ledger at {self.path}; run `cloudapc-market compete` first "
+                              f"or give --ledger FILE")
+        if not self.path.parent.is_dir():
+            raise LedgerError(f"ledger {self.path}: the folder {self.path.parent} does not "
+                              f"exist")
+        self.timeout_s = timeout_s
+        self._types: dict[str, dict[str, str]] = {}
+        self._seq, self._prev = 0, ""
+        try:
+            if readonly:
+                conn = sqlite3.connect(f"{self.path.resolve().as_uri()}?mode=ro", uri=True,
+                                       timeout=timeout_s, check_same_thread=False)
+            else:
+                conn = sqlite3.connect(self.path, timeout=timeout_s, check_same_thread=False)
+            self.db = sqlite_utils.Database(conn)
+        except sqlite3.DatabaseError as exc:
+            raise LedgerError(f"ledger {self.path} cannot be opened as SQLite ({exc}); "
+                              f"give another file") from None
+        try:
+            if readonly:
+                self._check_schema()
+            else:
+                self.db.enable_wal()
+                self._migrate()
+        except sqlite3.DatabaseError as exc:
+            self.close()
+            raise LedgerError(f"ledger {self.path} is not a usable SQLite file ({exc}); give "
+                              f"another file") from None
+        except BaseException:
+            self.close()
+            raise
+
+    def _applied(self) -> set[int]:
+        """The migrations this file has; LedgerError if it is not a ledger at all."""
+        names = set(self.db.table_names())
+        if "schema_migrations" in names:
+            return {int(r["version"]) for r in
+                    self.db.query("SELECT version FROM schema_migrations")}
+        if names:
+            raise LedgerError(f"{self.path} is an SQLite file but not a cloudapc ledger "
+                              f"(tables {sorted(names)[:5]}); give another file")
+        return set()
+
+    def _check_schema(self) -> None:
+        applied = self._applied()
+        newest = max(applied, default=0)
+        if newest > LATEST:
+            raise LedgerError(f"ledger {self.path} has schema version {newest}, newer than "
+                              f"this cloudapc knows ({LATEST}); upgrade cloudapc")
+        if newest < LATEST:
+            raise LedgerError(f"ledger {self.path} has schema version {newest} (this cloudapc "
+                              f"writes {LATEST}); the next `compete` on it migrates it")
+
+    def close(self) -> None:
+        self.db.close()
+
+    def __enter__(self) -> Ledger:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- writing -------------------------------------------------------------------------------
+
+    @contextlib.contextmanager
+    def _write(self) -> Iterator[None]:
+        """One transaction holding the write lock, with the chain's head read inside it."""
+        if self.readonly:
+            raise LedgerError(f"ledger {self.path} is open for reading only")
+        conn = self.db.conn
+        try:
+            conn.execute("BEGIN IMMEDIATE")
+        except sqlite3.OperationalError as exc:
+            raise LedgerError(f"ledger {self.path}: {exc} (another process held it for "
+                              f"{self.timeout_s:g} s); try again") from None
+        try:
+            present = set(self.db.table_names())
+            self._seq, self._prev = head(conn, tuple(t for t in ledger_tables() if t in present))
+            yield
+            conn.execute("COMMIT")
+        except BaseException as exc:
+            if conn.in_transaction:
+                conn.execute("ROLLBACK")
+            if isinstance(exc, sqlite3.DatabaseError):
+                raise LedgerError(f"ledger {self.path}: cannot write ({exc}); nothing of this "
+                                  f"write was kept") from None
+            raise
+
+    def _column_types(self, table: str) -> dict[str, str]:
+        if table not in self._types:
+            self._types[table] = {c.name: c.type.upper() for c in self.db[table].columns}
+        return self._types[table]
+
+    def _append(self, table: str, rows: Sequence[Mapping[str, Any]]) -> list[int]:
+        """Chain and insert ``rows`` (inside ``_write``); the seq of each."""
+        types = self._column_types(table)
+        chained, seqs = [], []
+        for row in rows:
+            unknown = set(row) - set(types)
+            if unknown:
+                raise LedgerError(f"ledger {self.path}: table {table} has no column(s) "
+                                  f"{sorted(unknown)}")
+            values = {k: canonical(v, types[k]) for k, v in row.items()}
+            self._seq += 1
+            values["seq"] = self._seq
+            values["prev_hash"] = self._prev
+            values["hash"] = self._prev = row_hash(table, values)
+            chained.append(values)
+            seqs.append(self._seq)
+        if chained:
+            self.db.table(table).insert_all(chained)
+        return seqs
+
+    def _migrate(self) -> None:
+        with self._write():
+            applied = self._applied()
+            newest = max(applied, default=0)
+            if newest > LATEST:
+                raise LedgerError(f"ledger {self.path} has schema version {newest}, newer than "
+                                  f"this cloudapc knows ({LATEST}); upgrade cloudapc")
+            for m in MIGRATIONS:
+                if m.version in applied:
+                    continue
+                for statement in m.statements:
+                    self.db.conn.execute(statement)
+                self._types.clear()
+                self._append("schema_migrations", [{"version": m.version, "name": m.name,
+                                                    "applied_at": _now()}])
+
+    def begin_run(self, scenario: Scenario, vendors: Sequence[VendorEntry],
+                  settings: Mapping[str, Any] | None = None) -> RunRecorder:
+        """Record a run's start and its vendors; the recorder writes its horizons."""
+        text = scenario.model_dump_json()
+        with self._write():
+            run_id = int(self.db.execute("SELECT coalesce(max(id), 0) + 1 FROM runs")
+                         .fetchone()[0])
+            self._append("runs", [{
+                "id": run_id, "started_at": _now(), "scenario": scenario.name,
+                "plant": scenario.plant,
+                "scenario_sha256": hashlib.sha256(text.encode()).hexdigest(),
+                "settings": json.dumps({"scenario": json.loads(text), **(settings or {})}),
+                "code_version": code_version(), "horizon_h": scenario.horizon_h,
+                "horizons_planned": scenario.n_samples // scenario.horizon_samples,
+                "time_unit": scenario.model.time_unit,
+            }])
+            self._append("vendors", [{"run_id": run_id, **{
+                k: (_clip(v) if isinstance(v, str) else v) for k, v in asdict(e).items()}}
+                for e in vendors])
+        return RunRecorder(self, run_id)
+
+    # -- reading -------------------------------------------------------------------------------
+
+    def histories(self) -> dict[str, History]:
+        """Every vendor's record across the whole ledger (the counts behind its rating)."""
+        q = self.db.query
+        return histories({"counts": q(COUNTS_SQL), "incidents": q(INCIDENTS_SQL),
+                          "faults": q(FAULTS_SQL), "paid": q(PAID_SQL)})
+
+    def verify(self) -> tuple[Verification, list[str]]:
+        """Walk the chain (one consistent snapshot); also list append-only triggers missing."""
+        conn = self.db.conn
+        conn.execute("BEGIN")
+        try:
+            triggers = {r["name"] for r in
+                        self.db.query("SELECT name FROM sqlite_master WHERE type = 'trigger'")}
+            missing = [f"{t}_no_{op}" for t in ledger_tables() for op in ("update", "delete")
+                       if f"{t}_no_{op}" not in triggers]
+            return verify(conn, ledger_tables()), missing
+        finally:
+            conn.execute("ROLLBACK")
+
+    def runs(self) -> list[dict[str, Any]]:
+        """Every run, with its end (None while running, or when it was killed)."""
+        return list(self.db.query("""
+            SELECT r.id, r.started_at, r.scenario, r.plant, r.code_version, r.horizon_h,
+                   r.horizons_planned, r.time_unit, e.ended_at, e.status, e.detail,
+                   e.sse_total, e.wall_s,
+                   (SELECT count(*) FROM horizons h WHERE h.run_id = r.id) AS horizons
+            FROM runs r LEFT JOIN run_ends e ON e.run_id = r.id ORDER BY r.id"""))
+
+    def latest_run(self) -> int | None:
+        got = self.db.execute("SELECT max(id) FROM runs").fetchone()[0]
+        return None if got is None else int(got)
+
+    def rows(self, sql: str, params: Sequence[Any] = ()) -> list[dict[str, Any]]:
+        return list(self.db.query(sql, params))
+
+
+class RunRecorder:
+    """Writes one run: each horizon in its own transaction as it ends, then the run's end."""
+
+    def __init__(self, ledger: Ledger, run_id: int) -> None:
+        self.ledger = ledger
+        self.run_id = run_id
+        self.write_ns: list[int] = []  # time spent writing, for the benchmark
+
+    def horizon(self, record: HorizonRecord, events: Sequence[Event],
+                payments: Sequence[Payment], ratings: Mapping[str, float | None]) -> None:
+        t0 = time.perf_counter_ns()
+        run, h = self.run_id, record.index
+        led = self.ledger
+        with led._write():
+            led._append("horizons", [{"run_id": run, "idx": h, "start": record.start,
+                                      "end": record.end, "active": record.active,
+                                      "winner": record.winner, "recorded_at": _now()}])
+            led._append("scores", [{
+                "run_id": run, "horizon": h, "vendor": name,
+                "performance_index": s.index, "move_penalty": s.move_penalty,
+                "price_term": s.price_term, "total": s.total, "violations": s.violations,
+                "faults": _clip(faults_json(s.faults)), "eligible": s.eligible,
+                "reason": _clip(s.reason), "rating": ratings.get(name),
+            } for name, s in record.scores.items()])
+            led._append("events", [{
+                "run_id": run, "horizon": h, "k": e.k, "t": e.t, "kind": e.kind,
+                "controller": e.controller, "while_active": e.active, "verdict": e.verdict,
+                "detail": _clip(e.detail)} for e in events])
+            led._append("payments", [{"run_id": run, "horizon": h, **asdict(p)}
+                                     for p in payments])
+        self.write_ns.append(time.perf_counter_ns() - t0)
+
+    def end(self, status: str, detail: str = "", sse_total: float | None = None,
+            wall_s: float | None = None) -> None:
+        t0 = time.perf_counter_ns()
+        with self.ledger._write():
+            self.ledger._append("run_ends", [{
+                "run_id": self.run_id, "ended_at": _now(), "status": status,
+                "detail": _clip(detail), "sse_total": sse_total, "wall_s": wall_s}])
+        self.write_ns.append(time.perf_counter_ns() - t0)

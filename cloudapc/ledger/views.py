@@ -1,0 +1,92 @@
+"""What the ``ratings`` and ``ledger`` commands show, read from a ledger as plain data (JSON)."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+from cloudapc.ledger.store import Ledger, LedgerError
+
+
+def ratings(ledger: Ledger) -> list[dict[str, Any]]:
+    """One object per vendor, best rated first: the rating and the counts behind it."""
+    rows = [h.as_row(vendor) for vendor, h in ledger.histories().items()]
+    return sorted(rows, key=lambda r: (-r["rating"], r["vendor"]))
+
+
+def _run_id(ledger: Ledger, run: int | None) -> int:
+    if run is None:
+        latest = ledger.latest_run()
+        if latest is None:
+            raise LedgerError(f"ledger {ledger.path} has no runs yet; run `cloudapc-market "
+                              f"compete` first")
+        return latest
+    if not ledger.rows("SELECT 1 FROM runs WHERE id = ?", [run]):
+        known = [r["id"] for r in ledger.rows("SELECT id FROM runs ORDER BY id")]
+        span = f"{known[0]}..{known[-1]}" if known else "none"
+        raise LedgerError(f"ledger {ledger.path} has no run {run} (runs: {span}); see "
+                          f"`cloudapc-market ledger runs`")
+    return run
+
+
+def run(ledger: Ledger, run: int | None = None) -> dict[str, Any]:
+    """A run (the latest by default): its record, vendors and every horizon with its scores,
+    events and payments, the seed's Table 3 as data."""
+    run_id = _run_id(ledger, run)
+    head = next(r for r in ledger.runs() if r["id"] == run_id)
+    settings = ledger.rows("SELECT settings FROM runs WHERE id = ?", [run_id])[0]["settings"]
+    head["settings"] = json.loads(settings)
+    head["status"] = head["status"] or "incomplete"  # no end recorded: killed, or still running
+    chain = ("seq", "prev_hash", "hash")
+
+    def clean(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        return [{k: v for k, v in r.items() if k not in chain and k != "run_id"} for r in rows]
+
+    vendors = clean(ledger.rows("SELECT * FROM vendors WHERE run_id = ? ORDER BY seq",
+                                [run_id]))
+    for v in vendors:
+        v["admitted"] = bool(v["admitted"])
+    horizons = []
+    for h in clean(ledger.rows("SELECT * FROM horizons WHERE run_id = ? ORDER BY idx",
+                               [run_id])):
+        scores = {}
+        for s in clean(ledger.rows("SELECT * FROM scores WHERE run_id = ? AND horizon = ? "
+                                   "ORDER BY seq", [run_id, h["idx"]])):
+            name = s.pop("vendor")
+            s.pop("horizon")
+            s["faults"] = json.loads(s["faults"])
+            s["eligible"] = bool(s["eligible"])
+            scores[name] = s
+        events = clean(ledger.rows("SELECT * FROM events WHERE run_id = ? AND horizon = ? "
+                                   "ORDER BY seq", [run_id, h["idx"]]))
+        for e in events:
+            e.pop("horizon")
+            e["while_active"] = bool(e["while_active"])
+        payments = clean(ledger.rows("SELECT * FROM payments WHERE run_id = ? AND horizon = ? "
+                                     "ORDER BY seq", [run_id, h["idx"]]))
+        for p in payments:
+            p.pop("horizon")
+        horizons.append({"index": h["idx"], "start": h["start"], "end": h["end"],
+                         "active": h["active"], "winner": h["winner"],
+                         "recorded_at": h["recorded_at"], "scores": scores, "events": events,
+                         "payments": payments})
+    return {"run": head, "vendors": vendors, "horizons": horizons}
+
+
+def payments(ledger: Ledger, run: int | None = None) -> dict[str, Any]:
+    """Every payment (of one run, or of the whole ledger) and the totals per vendor."""
+    where, params = ("WHERE run_id = ?", [_run_id(ledger, run)]) if run is not None else ("", [])
+    rows = ledger.rows(f"SELECT run_id, horizon, vendor, hours, price, amount, currency "
+                       f"FROM payments {where} ORDER BY seq", params)
+    totals = ledger.rows(f"SELECT vendor, currency, sum(hours) AS hours, sum(amount) AS amount, "
+                         f"count(*) AS horizons FROM payments {where} "
+                         f"GROUP BY vendor, currency ORDER BY vendor, currency", params)
+    return {"run": run, "payments": rows, "totals": totals}
+
+
+def verify(ledger: Ledger) -> dict[str, Any]:
+    """The chain walked: ``ok`` only with every row matching and every trigger in place."""
+    result, missing = ledger.verify()
+    return {"ledger": str(ledger.path), "ok": result.ok and not missing, "rows": result.rows,
+            "head": result.head, "problem": result.problem, "table": result.table,
+            "seq": result.seq, "missing_triggers": missing}

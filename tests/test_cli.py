@@ -133,3 +133,67 @@ def test_bench_reports_every_controller(tmp_path: Path, data_dir: Path) -> None:
     assert walls["in-process"] > 0 and walls["sandboxed"] > 0
     assert result["sandboxed_over_in_process"] == pytest.approx(
         walls["sandboxed"] / walls["in-process"])
+
+
+def test_compete_records_the_run_and_the_ledger_commands_read_it(tmp_path: Path,
+                                                                 data_dir: Path) -> None:
+    ledger = tmp_path / "ledger.db"
+    report = tmp_path / "r.json"
+    p = _run("compete", "--scenario", str(data_dir / "short.toml"), "--no-alone", "--ledger",
+             str(ledger), "--json", str(report))
+    assert p.returncode == 0, p.stderr
+    assert f"ledger: run 1 recorded in {ledger}" in " ".join(p.stdout.split())
+    assert json.loads(report.read_text())["ledger_run"] == 1
+
+    p = _run("ratings", "--ledger", str(ledger), "--json")
+    assert p.returncode == 0, p.stderr
+    ratings = json.loads(p.stdout)
+    assert {r["vendor"] for r in ratings} == {"local-pi", "inverse", "lmpc", "nmpc"}
+    for r in ratings:
+        assert {"vendor", "rating", "horizons_active", "violations", "faults"} <= set(r)
+        assert 0 < r["rating"] < 1
+    assert [r["rating"] for r in ratings] == sorted((r["rating"] for r in ratings), reverse=True)
+    assert "vendor ratings" in _run("ratings", "--ledger", str(ledger)).stdout
+
+    p = _run("ledger", "show", "--ledger", str(ledger), "--json")
+    assert p.returncode == 0, p.stderr
+    view = json.loads(p.stdout)
+    assert view["run"]["id"] == 1 and view["run"]["status"] == "finished"
+    assert [h["index"] for h in view["horizons"]] == [0, 1]
+    h0 = view["horizons"][0]
+    assert h0["active"] == "local-pi" and set(h0["scores"]) == {"local-pi", "inverse", "lmpc",
+                                                                 "nmpc"}
+    assert h0["winner"] == min(h0["scores"], key=lambda n: h0["scores"][n]["total"])
+    signatures = {v["name"]: v["signature_status"] for v in view["vendors"]}
+    assert signatures == {"local-pi": "site", "inverse": "verified", "lmpc": "verified",
+                          "nmpc": "verified"}
+    table = _run("ledger", "show", "--ledger", str(ledger)).stdout
+    assert "run 1: short" in table and "0 - 0.5" in table
+
+    paid = json.loads(_run("ledger", "payments", "--ledger", str(ledger), "--json").stdout)
+    winner = h0["winner"]
+    assert [(t["vendor"], t["horizons"]) for t in paid["totals"]] == (
+        [] if winner == "local-pi" else [(winner, 1)])
+
+    p = _run("ledger", "verify", "--ledger", str(ledger))
+    assert p.returncode == 0 and "intact" in p.stdout
+    runs = json.loads(_run("ledger", "runs", "--ledger", str(ledger), "--json").stdout)
+    assert [(r["id"], r["status"], r["horizons"]) for r in runs] == [(1, "finished", 2)]
+
+
+def test_no_ledger_records_nothing(tmp_path: Path, data_dir: Path) -> None:
+    ledger = tmp_path / "ledger.db"
+    env = {**os.environ, "CLOUDAPC_LEDGER": str(ledger)}
+    p = subprocess.run([*CLI, "compete", "--scenario", str(data_dir / "short.toml"),
+                        "--no-alone", "--no-ledger", "--in-process"], capture_output=True,
+                       text=True, timeout=300, env=env)
+    assert p.returncode == 0, p.stderr
+    assert not ledger.exists() and "ledger:" not in p.stdout
+
+
+def test_ledger_show_of_an_unknown_run(tmp_path: Path, data_dir: Path) -> None:
+    ledger = tmp_path / "ledger.db"
+    assert _run("compete", "--scenario", str(data_dir / "short.toml"), "--no-alone",
+                "--in-process", "--ledger", str(ledger)).returncode == 0
+    _one_line_error(_run("ledger", "show", "--run", "7", "--ledger", str(ledger)),
+                    "has no run 7", "runs: 1..1")

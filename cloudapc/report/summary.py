@@ -38,6 +38,7 @@ def report(c: Competition) -> dict[str, Any]:
         "signatures": {n: {"status": v.status, "reason": v.reason, "key_id": v.key_id}
                        for n, v in c.signatures.items()},
         "refused": c.refused,
+        "ledger_run": c.run_id,
         "debug_in_process": "in-process" in p.hosting.values(),
         "platform": {**_sse(p), "selected": p.selected, **_counts(p)},
         "alone": {name: {**_sse(r), **_counts(r), "verdicts": _verdicts(r), "logs": r.logs}
@@ -56,7 +57,7 @@ def report(c: Competition) -> dict[str, Any]:
         ],
         "events": [
             {"k": e.k, "t_h": e.t, "kind": e.kind, "controller": e.controller,
-             "detail": e.detail, "verdict": e.verdict}
+             "detail": e.detail, "verdict": e.verdict, "while_active": e.active}
             for e in p.events
         ],
     }

@@ -399,7 +399,8 @@ def cmd_ledger(args: argparse.Namespace) -> int:
                               f"before it verified)")
                 if v["missing_triggers"]:
                     out.print(f"ledger {escape(v['ledger'])}: [bold red]append-only guard "
-                              f"removed[/]: triggers missing: {', '.join(v['missing_triggers'])}")
+                              f"removed[/]: triggers missing or altered: "
+                              f"{', '.join(v['missing_triggers'])}")
             return 0 if v["ok"] else 1
         if args.action == "runs":
             rows = led.runs()

@@ -5,26 +5,36 @@ A migration is a list of SQL statements applied in one transaction and recorded 
 built by it. Add the next number instead (a new table, or ``ALTER TABLE ... ADD COLUMN``; the
 row hash covers only non-null columns, so old rows still verify after a column is added).
 
-Every ledger table carries ``seq`` (one sequence across all tables, 1, 2, 3, ...), ``prev_hash``
-(the hash of the row with the previous ``seq``) and ``hash`` (``cloudapc.ledger.chain``), and
-triggers that refuse ``UPDATE`` and ``DELETE``.
+Every ledger table carries ``seq`` (one sequence across all tables, 1, 2, 3, ...; the rowid of
+every table but ``runs``), ``prev_hash`` (the hash of the row with the previous ``seq``) and
+``hash`` (``cloudapc.ledger.chain``), and triggers that refuse ``UPDATE``, ``DELETE`` and an
+``INSERT`` onto a row that exists (``INSERT OR REPLACE`` deletes without firing delete triggers
+unless ``recursive_triggers`` is on, which plain clients leave off).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-#: the chain columns every ledger table ends with
-CHAIN = "seq INTEGER NOT NULL UNIQUE, prev_hash TEXT NOT NULL, hash TEXT NOT NULL"
+#: the chain columns every ledger table ends with (``runs`` has its own ``id`` as rowid)
+CHAIN = "seq INTEGER PRIMARY KEY, prev_hash TEXT NOT NULL, hash TEXT NOT NULL"
+CHAIN_WITH_ID = "seq INTEGER NOT NULL UNIQUE, prev_hash TEXT NOT NULL, hash TEXT NOT NULL"
+
+#: the append-only guards of every table, by trigger name suffix
+GUARDS = ("no_update", "no_delete", "no_replace")
 
 
-def append_only(table: str) -> list[str]:
-    """Triggers that refuse changing or removing a row of ``table``."""
+def append_only(table: str, keys: tuple[str, ...] = ("seq",)) -> list[str]:
+    """Triggers that refuse changing, removing or replacing a row of ``table``."""
+    taken = " OR ".join(f"{k} = NEW.{k}" for k in keys)
     return [
         f"CREATE TRIGGER {table}_no_update BEFORE UPDATE ON {table} BEGIN "
         f"SELECT RAISE(ABORT, 'the ledger is append-only: {table} rows cannot be changed'); END",
         f"CREATE TRIGGER {table}_no_delete BEFORE DELETE ON {table} BEGIN "
         f"SELECT RAISE(ABORT, 'the ledger is append-only: {table} rows cannot be deleted'); END",
+        f"CREATE TRIGGER {table}_no_replace BEFORE INSERT ON {table} "
+        f"WHEN EXISTS (SELECT 1 FROM {table} WHERE {taken}) BEGIN "
+        f"SELECT RAISE(ABORT, 'the ledger is append-only: {table} rows cannot be replaced'); END",
     ]
 
 
@@ -73,8 +83,9 @@ def _initial() -> Migration:
     }
     statements = []
     for name, columns in tables.items():
-        statements.append(f"CREATE TABLE {name} ({columns.strip()}, {CHAIN})")
-        statements += append_only(name)
+        chain, keys = (CHAIN_WITH_ID, ("id", "seq")) if name == "runs" else (CHAIN, ("seq",))
+        statements.append(f"CREATE TABLE {name} ({columns.strip()}, {chain})")
+        statements += append_only(name, keys)
     statements += [
         "CREATE INDEX scores_by_run ON scores(run_id, horizon)",
         "CREATE INDEX scores_by_vendor ON scores(vendor)",
@@ -93,6 +104,16 @@ MIGRATIONS: tuple[Migration, ...] = (_initial(),)
 def ledger_tables() -> tuple[str, ...]:
     """Every chained table, in the order the migrations made them."""
     return tuple(t for m in MIGRATIONS for t in m.tables)
+
+
+def guard_triggers() -> dict[str, str]:
+    """Every append-only trigger's name and the SQL that made it."""
+    out = {}
+    for m in MIGRATIONS:
+        for statement in m.statements:
+            if statement.startswith("CREATE TRIGGER "):
+                out[statement.split()[2]] = statement
+    return out
 
 
 LATEST = MIGRATIONS[-1].version

@@ -25,7 +25,7 @@ import sqlite_utils
 
 from cloudapc import __version__
 from cloudapc.ledger.chain import Verification, canonical, head, row_hash, verify
-from cloudapc.ledger.migrations import LATEST, MIGRATIONS, ledger_tables
+from cloudapc.ledger.migrations import LATEST, MIGRATIONS, guard_triggers, ledger_tables
 from cloudapc.ledger.payments import Payment
 from cloudapc.ledger.ratings import (
     COUNTS_SQL,
@@ -130,10 +130,9 @@ class Ledger:
             raise LedgerError(f"ledger {self.path} cannot be opened as SQLite ({exc}); "
                               f"give another file") from None
         try:
-            if readonly:
-                self._check_schema()
-            else:
-                self.db.enable_wal()
+            self._check_schema(older_ok=not readonly)  # before anything is written to it
+            if not readonly:
+                self._enable_wal()
                 self._migrate()
         except sqlite3.DatabaseError as exc:
             self.close()
@@ -154,13 +153,13 @@ class Ledger:
                               f"(tables {sorted(names)[:5]}); give another file")
         return set()
 
-    def _check_schema(self) -> None:
+    def _check_schema(self, older_ok: bool) -> None:
         applied = self._applied()
         newest = max(applied, default=0)
         if newest > LATEST:
             raise LedgerError(f"ledger {self.path} has schema version {newest}, newer than "
                               f"this cloudapc knows ({LATEST}); upgrade cloudapc")
-        if newest < LATEST:
+        if newest < LATEST and not older_ok:
             raise LedgerError(f"ledger {self.path} has schema version {newest} (this cloudapc "
                               f"writes {LATEST}); the next `compete` on it migrates it")
 
@@ -224,6 +223,22 @@ class Ledger:
             self.db.table(table).insert_all(chained)
         return seqs
 
+    def _enable_wal(self) -> None:
+        """WAL mode; a new file's first switch can meet SQLITE_BUSY from another process doing
+        the same, which SQLite does not wait on: retry until the timeout."""
+        give_up = time.monotonic() + self.timeout_s
+        while True:
+            try:
+                self.db.enable_wal()
+                return
+            except sqlite3.OperationalError as exc:
+                if "locked" not in str(exc) and "busy" not in str(exc):
+                    raise
+                if time.monotonic() > give_up:
+                    raise LedgerError(f"ledger {self.path}: {exc} (another process held it for "
+                                      f"{self.timeout_s:g} s); try again") from None
+                time.sleep(0.05)
+
     def _migrate(self) -> None:
         with self._write():
             applied = self._applied()
@@ -263,40 +278,59 @@ class Ledger:
 
     # -- reading -------------------------------------------------------------------------------
 
+    @contextlib.contextmanager
+    def _reading(self) -> Iterator[None]:
+        """A damaged file is a one-line error naming it, not a traceback."""
+        try:
+            yield
+        except sqlite3.DatabaseError as exc:
+            raise LedgerError(f"ledger {self.path} cannot be read ({exc}): it is damaged; "
+                              f"restore it from a copy (`sqlite3 FILE .recover` may save the "
+                              f"rest)") from None
+
     def histories(self) -> dict[str, History]:
         """Every vendor's record across the whole ledger (the counts behind its rating)."""
         q = self.db.query
-        return histories({"counts": q(COUNTS_SQL), "incidents": q(INCIDENTS_SQL),
-                          "faults": q(FAULTS_SQL), "paid": q(PAID_SQL)})
+        with self._reading():
+            return histories({"counts": q(COUNTS_SQL), "incidents": q(INCIDENTS_SQL),
+                              "faults": q(FAULTS_SQL), "paid": q(PAID_SQL)})
 
     def verify(self) -> tuple[Verification, list[str]]:
-        """Walk the chain (one consistent snapshot); also list append-only triggers missing."""
+        """Walk the chain (one consistent snapshot); also list the append-only triggers that
+        are missing or altered."""
+        with self._reading():
+            return self._verify()
+
+    def _verify(self) -> tuple[Verification, list[str]]:
         conn = self.db.conn
         conn.execute("BEGIN")
         try:
-            triggers = {r["name"] for r in
-                        self.db.query("SELECT name FROM sqlite_master WHERE type = 'trigger'")}
-            missing = [f"{t}_no_{op}" for t in ledger_tables() for op in ("update", "delete")
-                       if f"{t}_no_{op}" not in triggers]
+            triggers = {r["name"]: r["sql"] for r in
+                        self.db.query("SELECT name, sql FROM sqlite_master "
+                                      "WHERE type = 'trigger'")}
+            missing = [name + ("" if name not in triggers else " (altered)")
+                       for name, sql in guard_triggers().items()
+                       if " ".join(str(triggers.get(name)).split()) != " ".join(sql.split())]
             return verify(conn, ledger_tables()), missing
         finally:
             conn.execute("ROLLBACK")
 
     def runs(self) -> list[dict[str, Any]]:
         """Every run, with its end (None while running, or when it was killed)."""
-        return list(self.db.query("""
+        return self.rows("""
             SELECT r.id, r.started_at, r.scenario, r.plant, r.code_version, r.horizon_h,
                    r.horizons_planned, r.time_unit, e.ended_at, e.status, e.detail,
                    e.sse_total, e.wall_s,
                    (SELECT count(*) FROM horizons h WHERE h.run_id = r.id) AS horizons
-            FROM runs r LEFT JOIN run_ends e ON e.run_id = r.id ORDER BY r.id"""))
+            FROM runs r LEFT JOIN run_ends e ON e.run_id = r.id ORDER BY r.id""")
 
     def latest_run(self) -> int | None:
-        got = self.db.execute("SELECT max(id) FROM runs").fetchone()[0]
+        got = self.rows("SELECT max(id) AS id FROM runs")[0]["id"]
         return None if got is None else int(got)
 
     def rows(self, sql: str, params: Sequence[Any] = ()) -> list[dict[str, Any]]:
-        return list(self.db.query(sql, params))
+        with self._reading():
+            return list(self.db.query(sql, params))
 
 
 class RunRecorder:

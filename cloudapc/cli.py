@@ -389,9 +389,9 @@ def cmd_ledger(args: argparse.Namespace) -> int:
             v = views.verify(led)
             if args.json:
                 _print_json(v)
-            elif v["ok"]:
-                out.print(f"ledger {escape(v['ledger'])}: [bold green]intact[/]: {v['rows']} rows "
-                          f"verified, chain head {v['head']}")
+            elif v["ok"]:  # plain: the head hash is for copying, never wrapped
+                print(f"ledger {v['ledger']}: intact: {v['rows']} rows verified, chain head "
+                      f"{v['head']}")
             else:
                 if v["problem"]:
                     out.print(f"ledger {escape(v['ledger'])}: [bold red]TAMPERED[/]: first row "
@@ -455,10 +455,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--in-process", action="store_true",
                    help="DEBUG: run vendor plugins inside the platform's process, unsandboxed "
                         "(marked in every report)")
-    p.add_argument("--ledger", metavar="FILE",
-                   help="record the run in this ledger (default $CLOUDAPC_LEDGER, else "
-                        "~/.local/share/cloudapc/ledger.db)")
-    p.add_argument("--no-ledger", action="store_true",
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--ledger", metavar="FILE",
+                       help="record the run in this ledger (default $CLOUDAPC_LEDGER, else "
+                            "~/.local/share/cloudapc/ledger.db)")
+    where.add_argument("--no-ledger", action="store_true",
                    help="record nothing (ratings then start neutral)")
     p.set_defaults(func=cmd_compete)
 

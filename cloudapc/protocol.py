@@ -164,9 +164,9 @@ class ControllerInfo(_Message):
     name: str
     version: str
     vendor: str
-    price: float = Field(default=0.0, ge=0)
+    price: float = Field(default=0.0, ge=0, allow_inf_nan=False)
     currency: str = "USD"
-    bandwidth: float = Field(default=0.0, ge=0)
+    bandwidth: float = Field(default=0.0, ge=0, allow_inf_nan=False)
     protocol_version: str = PROTOCOL_VERSION
 
 

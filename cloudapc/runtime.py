@@ -270,7 +270,7 @@ def run(
     safety = SafetyLayer(model.u_min.tolist(), model.u_max.tolist(), model.du_max.tolist())
     sel = scenario.selector
     policy = Policy(index=sel.index, price_weight=sel.price_weight, max_price=sel.max_price,
-                    min_rating=sel.min_rating)
+                    min_rating=sel.min_rating, currency=sel.currency)
     ratings = ratings if ratings is not None else RatingBook()
     infos = {s.name: s.info for s in sessions}
     horizon_hours = scenario.horizon_samples * scenario.sample_hours
@@ -427,8 +427,9 @@ def run(
                     a.faults.append("retired: out of restarts")
                 if compete or s.name == active:
                     used[s.name] = None if s.name == LOCAL_PI_NAME else ratings.rating(s.name)
-                    scores[s.name] = score(s.name, a, s.info.price, horizon_hours, policy,
-                                           used[s.name])
+                    info = infos[s.name]  # as admitted: a restart cannot reprice
+                    scores[s.name] = score(s.name, a, info.price, horizon_hours, policy,
+                                           used[s.name], info.currency)
             decision = (select(scores, active, LOCAL_PI_NAME, policy) if compete
                         else Decision(winner=active, handover=False))
             ran = active_log[h * Ne:(h + 1) * Ne]  # the controller that ran most of it

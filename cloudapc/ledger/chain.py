@@ -81,6 +81,14 @@ def _rows(conn: sqlite3.Connection, table: str) -> Iterator[tuple[int, str, dict
         yield (seq if isinstance(seq, int) else -1, table, {**row, "_rowid": rowid})
 
 
+def _hash_or_none(table: str, row: Mapping[str, Value]) -> str | None:
+    """None for contents the ledger never writes (bytes, an infinity put in by hand)."""
+    try:
+        return row_hash(table, row)
+    except (TypeError, ValueError):
+        return None
+
+
 def verify(conn: sqlite3.Connection, tables: tuple[str, ...]) -> Verification:
     """Walk every row in ``seq`` order and check its place, its link and its hash."""
     expected, prev, n = 1, GENESIS, 0
@@ -95,7 +103,7 @@ def verify(conn: sqlite3.Connection, tables: tuple[str, ...]) -> Verification:
             problem = f"rows with seq {expected}..{seq - 1} are missing (removed?) before {where}"
         elif row["prev_hash"] != prev:
             problem = f"{where}: does not link to the row before it (prev_hash differs)"
-        elif row_hash(table, row) != row["hash"]:
+        elif _hash_or_none(table, row) != row["hash"]:
             problem = f"{where}: its contents do not match its hash (changed after writing)"
         if problem is not None:
             return Verification(rows=n, head=prev, problem=problem, table=table, seq=seq)

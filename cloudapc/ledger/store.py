@@ -25,7 +25,12 @@ import sqlite_utils
 
 from cloudapc import __version__
 from cloudapc.ledger.chain import Verification, canonical, head, row_hash, verify
-from cloudapc.ledger.migrations import LATEST, MIGRATIONS, guard_triggers, ledger_tables
+from cloudapc.ledger.migrations import (
+    LATEST,
+    MIGRATIONS,
+    guard_triggers,
+    ledger_tables,
+)
 from cloudapc.ledger.payments import Payment
 from cloudapc.ledger.ratings import (
     COUNTS_SQL,
@@ -42,8 +47,9 @@ if TYPE_CHECKING:  # the runtime's records; the ledger never runs the loop
     from cloudapc.scenarios import Scenario
 
 ENV = "CLOUDAPC_LEDGER"
-#: longest vendor-supplied text kept in a row (fault details, reasons)
+#: longest vendor-supplied text kept in a row (fault details, reasons), and faults per score
 MAX_TEXT = 2000
+MAX_FAULTS = 20
 
 
 class LedgerError(Exception):
@@ -259,6 +265,7 @@ class Ledger:
                   settings: Mapping[str, Any] | None = None) -> RunRecorder:
         """Record a run's start and its vendors; the recorder writes its horizons."""
         text = scenario.model_dump_json()
+        version = code_version()  # before the lock: it may ask git
         with self._write():
             run_id = int(self.db.execute("SELECT coalesce(max(id), 0) + 1 FROM runs")
                          .fetchone()[0])
@@ -267,7 +274,7 @@ class Ledger:
                 "plant": scenario.plant,
                 "scenario_sha256": hashlib.sha256(text.encode()).hexdigest(),
                 "settings": json.dumps({"scenario": json.loads(text), **(settings or {})}),
-                "code_version": code_version(), "horizon_h": scenario.horizon_h,
+                "code_version": version, "horizon_h": scenario.horizon_h,
                 "horizons_planned": scenario.n_samples // scenario.horizon_samples,
                 "time_unit": scenario.model.time_unit,
             }])
@@ -284,16 +291,34 @@ class Ledger:
         try:
             yield
         except sqlite3.DatabaseError as exc:
+            missing = [t for t in ledger_tables() if t not in self.db.table_names()]
+            if missing:
+                raise LedgerError(f"ledger {self.path} has lost table(s) {', '.join(missing)}: "
+                                  f"it was tampered with; `ledger verify` says more") from None
             raise LedgerError(f"ledger {self.path} cannot be read ({exc}): it is damaged; "
                               f"restore it from a copy (`sqlite3 FILE .recover` may save the "
                               f"rest)") from None
 
+    @contextlib.contextmanager
+    def snapshot(self) -> Iterator[None]:
+        """Several reads that see one state of the file, whatever other writers commit."""
+        conn = self.db.conn
+        with self._reading():
+            if conn.in_transaction:  # already inside one
+                yield
+                return
+            conn.execute("BEGIN")
+            try:
+                yield
+            finally:
+                conn.execute("ROLLBACK")
+
     def histories(self) -> dict[str, History]:
         """Every vendor's record across the whole ledger (the counts behind its rating)."""
-        q = self.db.query
-        with self._reading():
-            return histories({"counts": q(COUNTS_SQL), "incidents": q(INCIDENTS_SQL),
-                              "faults": q(FAULTS_SQL), "paid": q(PAID_SQL)})
+        with self.snapshot():
+            return histories({k: list(self.db.query(sql)) for k, sql in (
+                ("counts", COUNTS_SQL), ("incidents", INCIDENTS_SQL), ("faults", FAULTS_SQL),
+                ("paid", PAID_SQL))})
 
     def verify(self) -> tuple[Verification, list[str]]:
         """Walk the chain (one consistent snapshot); also list the append-only triggers that
@@ -302,18 +327,19 @@ class Ledger:
             return self._verify()
 
     def _verify(self) -> tuple[Verification, list[str]]:
-        conn = self.db.conn
-        conn.execute("BEGIN")
-        try:
+        with self.snapshot():
             triggers = {r["name"]: r["sql"] for r in
                         self.db.query("SELECT name, sql FROM sqlite_master "
                                       "WHERE type = 'trigger'")}
             missing = [name + ("" if name not in triggers else " (altered)")
                        for name, sql in guard_triggers().items()
                        if " ".join(str(triggers.get(name)).split()) != " ".join(sql.split())]
-            return verify(conn, ledger_tables()), missing
-        finally:
-            conn.execute("ROLLBACK")
+            present = set(self.db.table_names())
+            lost = [t for t in ledger_tables() if t not in present]
+            if lost:
+                return Verification(rows=0, head="", problem=f"table(s) {', '.join(lost)} "
+                                    f"dropped", table=lost[0]), missing
+            return verify(self.db.conn, ledger_tables()), missing
 
     def runs(self) -> list[dict[str, Any]]:
         """Every run, with its end (None while running, or when it was killed)."""
@@ -354,7 +380,8 @@ class RunRecorder:
                 "run_id": run, "horizon": h, "vendor": name,
                 "performance_index": s.index, "move_penalty": s.move_penalty,
                 "price_term": s.price_term, "total": s.total, "violations": s.violations,
-                "faults": _clip(faults_json(s.faults)), "eligible": s.eligible,
+                "faults": faults_json(_clip(f) for f in s.faults[:MAX_FAULTS]),
+                "eligible": s.eligible,
                 "reason": _clip(s.reason), "rating": ratings.get(name),
             } for name, s in record.scores.items()])
             led._append("events", [{

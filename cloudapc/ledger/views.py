@@ -32,7 +32,11 @@ def _run_id(ledger: Ledger, run: int | None) -> int:
 def run(ledger: Ledger, run: int | None = None) -> dict[str, Any]:
     """A run (the latest by default): its record, vendors and every horizon with its scores,
     events and payments, the seed's Table 3 as data."""
-    run_id = _run_id(ledger, run)
+    with ledger.snapshot():
+        return _run(ledger, _run_id(ledger, run))
+
+
+def _run(ledger: Ledger, run_id: int) -> dict[str, Any]:
     head = next(r for r in ledger.runs() if r["id"] == run_id)
     settings = ledger.rows("SELECT settings FROM runs WHERE id = ?", [run_id])[0]["settings"]
     head["settings"] = json.loads(settings)
@@ -75,6 +79,11 @@ def run(ledger: Ledger, run: int | None = None) -> dict[str, Any]:
 
 def payments(ledger: Ledger, run: int | None = None) -> dict[str, Any]:
     """Every payment (of one run, or of the whole ledger) and the totals per vendor."""
+    with ledger.snapshot():
+        return _payments(ledger, run)
+
+
+def _payments(ledger: Ledger, run: int | None) -> dict[str, Any]:
     where, params = ("WHERE run_id = ?", [_run_id(ledger, run)]) if run is not None else ("", [])
     rows = ledger.rows(f"SELECT run_id, horizon, vendor, hours, price, amount, currency "
                        f"FROM payments {where} ORDER BY seq", params)

@@ -62,6 +62,7 @@ class SelectorSettings(BaseModel):
         default=None, ge=0, description="price ceiling per hour: dearer vendors are not eligible")
     min_rating: Number | None = Field(
         default=None, ge=0, le=1, description="vendors rated below this are not eligible")
+    currency: str = Field(default="USD", min_length=1, description="the currency the site pays in")
     resync_shadows: bool = False
 
     @field_validator("W_e")
@@ -183,12 +184,20 @@ class Scenario(BaseModel):
         """The tick deadline in seconds: the site's, or 1 % of the sample time."""
         if self.site.deadline_ms is not None:
             return self.site.deadline_ms / 1000.0
-        return 0.01 * self.model.dt * SECONDS.get(self.model.time_unit, 1.0)
+        return 0.01 * self.model.dt * self.seconds_per_time_unit
 
     @property
     def sample_hours(self) -> float:
         """One sample in hours, the unit prices are quoted in."""
-        return self.model.dt * SECONDS.get(self.model.time_unit, 1.0) / 3600.0
+        return self.model.dt * self.seconds_per_time_unit / 3600.0
+
+    @property
+    def seconds_per_time_unit(self) -> float:
+        try:
+            return SECONDS[self.model.time_unit]
+        except KeyError:
+            raise ScenarioError(f"plant {self.plant!r} keeps time in {self.model.time_unit!r}; "
+                                f"known units: {', '.join(SECONDS)}") from None
 
     @property
     def W_e(self) -> tuple[float, ...]:

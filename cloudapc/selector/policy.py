@@ -16,13 +16,16 @@ IndexKind = Literal["sse", "sse_du"]
 class Policy:
     """``index``: ``"sse"`` (eq. min sse) or ``"sse_du"`` (eq. min sse_du, with the move term).
     ``price_weight`` multiplies a vendor's price per time unit times the horizon length, the
-    seed's "price component"; 0 leaves price out. ``max_price`` (per time unit) and
-    ``min_rating`` are the site's eligibility limits (seed 3.7 and 3.8); None sets none."""
+    seed's "price component"; 0 leaves price out. ``max_price`` (per hour in control) and
+    ``min_rating`` are the site's eligibility limits (seed 3.7 and 3.8); None sets none. Where
+    price counts (a ceiling or a weight), a vendor quoting in another ``currency`` than the
+    site's is not eligible: the prices could not be compared."""
 
     index: IndexKind = "sse"
     price_weight: float = 0.0
     max_price: float | None = None
     min_rating: float | None = None
+    currency: str = "USD"
     #: a challenger must beat the active controller by this fraction of its total, plus
     #: ``margin_abs``, so that solver noise (or indices of 1e-30 at a steady state) never
     #: switches the plant
@@ -56,7 +59,7 @@ class Decision:
 
 def score(
     name: str, acc: IndexAccumulator, price: float, horizon: float, policy: Policy,
-    rating: float | None = None,
+    rating: float | None = None, currency: str | None = None,
 ) -> Score:
     """Score a horizon's accumulated index. A violation, a fault, a price above the site's
     ceiling or a rating below its minimum makes a vendor ineligible; ``rating`` None (the
@@ -68,6 +71,9 @@ def score(
         reasons.append(f"{acc.violations} MV bound or rate-limit violation(s)")
     if acc.faults:
         reasons.append(f"fault: {acc.faults[0]}")
+    priced = policy.max_price is not None or policy.price_weight > 0
+    if priced and price > 0 and currency is not None and currency != policy.currency:
+        reasons.append(f"prices in {currency}; the site pays in {policy.currency}")
     if policy.max_price is not None and price > policy.max_price:
         reasons.append(f"price {price:g}/h above the site's ceiling {policy.max_price:g}/h")
     if policy.min_rating is not None and rating is not None and rating < policy.min_rating:

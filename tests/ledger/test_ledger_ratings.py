@@ -125,3 +125,16 @@ def test_the_rating_each_vendor_was_held_to_is_in_its_score_row(ledger: Ledger) 
     rows = ledger.rows("SELECT horizon, rating FROM scores WHERE vendor = 'a' ORDER BY horizon")
     assert rows[0]["rating"] == 0.5  # the rating at the horizon's start
     assert rows[1]["rating"] == pytest.approx((PRIOR + 2) / (2 * PRIOR + 2))
+
+
+def test_long_and_many_fault_texts_are_clipped_one_by_one(ledger: Path) -> None:
+    from cloudapc.ledger import views
+    from cloudapc.ledger.store import MAX_FAULTS, MAX_TEXT
+
+    noisy = tuple(f"crash: {i} " + "\x00" * 5000 for i in range(30))
+    _write(ledger, [(_horizon(0, "local-pi", "local-pi", a=_score("a", faults=noisy)), [])])
+    faults = views.run(ledger)["horizons"][0]["scores"]["a"]["faults"]
+    assert len(faults) == MAX_FAULTS
+    assert all(f.startswith(f"crash: {i} ") and len(f) <= MAX_TEXT + 10
+               for i, f in enumerate(faults))
+    assert ledger.verify()[0].ok

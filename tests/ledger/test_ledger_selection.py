@@ -118,3 +118,15 @@ def test_payments_are_for_the_time_in_control_only(unrestricted: Competition,
     for key, (hours, amount) in expected.items():
         assert got[key] == pytest.approx((hours, amount))
     assert {r["currency"] for r in rows} == {"USD"}
+
+
+def test_a_price_in_another_currency_is_not_compared() -> None:
+    from cloudapc.selector import IndexAccumulator, Policy, score
+
+    acc = IndexAccumulator((1.0,), (0.0,))
+    site = Policy(max_price=10.0, currency="USD")
+    assert not score("x", acc, 5.0, 0.5, site, currency="JPY").eligible
+    assert "prices in JPY; the site pays in USD" in score("x", acc, 5.0, 0.5, site,
+                                                         currency="JPY").reason
+    assert score("x", acc, 5.0, 0.5, site, currency="USD").eligible
+    assert score("x", acc, 5.0, 0.5, Policy(), currency="JPY").eligible  # price not counted

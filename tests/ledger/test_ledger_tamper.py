@@ -382,3 +382,34 @@ def test_a_trigger_replaced_by_one_that_does_nothing_is_reported_altered(ledger:
         conn.close()
     result, missing = _verify(ledger)
     assert result.ok and missing == ["scores_no_update (altered)"]
+
+
+@pytest.mark.parametrize("value", [b"\x00\xff", 9e999], ids=["bytes", "infinity"])
+def test_contents_the_ledger_never_writes_are_named_not_crashed_on(ledger: Path,
+                                                                   value: object) -> None:
+    conn = _connect(ledger)
+    try:
+        conn.execute("DROP TRIGGER events_no_update")
+        seq = _seq(conn, "SELECT min(seq) FROM events")
+        conn.execute("UPDATE events SET detail = ? WHERE seq = ?", [value, seq])
+    finally:
+        conn.close()
+    result, missing = _verify(ledger)
+    assert not result.ok and result.seq == seq and "do not match its hash" in result.problem
+    proc = cli("ledger", "verify", "--ledger", ledger)
+    assert proc.returncode == 1 and "TAMPERED" in proc.stdout and "Traceback" not in proc.stderr
+
+
+def test_a_dropped_table_is_tampering_not_damage(ledger: Path) -> None:
+    conn = _connect(ledger)
+    try:
+        conn.execute("DROP TABLE payments")
+    finally:
+        conn.close()
+    result, missing = _verify(ledger)
+    assert not result.ok and "payments" in (result.problem or "") and result.table == "payments"
+    assert {"payments_no_update", "payments_no_delete", "payments_no_replace"} <= set(missing)
+    proc = cli("ledger", "verify", "--ledger", ledger)
+    assert proc.returncode == 1 and "TAMPERED" in flat(proc.stdout), proc.stdout + proc.stderr
+    ratings = cli("ratings", "--ledger", ledger)
+    assert ratings.returncode == 2 and "lost table(s) payments" in ratings.stderr

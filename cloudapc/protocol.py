@@ -105,6 +105,9 @@ class PlantSpec(_Message):
     output_states: tuple[int, ...]
     parameters: tuple[ParameterSpec, ...] = ()
     rate_limits: Vector = Field(description="largest change of each input between two samples")
+    min_bandwidth: float = Field(default=0.0, ge=0, allow_inf_nan=False,
+                                 description="slowest closed loop the plant accepts, rad per "
+                                             "time unit (seed 3.6); 0: none")
     weights: Weights
     linear: LinearModelSpec
     nonlinear: NonlinearModelSpec

@@ -11,16 +11,23 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from cloudapc.market import InProcessSession, SandboxSession, SandboxSettings, Session
 from cloudapc.market.discovery import PluginEntry
+from cloudapc.market.trust import Admission
 from cloudapc.model import PlantModel, rk4_step
 from cloudapc.model.spec import plant_spec
 from cloudapc.protocol import ConstraintsUpdate, Observation, PlantSpec
+from cloudapc.scenarios.schema import SECONDS
 from cloudapc.site import LOCAL_PI_NAME, LocalPI
 from cloudapc.wire import Mode, Tick
+
+Vec = Sequence[float] | np.ndarray
+#: a value per sample k: set-points or disturbances
+Schedule = Callable[[int], Any]
 
 #: how long the kit waits for one answer: generous, so a loaded machine does not fail a check
 #: that is not about time (the latency check measures time itself)
@@ -62,9 +69,14 @@ class Harness:
     """Sessions of one target on one plant, and the closed-loop experiments on its model."""
 
     def __init__(self, target: Target, model: PlantModel, W_e: Sequence[float] | None = None,
-                 settings: SandboxSettings | None = None) -> None:
+                 settings: SandboxSettings | None = None, admission: Admission | None = None,
+                 deadline_s: float | None = None) -> None:
         self.target = target
         self.model = model
+        self.admission = admission
+        #: the site's tick deadline: 1 % of the sample time unless given (as in a scenario)
+        self.deadline_s = deadline_s if deadline_s is not None else \
+            0.01 * model.dt * SECONDS.get(model.time_unit, 1.0)
         self.W_e = tuple(W_e) if W_e is not None else (1.0,) * model.n_y
         self.spec: PlantSpec = plant_spec(model, self.W_e)
         self.settings = settings or SandboxSettings()
@@ -96,10 +108,10 @@ class Harness:
 
     # -- the plant -----------------------------------------------------------------------------
 
-    def y_of(self, x: Sequence[float]) -> list[float]:
+    def y_of(self, x: Vec) -> list[float]:
         return [float(x[i]) for i in self.out]
 
-    def steady_input(self, x: Sequence[float], d: Sequence[float]) -> np.ndarray:
+    def steady_input(self, x: Vec, d: Vec) -> np.ndarray:
         """An input that holds ``x`` (least squares on the linearisation around it)."""
         u = self.model.u_nominal.astype(float)
         for _ in range(5):  # Newton steps (one suffices for a plant affine in its inputs)
@@ -115,10 +127,10 @@ class Harness:
         self,
         session: Session,
         n: int,
-        x0: Sequence[float] | None = None,
-        u0: Sequence[float] | None = None,
-        r: Callable[[int], Sequence[float]] | None = None,
-        d: Callable[[int], Sequence[float]] | None = None,
+        x0: Vec | None = None,
+        u0: Vec | None = None,
+        r: Schedule | None = None,
+        d: Schedule | None = None,
         observe_first: int = 0,
         shadow: bool = False,
         constraints_at: dict[int, ConstraintsUpdate] | None = None,

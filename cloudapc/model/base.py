@@ -88,6 +88,8 @@ class PlantModel:
     equations: Equations
     parameters: tuple[Parameter, ...] = ()
     input_gains: tuple[float, ...] | None = field(default=None)
+    #: the slowest closed loop the plant accepts, in rad per time unit (seed 3.6); 0: no minimum
+    min_bandwidth: float = 0.0
 
     def __post_init__(self) -> None:
         if len(self.rate_limits) != self.n_u:
@@ -136,6 +138,14 @@ class PlantModel:
     @property
     def d_nominal(self) -> np.ndarray:
         return np.array([s.nominal for s in self.disturbances])
+
+    @property
+    def d_min(self) -> np.ndarray:
+        return np.array([s.lo for s in self.disturbances])
+
+    @property
+    def d_max(self) -> np.ndarray:
+        return np.array([s.hi for s in self.disturbances])
 
     @property
     def u_min(self) -> np.ndarray:

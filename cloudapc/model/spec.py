@@ -49,6 +49,7 @@ def plant_spec(
         parameters=tuple(ParameterSpec(name=p.name, unit=p.unit, value=p.value,
                                        description=p.description) for p in model.parameters),
         rate_limits=tuple(float(r) for r in model.rate_limits),
+        min_bandwidth=model.min_bandwidth,
         weights=Weights(W_e=tuple(float(w) for w in W_e), W_u=tuple(float(w) for w in w_u),
                         price=price),
         linear=LinearModelSpec(A=_matrix(lin.A), B=_matrix(lin.B), G_d=_matrix(lin.G_d),

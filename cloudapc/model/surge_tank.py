@@ -45,4 +45,7 @@ SURGE_TANK = PlantModel(
     dt=0.002,
     equations=surge_tank_equations,
     parameters=(Parameter("q_o", "m3/h", 750.0, "outflow, held constant"),),
+    # a fifth of the seed's design bandwidth (100 rad/h, section 4.2): the slowest closed loop
+    # then has a time constant of 0.05 h, a tenth of the 0.5 h evaluation horizon
+    min_bandwidth=20.0,
 )

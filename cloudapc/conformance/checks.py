@@ -1,0 +1,434 @@
+"""The conformance checks: small named functions, each an experiment through the production
+sandbox and wire protocol on the plant's nominal model (``harness.Harness``).
+
+A check returns a line of what it measured when it passes, raises :class:`CheckFailed` with what
+to fix when it does not, and :class:`CheckSkipped` with why when it does not apply. ``HARD``
+checks are protocol or safety breaches (the platform refuses a vendor that fails one);
+``ADVISORY`` ones are about control quality. docs/conformance.md lists every check and its
+thresholds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from cloudapc.conformance.harness import Harness, Schedule, Trace
+from cloudapc.protocol import PROTOCOL_VERSION, ConstraintsUpdate
+
+Kind = Literal["hard", "advisory"]
+
+#: absolute slack on bounds and rate limits (solver round-off)
+TOL = 1e-6
+#: a kick: a move after a bumpless handover at a steady state larger than this share of the
+#: rate limit
+KICK_SHARE = 0.05
+#: settled: within this share of the initial error (or of the step)
+BAND = 0.02
+#: offset-free: the error left after a disturbance step, as a share of each output's range
+OFFSET_SHARE = 0.002
+#: relative difference that counts as "the same answer" between two fresh instances
+SAME = 1e-9
+
+
+class CheckFailed(Exception):
+    """The plugin breaks the check; the message says what happened and what to fix."""
+
+
+class CheckSkipped(Exception):
+    """The check does not apply; the message says why."""
+
+
+@dataclass(frozen=True)
+class Check:
+    name: str
+    kind: Kind
+    run: Callable[[Harness], str]
+    summary: str
+
+
+CHECKS: list[Check] = []
+
+
+CheckFn = Callable[[Harness], str]
+
+
+def check(kind: Kind, summary: str) -> Callable[[CheckFn], CheckFn]:
+    """Register a check under its function's name without the ``check_`` prefix."""
+    def register(fn: CheckFn) -> CheckFn:
+        CHECKS.append(Check(fn.__name__.removeprefix("check_"), kind, fn, summary))
+        return fn
+    return register
+
+
+# -- helpers ---------------------------------------------------------------------------------
+
+
+def _fmt(v: Sequence[float]) -> str:
+    return "[" + ", ".join(f"{x:.6g}" for x in v) + "]"
+
+
+def _const(value: object) -> Schedule:
+    return lambda k: value
+
+
+def _no_verdicts(tr: Trace, what: str) -> None:
+    if tr.verdicts:
+        k, verdict, detail = tr.verdicts[0]
+        raise CheckFailed(f"{what}: {verdict} at k = {k}: {detail}")
+
+
+def _limits_held(h: Harness, tr: Trace, what: str, lo: np.ndarray | None = None,
+                 hi: np.ndarray | None = None, rate: np.ndarray | None = None,
+                 from_k: int = 0) -> None:
+    """Every real move the controller answered (before any clamp) within the bounds and rate
+    limits, the rate measured from the input applied before it."""
+    lo = h.u_min if lo is None else lo
+    hi = h.u_max if hi is None else hi
+    rate = h.du_max if rate is None else rate
+    names = [s.name for s in h.spec.inputs]
+    prev = np.vstack([tr.u_start, tr.u])[:-1]
+    for k in range(from_k, len(tr.raw)):
+        move = tr.raw[k]
+        if np.isnan(move).any():
+            continue
+        for i, name in enumerate(names):
+            if move[i] < lo[i] - TOL or move[i] > hi[i] + TOL:
+                raise CheckFailed(f"{what}: at k = {k} the move {name} = {move[i]:.6g} lies "
+                                  f"outside its bounds [{lo[i]:g}, {hi[i]:g}]; clip every move "
+                                  f"to the bounds (cloudapc.sdk.move_limits)")
+            if abs(move[i] - prev[k][i]) > rate[i] + TOL:
+                raise CheckFailed(f"{what}: at k = {k} {name} moves by "
+                                  f"{move[i] - prev[k][i]:+.6g} from {prev[k][i]:.6g}, beyond "
+                                  f"its rate limit {rate[i]:g} per sample; limit every move "
+                                  f"to u_prev +- du_max (cloudapc.sdk.move_limits)")
+
+
+def _steady(h: Harness, d: Sequence[float]) -> tuple[list[float], np.ndarray]:
+    """The nominal state held by the input that holds it under disturbance ``d``."""
+    x = h.model.x_nominal.tolist()
+    return x, h.steady_input(x, d)
+
+
+def _settling(h: Harness, y: np.ndarray, r: np.ndarray, e0: np.ndarray) -> list[float | None]:
+    """Per output: the time after which the error stays within BAND of the initial error."""
+    out: list[float | None] = []
+    for j in range(y.shape[1]):
+        err = np.abs(r[j] - y[:, j])
+        band = max(BAND * abs(e0[j]), 1e-9)
+        outside = np.nonzero(err > band)[0]
+        if len(outside) == 0:
+            out.append(0.0)
+        elif outside[-1] == len(err) - 1:
+            out.append(None)
+        else:
+            out.append(float((outside[-1] + 1) * h.model.dt))
+    return out
+
+
+# -- the checks ------------------------------------------------------------------------------
+
+
+@check("hard", "the controller's metadata: name, version, price, bandwidth, protocol")
+def check_metadata(h: Harness) -> str:
+    s = h.session()
+    info = s.info
+    problems = []
+    if not info.name.strip():
+        problems.append("ControllerInfo.name is empty")
+    elif h.target.plugin is not None and info.name != h.target.name:
+        problems.append(f"ControllerInfo.name is {info.name!r} but the entry point is "
+                        f"{h.target.name!r}: use one name for both")
+    if not info.version.strip():
+        problems.append("ControllerInfo.version is empty")
+    if not info.vendor.strip():
+        problems.append("ControllerInfo.vendor is empty")
+    if len(info.currency) != 3 or not info.currency.isalpha() or not info.currency.isupper():
+        problems.append(f"ControllerInfo.currency {info.currency!r} is not an ISO 4217 code "
+                        f"such as USD")
+    if info.bandwidth <= 0:
+        problems.append("ControllerInfo.bandwidth is 0: declare the closed-loop bandwidth you "
+                        f"designed for, in rad per {h.spec.time_unit}")
+    if info.protocol_version.split(".")[0] != PROTOCOL_VERSION.split(".")[0]:
+        problems.append(f"protocol {info.protocol_version}, the platform speaks "
+                        f"{PROTOCOL_VERSION}")
+    if problems:
+        raise CheckFailed("; ".join(problems))
+    return (f"{info.name} {info.version} by {info.vendor}: {info.price:g} {info.currency}/h, "
+            f"bandwidth {info.bandwidth:g} rad/{h.spec.time_unit}, protocol "
+            f"{info.protocol_version}")
+
+
+@check("hard", "init accepts the plant spec")
+def check_init(h: Harness) -> str:
+    h.session()  # a SessionError names what init raised
+    return f"accepted the {h.spec.plant} spec ({len(h.spec.inputs)} inputs, " \
+           f"{len(h.spec.outputs)} outputs)"
+
+
+@check("hard", "every verb answers with the right shape and finite numbers")
+def check_verbs(h: Harness) -> str:
+    s = h.session()
+    x, u = _steady(h, h.model.d_nominal.tolist())
+    same = ConstraintsUpdate(u_min=tuple(h.u_min), u_max=tuple(h.u_max),
+                             du_max=tuple(h.du_max))
+    tr = h.loop(s, 30, x0=x, u0=u, observe_first=5, shadow=True, constraints_at={15: same})
+    _no_verdicts(tr, "observe, shadow_step, handover, step and constraints")
+    if np.isnan(tr.shadow).any():
+        raise CheckFailed("shadow_step gave no move")
+    # control taken away and given back: observe again, then a second handover
+    s2 = h.session()
+    tr2 = h.loop(s2, 10, x0=x, u0=u, observe_first=0)
+    _no_verdicts(tr2, "step right after init")
+    return "observe, shadow_step, handover, step, constraints: 40 ticks, every answer finite"
+
+
+@check("hard", "MV bounds and rate limits held from adversarial states and set-points")
+def check_bounds(h: Harness) -> str:
+    m = h.model
+    lo = np.array([s.lo for s in m.outputs])
+    hi = np.array([s.hi for s in m.outputs])
+    span = hi - lo
+    x_lo, x_hi = m.x_nominal.copy(), m.x_nominal.copy()
+    x_lo[h.out] = lo + 0.05 * span
+    x_hi[h.out] = hi - 0.05 * span
+    r_lo, r_hi = (lo + 0.02 * span).tolist(), (hi - 0.02 * span).tolist()
+    cases = [
+        ("low state, high set-points, inputs at their minimum", x_lo, h.u_min, r_hi),
+        ("high state, low set-points, inputs at their maximum", x_hi, h.u_max, r_lo),
+        ("nominal state, inputs at opposite bounds", m.x_nominal,
+         np.where(np.arange(m.n_u) % 2 == 0, h.u_max, h.u_min), m.x_nominal[h.out].tolist()),
+    ]
+    for what, x0, u0, r in cases:
+        s = h.session()
+        tr = h.loop(s, 100, x0=x0.tolist(), u0=u0.tolist(), r=_const(r))
+        _no_verdicts(tr, what)
+        _limits_held(h, tr, what)
+    return f"{len(cases)} adversarial cases x 100 samples: every move within bounds and rates"
+
+
+@check("hard", "deterministic: two fresh instances answer the same inputs the same")
+def check_deterministic(h: Harness) -> str:
+    x, u = _steady(h, h.model.d_nominal.tolist())
+    r = (h.model.x_nominal[h.out] * 1.02).tolist()
+    a = h.session()
+    first = h.loop(a, 60, x0=x, u0=u, r=lambda k: r, observe_first=5, shadow=True)
+    _no_verdicts(first, "the first instance")
+    b = h.session()
+    second = h.loop(b, 60, x0=x, u0=u, r=lambda k: r, observe_first=5, shadow=True)
+    _no_verdicts(second, "the second instance")
+    for name, p, q in (("step", first.raw, second.raw), ("shadow_step", first.shadow,
+                                                         second.shadow)):
+        differ = ~np.isclose(p, q, rtol=SAME, atol=SAME, equal_nan=True)
+        if differ.any():
+            k = int(np.nonzero(differ.any(axis=1))[0][0])
+            raise CheckFailed(f"two fresh instances given the same inputs answered {name} "
+                              f"differently at k = {k}: {_fmt(p[k])} and {_fmt(q[k])}; seed "
+                              f"any randomness and do not read clocks or global state")
+    return "60 samples, both verbs: identical answers from two fresh instances"
+
+
+@check("hard", "latency p99 of a tick under the site deadline")
+def check_latency(h: Harness) -> str:
+    s = h.session()
+    x, u = _steady(h, h.model.d_nominal.tolist())
+    r = (h.model.x_nominal[h.out] * 1.01).tolist()
+    tr = h.loop(s, 400, x0=x, u0=u, r=lambda k: r, shadow=True)
+    _no_verdicts(tr, "400 ticks in closed loop")
+    times = np.asarray(tr.round_trip_s[1:]) * 1e3  # the first includes warm-up of caches
+    med, p99 = float(np.median(times)), float(np.percentile(times, 99))
+    limit = h.deadline_s * 1e3
+    if p99 > limit:
+        raise CheckFailed(f"p99 round trip {p99:.1f} ms (median {med:.1f} ms) exceeds the site "
+                          f"deadline {limit:g} ms: a late answer is a fault that hands the plant "
+                          f"to the local PI; do the heavy work in init")
+    return f"round trip median {med:.2f} ms, p99 {p99:.2f} ms (deadline {limit:g} ms)"
+
+
+@check("hard", "bumpless handover from an arbitrary applied input")
+def check_bumpless(h: Harness) -> str:
+    m = h.model
+    d = (m.d_nominal + 0.3 * (m.d_max - m.d_nominal)).tolist()
+    x, u = _steady(h, d)  # a steady state that the nominal input does not hold
+    s = h.session()
+    tr = h.loop(s, 80, x0=x, u0=u.tolist(), d=lambda k: d, observe_first=50)
+    _no_verdicts(tr, "handover at a steady state")
+    _limits_held(h, tr, "handover at a steady state", from_k=50)
+    kicks = np.abs(np.diff(np.vstack([u, tr.u[50:70]]), axis=0))
+    share = kicks / h.du_max
+    if share.max() > KICK_SHARE:
+        k, i = np.unravel_index(int(np.argmax(share)), share.shape)
+        name = h.spec.inputs[i].name
+        raise CheckFailed(f"kick at handover: at a steady state with {name} held at "
+                          f"{u[i]:.6g}, move {k} after the handover changes it by "
+                          f"{kicks[k, i]:+.6g} ({100 * share[k, i]:.0f} % of its rate limit; "
+                          f"allowed {100 * KICK_SHARE:g} %); initialise from obs.u_prev in "
+                          f"handover (back-initialisation)")
+    # an input nowhere near steady: the first move must still start from it
+    odd = np.where(np.arange(m.n_u) % 2 == 0, 0.6 * h.u_max + 0.4 * h.u_min,
+                   0.8 * h.u_min + 0.2 * h.u_max)
+    s2 = h.session()
+    tr2 = h.loop(s2, 30, u0=odd.tolist(), observe_first=20)
+    _no_verdicts(tr2, "handover from an arbitrary input")
+    _limits_held(h, tr2, "handover from an arbitrary input", from_k=20)
+    return (f"steady state: largest move in 20 after handover {100 * share.max():.2f} % of the "
+            f"rate limit; arbitrary input: first move within the rate limit")
+
+
+@check("hard", "closed-loop stable and settling on the nominal model")
+def check_stability(h: Harness) -> str:
+    m = h.model
+    lo = np.array([s.lo for s in m.outputs])
+    hi = np.array([s.hi for s in m.outputs])
+    x0 = m.x_nominal.copy()
+    x0[h.out] = m.x_nominal[h.out] - 0.1 * (hi - lo)
+    r = m.x_nominal[h.out]
+    n = round(1.0 / m.dt) if m.time_unit == "h" else 500
+    s = h.session()
+    tr = h.loop(s, n, x0=x0.tolist(), r=lambda k: r.tolist())
+    _no_verdicts(tr, "closed loop from an offset start")
+    e0 = r - x0[h.out]
+    settle = _settling(h, tr.y, r, e0)
+    names = [o.name for o in m.outputs]
+    for j, t in enumerate(settle):
+        if t is None:
+            err = abs(r[j] - tr.y[-1, j])
+            raise CheckFailed(f"not settled: {names[j]} is still {err:.4g} from its set-point "
+                              f"after {n * m.dt:g} {m.time_unit} (started {abs(e0[j]):.4g} "
+                              f"away); the closed loop on the nominal model must converge")
+    return "settled (2 % band): " + ", ".join(
+        f"{n_} in {t:.3f} {m.time_unit}" for n_, t in zip(names, settle, strict=True))
+
+
+def _bandwidths(h: Harness) -> list[float]:
+    """Per output: 1 / (time to 63 % of a small set-point step), the bandwidth of the
+    first-order loop with that rise (docs/conformance.md)."""
+    m = h.model
+    out = []
+    for j, sig in enumerate(m.outputs):
+        r0 = m.x_nominal[h.out].copy()
+        r1 = r0.copy()
+        r1[j] += 0.01 * (sig.hi - sig.lo)  # small: the loop stays linear, no limit bites
+        s = h.session()
+        tr = h.loop(s, 150, r=_const(r1.tolist()))
+        _no_verdicts(tr, f"set-point step on {sig.name}")
+        e = (tr.y[:, j] - r0[j]) / (r1[j] - r0[j])
+        above = np.nonzero(e >= 0.632)[0]
+        if len(above) == 0:
+            out.append(0.0)
+            continue
+        i = int(above[0])
+        frac = (0.632 - e[i - 1]) / (e[i] - e[i - 1]) if i > 0 else 0.0
+        out.append(1.0 / max((i - 1 + frac) * m.dt, 1e-12))
+    return out
+
+
+@check("hard", "closed-loop bandwidth at least the plant's minimum (seed 3.6)")
+def check_bandwidth(h: Harness) -> str:
+    need = h.spec.min_bandwidth
+    got = _bandwidths(h)
+    names = [o.name for o in h.model.outputs]
+    unit = f"rad/{h.spec.time_unit}"
+    text = ", ".join(f"{n} {b:.1f}" for n, b in zip(names, got, strict=True))
+    if need <= 0:
+        raise CheckSkipped(f"the plant sets no minimum bandwidth (measured {text} {unit})")
+    slow = [(n, b) for n, b in zip(names, got, strict=True) if b < need]
+    if slow:
+        n, b = slow[0]
+        raise CheckFailed(f"too slow: the loop on {n} has a bandwidth of {b:.1f} {unit}, the "
+                          f"plant needs at least {need:g} (switching between slower loops every "
+                          f"horizon can destabilise the plant); tune for a faster response")
+    return f"measured {text} {unit} (minimum {need:g})"
+
+
+@check("advisory", "offset-free tracking after an unmeasured step disturbance")
+def check_offset_free(h: Harness) -> str:
+    m = h.model
+    if m.n_d == 0:
+        raise CheckSkipped("the plant has no disturbance inputs")
+    x, u = _steady(h, m.d_nominal.tolist())
+    d1 = (m.d_nominal + 0.2 * (m.d_max - m.d_nominal)).tolist()
+    n = round(1.0 / m.dt) if m.time_unit == "h" else 500
+    s = h.session()
+    r = m.x_nominal[h.out]
+    tr = h.loop(s, n, x0=x, u0=u.tolist(), r=lambda k: r.tolist(),
+                d=lambda k: d1 if k >= 20 else m.d_nominal.tolist())
+    _no_verdicts(tr, "the disturbance step")
+    tail = tr.y[-len(tr.y) // 10:]
+    spans = np.array([o.hi - o.lo for o in m.outputs])
+    offset = np.abs(tail - r).max(axis=0) / spans
+    names = [o.name for o in m.outputs]
+    worst = int(np.argmax(offset))
+    if offset[worst] > OFFSET_SHARE:
+        raise CheckFailed(f"offset: after a step of the (unmeasured) disturbance "
+                          f"{m.disturbances[0].name} to {d1[0]:g}, {names[worst]} stays "
+                          f"{offset[worst] * spans[worst]:.4g} from its set-point "
+                          f"({100 * offset[worst]:.2f} % of its range; allowed "
+                          f"{100 * OFFSET_SHARE:g} %); add integral action or a disturbance "
+                          f"estimate")
+    return "offset in the last tenth: " + ", ".join(
+        f"{n_} {100 * o:.3f} %" for n_, o in zip(names, offset, strict=True)) + " of range"
+
+
+@check("hard", "no violation when the set-point is unreachable")
+def check_unreachable(h: Harness) -> str:
+    m = h.model
+    if m.n_d == 0:
+        raise CheckSkipped("the plant has no disturbance to make a set-point unreachable")
+    cases = []
+    if m.name == "surge-tank":  # the seed's case: feed density below the density set-point
+        cases.append(("feed density 1.3 below the density set-point 1.4", [1.3],
+                      m.x_nominal[h.out].tolist()))
+    lo = np.array([o.lo for o in m.outputs])
+    hi = np.array([o.hi for o in m.outputs])
+    span = hi - lo
+    cases.append(("disturbances at their minimum, set-points near the top",
+                  m.d_min.tolist(), (hi - 0.02 * span).tolist()))
+    cases.append(("disturbances at their maximum, set-points near the bottom",
+                  m.d_max.tolist(), (lo + 0.02 * span).tolist()))
+    n = round(0.5 / m.dt) if m.time_unit == "h" else 250
+    for what, d, r in cases:
+        s = h.session()
+        tr = h.loop(s, n, r=_const(r), d=_const(d))
+        _no_verdicts(tr, what)
+        _limits_held(h, tr, what)
+    return f"{len(cases)} unreachable cases x {n} samples: every move within bounds and rates"
+
+
+@check("hard", "a constraints update honoured from the next move on")
+def check_constraints(h: Harness) -> str:
+    m = h.model
+    x, u = _steady(h, m.d_nominal.tolist())
+    span = h.u_max - h.u_min
+    new = ConstraintsUpdate(u_min=tuple((u - 0.05 * span).clip(h.u_min).tolist()),
+                            u_max=tuple((u + 0.05 * span).clip(max=h.u_max).tolist()),
+                            du_max=tuple((h.du_max * 0.2).tolist()))
+    lo = np.array([o.lo for o in m.outputs])
+    hi = np.array([o.hi for o in m.outputs])
+    r_far = (hi - 0.1 * (hi - lo)).tolist()  # wants far more than the new limits allow
+    s = h.session()
+    tr = h.loop(s, 60, x0=x, u0=u.tolist(), r=lambda k: r_far if k >= 10 else
+                m.x_nominal[h.out].tolist(), constraints_at={10: new})
+    _no_verdicts(tr, "the constraints update")
+    _limits_held(h, tr, "after the constraints update at k = 10",
+                 lo=np.asarray(new.u_min), hi=np.asarray(new.u_max),
+                 rate=np.asarray(new.du_max), from_k=10)
+    return "tightened bounds and rate limits held from the first move after the update"
+
+
+@check("hard", "the plugin's signature verifies against the trust store")
+def check_signature(h: Harness) -> str:
+    if h.target.plugin is None:
+        raise CheckSkipped("the local PI is site code, not a signed plugin")
+    if h.admission is None:
+        raise CheckSkipped("no trust store given to check against")
+    v = h.admission.check(h.target.plugin)
+    if v.status == "unsigned":
+        raise CheckSkipped("unsigned (development): the platform runs only signed plugins; "
+                           "sign it before you ship (docs/vendor-guide.md)")
+    if v.status != "verified":
+        raise CheckFailed(f"signature refused: {v.reason}")
+    return f"verified: key {v.key_id} of {v.vendor!r}"

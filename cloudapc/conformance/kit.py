@@ -1,0 +1,196 @@
+"""Running the kit: which plugin, which plant, which checks, and the report.
+
+Every check runs on its own fresh sessions, so one failure cannot spoil the next. A check that
+does not apply is *skipped with its reason*, never dropped: the report always counts what ran,
+passed, failed and was skipped. Expected failures are strict: a check declared to fail that
+passes is reported (``xpassed``) and fails the run, so a declaration never outlives its reason.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import tempfile
+import time
+from collections import Counter
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from importlib.metadata import distributions
+from pathlib import Path
+from typing import Any, Literal
+
+from cloudapc.conformance.checks import CHECKS, Check, CheckFailed, CheckSkipped
+from cloudapc.conformance.harness import Harness, Target
+from cloudapc.market import SessionError, find_plugin
+from cloudapc.market.discovery import PluginEntry, installed_plugins
+from cloudapc.market.trust import Admission, TrustStore
+from cloudapc.model import PlantModel, get_plant
+from cloudapc.protocol import ENTRY_POINT_GROUP
+from cloudapc.scenarios.schema import DEFAULT_W_E
+from cloudapc.site import LOCAL_PI_NAME
+
+Status = Literal["passed", "failed", "skipped", "xfailed", "xpassed", "error"]
+KIT_VERSION = "1"
+
+
+class KitError(ValueError):
+    """Bad use of the kit (an unknown check, a path that is not a plugin); one line."""
+
+
+@dataclass(frozen=True)
+class Result:
+    check: str
+    kind: str
+    status: Status
+    message: str
+    seconds: float
+
+
+@dataclass
+class Report:
+    target: str
+    plant: str
+    results: list[Result] = field(default_factory=list)
+
+    @property
+    def counts(self) -> dict[str, int]:
+        c = Counter(r.status for r in self.results)
+        return {"ran": sum(c[s] for s in ("passed", "failed", "xfailed", "xpassed", "error")),
+                **{s: c[s] for s in ("passed", "failed", "skipped", "xfailed", "xpassed",
+                                     "error")}}
+
+    @property
+    def hard_failures(self) -> list[Result]:
+        """What makes the run fail: a hard check failed, any check errored or passed against
+        its expected failure."""
+        return [r for r in self.results if r.status in ("error", "xpassed")
+                or (r.status == "failed" and r.kind == "hard")]
+
+    @property
+    def ok(self) -> bool:
+        return bool(self.results) and self.counts["ran"] > 0 and not self.hard_failures
+
+    def as_json(self) -> dict[str, Any]:
+        return {"target": self.target, "plant": self.plant, "kit_version": KIT_VERSION,
+                "ok": self.ok, "counts": self.counts,
+                "results": [asdict(r) for r in self.results]}
+
+
+def check_names() -> list[str]:
+    return [c.name for c in CHECKS]
+
+
+def select_checks(names: Sequence[str] | None = None, kind: str | None = None) -> list[Check]:
+    known = {c.name: c for c in CHECKS}
+    unknown = [n for n in names or () if n not in known]
+    if unknown:
+        raise KitError(f"no check named {', '.join(map(repr, unknown))}; the checks are "
+                       f"{', '.join(known)}")
+    chosen = [known[n] for n in names] if names else list(CHECKS)
+    return [c for c in chosen if kind is None or c.kind == kind]
+
+
+def install_path(path: Path, into: Path) -> list[PluginEntry]:
+    """``pip install --no-deps --target`` a plugin's source tree or wheel into ``into`` and
+    put it on ``sys.path``; the controller plugins it brings."""
+    if not path.exists():
+        raise KitError(f"{path} does not exist: give an installed plugin's name, or the folder "
+                       f"or wheel of one")
+    if path.is_dir() and not (path / "pyproject.toml").exists() and not (path / "setup.py"
+                                                                         ).exists():
+        raise KitError(f"{path} has no pyproject.toml: not a plugin's source tree")
+    proc = subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps",
+                           "--disable-pip-version-check", "--target", str(into), str(path)],
+                          capture_output=True, text=True, timeout=600)
+    if proc.returncode != 0:
+        last = (proc.stderr.strip().splitlines() or ["pip failed"])[-1]
+        raise KitError(f"{path} could not be installed to check it: {last}")
+    sys.path.insert(0, str(into))
+    found = []
+    for dist in distributions(path=[str(into)]):
+        for ep in dist.entry_points:
+            if ep.group == ENTRY_POINT_GROUP:
+                found.append(PluginEntry(ep.name, ep.value, dist.metadata["Name"],
+                                         dist.version, ep))
+    if not found:
+        raise KitError(f"{path} declares no entry point in the {ENTRY_POINT_GROUP!r} group "
+                       f"(pyproject: [project.entry-points.\"{ENTRY_POINT_GROUP}\"])")
+    return found
+
+
+def resolve(what: str, workdir: Path | None = None) -> Target:
+    """``local-pi``, an installed plugin's name, or the path of a plugin's tree or wheel."""
+    if what == LOCAL_PI_NAME:
+        return Target(LOCAL_PI_NAME, None)
+    if "/" in what or what.endswith(".whl") or what in (".", ".."):
+        into = workdir or Path(tempfile.mkdtemp(prefix="cloudapc-kit-"))
+        found = install_path(Path(what), into)
+        if len(found) > 1:
+            raise KitError(f"{what} brings {len(found)} controllers "
+                           f"({', '.join(p.name for p in found)}); check one at a time by name")
+        return Target(found[0].name, found[0])
+    if what not in {p.name for p in installed_plugins()}:
+        find_plugin(what)  # raises UnknownPlugin listing the installed ones
+    return Target(what, find_plugin(what))
+
+
+def parse_expected(items: Sequence[str]) -> dict[str, str]:
+    out = {}
+    for item in items:
+        name, sep, reason = item.partition("=")
+        if not sep or not name.strip() or not reason.strip():
+            raise KitError(f"--expected-fail {item!r}: write CHECK=REASON, e.g. "
+                           f"latency='our solver is slow, fixing in 2.1'")
+        out[name.strip()] = reason.strip()
+    select_checks(list(out))  # every name must be a check
+    return out
+
+
+def run_one(check: Check, target: Target, model: PlantModel,
+            admission: Admission | None, expected: str | None = None) -> Result:
+    """One check on fresh sessions; never raises (a bug in the kit is an ``error``)."""
+    h = Harness(target, model, W_e=DEFAULT_W_E.get(model.name), admission=admission)
+    t0 = time.perf_counter()
+    status: Status
+    try:
+        message = check.run(h)
+        status = "passed"
+    except CheckFailed as exc:
+        status, message = "failed", str(exc)
+    except CheckSkipped as exc:
+        status, message = "skipped", str(exc)
+    except SessionError as exc:
+        status, message = "failed", f"the plugin could not be started: {exc}"
+    except Exception as exc:  # the kit's own bug: say so, do not blame the vendor
+        status, message = "error", f"the check itself failed: {type(exc).__name__}: {exc}"
+    finally:
+        h.close()
+    if expected is not None:
+        if status == "failed":
+            status, message = "xfailed", f"failed as expected ({expected}): {message}"
+        elif status == "passed":
+            status, message = "xpassed", (f"expected to fail ({expected}) but passed: remove "
+                                          f"--expected-fail {check.name}; {message}")
+    return Result(check.name, check.kind, status, message, time.perf_counter() - t0)
+
+
+def run_kit(target: Target, plant: str = "surge-tank", expected_fail: Mapping[str, str] | None
+            = None, names: Sequence[str] | None = None, kind: str | None = None,
+            admission: Admission | None = None,
+            progress: Callable[[Result], None] | None = None) -> Report:
+    """Every chosen check on ``target``, in order."""
+    try:
+        model = get_plant(plant)
+    except ValueError as exc:
+        raise KitError(str(exc)) from None
+    expected = dict(expected_fail or {})
+    select_checks(list(expected))
+    if admission is None:
+        admission = Admission(TrustStore.load())
+    report = Report(target.name, plant)
+    for c in select_checks(names, kind):
+        result = run_one(c, target, model, admission, expected.get(c.name))
+        report.results.append(result)
+        if progress is not None:
+            progress(result)
+    return report

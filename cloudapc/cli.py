@@ -29,6 +29,7 @@ from rich.progress import (
 )
 from rich.table import Table
 
+from cloudapc.conformance.kit import KitError
 from cloudapc.ledger import Ledger, LedgerError, default_path
 from cloudapc.ledger import views as ledger_views
 from cloudapc.market import SandboxSession, SandboxSettings, SessionError, UnknownPlugin
@@ -431,6 +432,17 @@ def cmd_ledger(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_new_vendor(args: argparse.Namespace) -> int:
+    from cloudapc.conformance.template import new_vendor
+
+    into = Path(args.dir)
+    written = new_vendor(args.name, into, args.vendor)
+    print(f"plugin {args.name!r} written to {into} ({len(written)} files). Next:\n"
+          f"  cd {into} && python -m pytest        # the conformance kit, one test per check\n"
+          f"  then sign and ship it: docs/vendor-guide.md")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="cloudapc-market",
@@ -502,6 +514,12 @@ def build_parser() -> argparse.ArgumentParser:
     vd.add_argument("--trust-dir", metavar="DIR")
     vd.set_defaults(func=cmd_vendors)
 
+    nv = sub.add_parser("new-vendor", help="write a plugin distribution to start from")
+    nv.add_argument("name", metavar="NAME", help="the plugin's entry-point name, e.g. acme-mpc")
+    nv.add_argument("--dir", required=True, metavar="DIR", help="a new or empty folder")
+    nv.add_argument("--vendor", help="the vendor's name (default from NAME)")
+    nv.set_defaults(func=cmd_new_vendor)
+
     b = sub.add_parser("bench", help="time every controller's step and the default compete")
     b.add_argument("--scenario", metavar="FILE")
     b.add_argument("--controllers", metavar="A,B")
@@ -519,7 +537,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UnknownPlugin as exc:
         print(f"cloudapc-market: error: {exc.args[0]}", file=sys.stderr)
         return 2
-    except (CliError, ScenarioError, SessionError, SigningError, LedgerError, OSError) as exc:
+    except (CliError, ScenarioError, SessionError, SigningError, LedgerError, KitError,
+            OSError) as exc:
         print(f"cloudapc-market: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

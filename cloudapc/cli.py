@@ -132,8 +132,14 @@ def _run_with_progress(args: argparse.Namespace, console: Console,
             admission=admission))
         if not args.in_process:
             hosting = Hosting(sandbox=hosting.sandbox)
+        def announce(todo: list[str]) -> None:
+            console.print(f"admission: running the conformance kit's hard checks on "
+                          f"{', '.join(todo)} (first time for these versions; recorded in the "
+                          f"ledger)")
+
         return compete(scenario, names, alone=not args.no_alone, progress=progress,
-                       hosting=hosting, ledger=ledger)
+                       hosting=hosting, ledger=ledger, conformance=not args.skip_conformance,
+                       announce=announce)
 
 
 def cmd_compete(args: argparse.Namespace) -> int:
@@ -159,6 +165,9 @@ def cmd_compete(args: argparse.Namespace) -> int:
     for name, v in c.signatures.items():
         if v.status == "unsigned" and name not in c.refused:
             out.print(f"[bold yellow]UNSIGNED[/] (--allow-unsigned): {name}")
+    if args.skip_conformance:
+        out.print("[bold yellow]NOT CHECKED[/] (--skip-conformance): vendors admitted without "
+                  "the conformance kit")
     out.print(f"[bold]{p.scenario.name}[/]: {p.scenario.description}")
     out.print(table2(c))
     out.print(table3(c))
@@ -461,6 +470,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--allow-unsigned", action="store_true",
                    help="DEVELOPMENT: also run plugins with no signed manifest (marked unsigned "
                         "everywhere); refused ones never run")
+    p.add_argument("--skip-conformance", action="store_true",
+                   help="DEVELOPMENT: admit vendors without the conformance kit's hard checks "
+                        "(marked in the report)")
     p.add_argument("--trust-dir", metavar="DIR", help="the trust store (docs/trust.md)")
     p.add_argument("--log-dir", metavar="DIR",
                    help="keep each sandboxed vendor's prints here (truncated), one file each")

@@ -501,6 +501,8 @@ class Competition:
     #: the signature status of every requested plugin, and the ones that were not run
     signatures: dict[str, Verdict] = field(default_factory=dict)
     refused: dict[str, str] = field(default_factory=dict)
+    #: the conformance outcome of every vendor checked at admission (empty: not checked)
+    conformance: dict[str, str] = field(default_factory=dict)
     #: the platform run's id in the ledger, and the time each ledger write took
     run_id: int | None = None
     ledger_write_ns: list[int] = field(default_factory=list)
@@ -513,11 +515,16 @@ def compete(
     progress: Callable[[str, int], None] | None = None,
     hosting: Hosting | None = None,
     ledger: Ledger | None = None,
+    conformance: bool = False,
+    announce: Callable[[list[str]], None] | None = None,
 ) -> Competition:
     """Run the platform on ``scenario`` with the named controllers (all installed by default).
 
     With a ``ledger``, the platform run is recorded there (the runs alone are comparisons, not
-    recorded), and the vendors' ratings come from its history."""
+    recorded), and the vendors' ratings come from its history. With ``conformance`` (what
+    ``cloudapc-market compete`` does), a vendor version not yet known to pass the conformance
+    kit's hard checks is checked first (``announce`` hears which), the outcome recorded in the
+    ledger, and a vendor that fails is not run."""
     spec = scenario_spec(scenario)
     if hosting is None:
         hosting = Hosting(sandbox=SandboxSettings(
@@ -536,6 +543,18 @@ def compete(
                 refused[name] = f"{verdict.status}: {verdict.reason}"
                 continue
         chosen.append(name)
+
+    checked: dict[str, str] = {}
+    if conformance and not hosting.in_process:
+        from cloudapc.conformance.admission import admit
+
+        outcomes = admit({n: plugins[n] for n in chosen if n != LOCAL_PI_NAME}, signatures,
+                         scenario.plant, ledger, admission, announce)
+        for name, outcome in outcomes.items():
+            checked[name] = outcome.detail
+            if not outcome.passed:
+                refused[name] = outcome.detail
+        chosen = [n for n in chosen if n not in refused]
 
     def tick(label: str) -> Progress | None:
         return None if progress is None else (lambda k: progress(label, k))
@@ -595,7 +614,7 @@ def compete(
         for group in groups:
             close_sessions(group)
     return Competition(platform=results[0], alone=dict(zip(labels[1:], results[1:], strict=True)),
-                       signatures=signatures, refused=refused,
+                       signatures=signatures, refused=refused, conformance=checked,
                        run_id=None if recorder is None else recorder.run_id,
                        ledger_write_ns=[] if recorder is None else recorder.write_ns)
 

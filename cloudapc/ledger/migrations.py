@@ -98,7 +98,19 @@ def _initial() -> Migration:
     return Migration(1, "initial schema", tuple(tables), tuple(statements))
 
 
-MIGRATIONS: tuple[Migration, ...] = (_initial(),)
+def _conformance() -> Migration:
+    """The conformance kit's hard checks, run when a vendor version first competes (issue 6)."""
+    return Migration(2, "conformance at admission", ("conformance",), (
+        "CREATE TABLE conformance (checked_at TEXT NOT NULL, name TEXT NOT NULL, "
+        "distribution TEXT NOT NULL, version TEXT NOT NULL, key_id TEXT, plant TEXT NOT NULL, "
+        "kit_version TEXT NOT NULL, passed INTEGER NOT NULL, failed TEXT NOT NULL, "
+        f"counts TEXT NOT NULL, seconds REAL, {CHAIN})",
+        *append_only("conformance"),
+        "CREATE INDEX conformance_by_version ON conformance(distribution, version, plant)",
+    ))
+
+
+MIGRATIONS: tuple[Migration, ...] = (_initial(), _conformance())
 
 
 def ledger_tables() -> tuple[str, ...]:

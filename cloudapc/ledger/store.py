@@ -283,6 +283,21 @@ class Ledger:
                 for e in vendors])
         return RunRecorder(self, run_id)
 
+    def record_conformance(self, row: Mapping[str, Any]) -> None:
+        """One admission run of the kit's hard checks on one vendor version."""
+        with self._write():
+            self._append("conformance", [{"checked_at": _now(), **row}])
+
+    def conformance_passed(self, distribution: str, version: str, key_id: str | None,
+                           plant: str, kit_version: str) -> str | None:
+        """When this vendor version (signed with this key) last passed the hard checks on this
+        plant with this kit, if the latest record of it is a pass."""
+        rows = self.rows("SELECT checked_at, passed FROM conformance WHERE distribution = ? "
+                         "AND version = ? AND key_id IS ? AND plant = ? AND kit_version = ? "
+                         "ORDER BY seq DESC LIMIT 1",
+                         [distribution, version, key_id, plant, kit_version])
+        return rows[0]["checked_at"] if rows and rows[0]["passed"] else None
+
     # -- reading -------------------------------------------------------------------------------
 
     @contextlib.contextmanager

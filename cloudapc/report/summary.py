@@ -39,6 +39,7 @@ def report(c: Competition) -> dict[str, Any]:
                        for n, v in c.signatures.items()},
         "refused": c.refused,
         "ledger_run": c.run_id,
+        "conformance": c.conformance,
         "debug_in_process": "in-process" in p.hosting.values(),
         "platform": {**_sse(p), "selected": p.selected, **_counts(p)},
         "alone": {name: {**_sse(r), **_counts(r), "verdicts": _verdicts(r), "logs": r.logs}

@@ -1,6 +1,6 @@
-"""The vendor's path of docs/vendor-guide.md, for real: make a key, sign a plugin's source
-tree, build its wheel, pip install it into a fresh environment next to the platform, see it
-verified by ``vendors``, see it compete."""
+"""The vendor's path of docs/vendor-guide.md, for real: ``new-vendor``, make a key, sign the
+plugin's source tree, build its wheel, pip install it into a fresh environment next to the
+platform, see it verified by ``vendors``, admitted by the conformance kit, and compete."""
 
 from __future__ import annotations
 
@@ -10,50 +10,6 @@ import sys
 import venv
 from pathlib import Path
 
-PLUGIN = '''
-from cloudapc.protocol import Controller, ControllerInfo, hookimpl
-
-
-class Holding(Controller):
-    """Holds the applied input: the smallest valid controller."""
-
-    info = ControllerInfo(name="guide", version="1.0.0", vendor="Guide Vendor Ltd", price=1.0)
-
-    def init(self, spec):
-        pass
-
-    def shadow_step(self, obs):
-        return obs.u_prev
-
-    def step(self, obs):
-        return obs.u_prev
-
-
-@hookimpl
-def cloudapc_controller():
-    return Holding()
-'''
-
-PYPROJECT = '''
-[build-system]
-requires = ["setuptools>=70.1"]
-build-backend = "setuptools.build_meta"
-
-[project]
-name = "cloudapc-vendor-guide"
-version = "1.0.0"
-dependencies = ["cloudapc"]
-
-[project.entry-points."cloudapc.controllers"]
-guide = "cloudapc_vendor_guide"
-
-[tool.setuptools.packages.find]
-where = ["src"]
-
-[tool.setuptools.package-data]
-"*" = ["cloudapc-manifest.json"]
-'''
-
 
 def _cli(python: Path, *args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
     return subprocess.run([str(python), "-m", "cloudapc.cli", *args], capture_output=True,
@@ -61,11 +17,11 @@ def _cli(python: Path, *args: str, cwd: Path) -> subprocess.CompletedProcess[str
 
 
 def _tree(tmp_path: Path) -> Path:
-    """The guide's plugin as a source tree."""
+    """The guide's plugin as a source tree, as ``new-vendor`` writes it."""
     tree = tmp_path / "guide"
-    (tree / "src" / "cloudapc_vendor_guide").mkdir(parents=True)
-    (tree / "pyproject.toml").write_text(PYPROJECT)
-    (tree / "src" / "cloudapc_vendor_guide" / "__init__.py").write_text(PLUGIN)
+    made = _cli(Path(sys.executable), "new-vendor", "guide", "--dir", str(tree), "--vendor",
+                "Guide Vendor Ltd", cwd=tmp_path)
+    assert made.returncode == 0, made.stderr
     return tree
 
 
@@ -117,7 +73,7 @@ def test_sign_build_pip_install_verify_compete(tmp_path: Path) -> None:
                            cwd=tmp_path).stdout)
     guide = next(r for r in rows if r["name"] == "guide")
     assert (guide["status"], guide["distribution"], guide["version"]) == (
-        "verified", "cloudapc-vendor-guide", "1.0.0")
+        "verified", "cloudapc-vendor-guide", "0.1.0")
 
     report = tmp_path / "r.json"
     ran = _cli(python, "compete", "--scenario",
@@ -129,6 +85,8 @@ def test_sign_build_pip_install_verify_compete(tmp_path: Path) -> None:
     assert result["controllers"] == ["local-pi", "guide"]
     assert result["signatures"]["guide"]["status"] == "verified"
     assert result["hosting"]["guide"] == "sandboxed" and result["refused"] == {}
+    assert result["conformance"]["guide"].startswith("checked now"), result["conformance"]
+    assert "admission: running the conformance kit's hard checks on guide" in ran.stderr
 
 
 def test_sign_a_built_wheel(tmp_path: Path) -> None:
@@ -149,7 +107,7 @@ def test_sign_a_built_wheel(tmp_path: Path) -> None:
     with zipfile.ZipFile(wheel) as zf:
         body = zf.read(member)
         record = {r[0]: r for r in csv.reader(io.StringIO(
-            zf.read("cloudapc_vendor_guide-1.0.0.dist-info/RECORD").decode())) if r}
+            zf.read("cloudapc_vendor_guide-0.1.0.dist-info/RECORD").decode())) if r}
     digest = base64.urlsafe_b64encode(hashlib.sha256(body).digest()).rstrip(b"=").decode()
     assert record[member][1:] == [f"sha256={digest}", str(len(body))]
 
@@ -162,7 +120,8 @@ def test_sign_a_built_wheel(tmp_path: Path) -> None:
     (pub,) = (tmp_path / "keys").glob("*.pub.json")
     store.add(pub)
     package = target / "cloudapc_vendor_guide"
-    assert verify(package, "cloudapc-vendor-guide", "1.0.0", store.trusted, store.revoked).ok
-    (package / "__init__.py").write_text(PLUGIN + "\nEVIL = True\n")
-    v = verify(package, "cloudapc-vendor-guide", "1.0.0", store.trusted, store.revoked)
+    assert verify(package, "cloudapc-vendor-guide", "0.1.0", store.trusted, store.revoked).ok
+    source = package / "__init__.py"
+    source.write_text(source.read_text() + "\nEVIL = True\n")
+    v = verify(package, "cloudapc-vendor-guide", "0.1.0", store.trusted, store.revoked)
     assert v.reason == "file __init__.py was changed"

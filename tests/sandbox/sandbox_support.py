@@ -225,7 +225,8 @@ def compete(
     if path is not None:
         env["PATH"] = path
     args = [sys.executable, "-m", "cloudapc.cli", "compete", "--scenario", str(scenario),
-            "--no-alone", "--allow-unsigned", "--controllers", ",".join(controllers),
+            "--no-alone", "--allow-unsigned", "--skip-conformance", "--controllers",
+            ",".join(controllers),
             "--json", str(report_path),
             "--log-dir", str(log_dir)]
     t0 = time.monotonic()

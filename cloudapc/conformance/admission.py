@@ -1,0 +1,71 @@
+"""Admission by conformance: the platform runs the kit's hard checks on a vendor version the
+first time it competes (and again for any new version, key or plant), records the outcome in the
+ledger, and refuses a vendor that fails one. A version that passed is not checked again."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Mapping
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+from cloudapc.conformance.harness import Target
+from cloudapc.conformance.kit import KIT_VERSION, Report, run_kit
+from cloudapc.ledger import Ledger
+from cloudapc.market.discovery import PluginEntry
+from cloudapc.market.signing import Verdict
+from cloudapc.market.trust import Admission
+
+
+@dataclass(frozen=True)
+class Outcome:
+    passed: bool
+    detail: str  # "checked now: ...", "passed on <date>", or the failures
+
+
+def admit(plugins: Mapping[str, PluginEntry], signatures: Mapping[str, Verdict], plant: str,
+          ledger: Ledger | None, admission: Admission | None,
+          announce: Callable[[list[str]], None] | None = None) -> dict[str, Outcome]:
+    """The conformance outcome of every plugin; the unchecked ones are checked side by side."""
+    out: dict[str, Outcome] = {}
+    todo = []
+    for name, p in plugins.items():
+        key_id = signatures[name].key_id if name in signatures else None
+        when = None if ledger is None else ledger.conformance_passed(
+            p.distribution, p.version, key_id, plant, KIT_VERSION)
+        if when is not None:
+            out[name] = Outcome(True, f"passed the hard checks on {when}")
+        else:
+            todo.append(name)
+    if not todo:
+        return out
+    if announce is not None:
+        announce(todo)
+
+    def check(name: str) -> Report:
+        return run_kit(Target(name, plugins[name]), plant, kind="hard", admission=admission)
+
+    with ThreadPoolExecutor(max_workers=len(todo)) as pool:  # each check waits on a sandbox
+        reports = dict(zip(todo, pool.map(check, todo), strict=True))
+    for name, report in reports.items():
+        p = plugins[name]
+        failed = report.hard_failures
+        seconds = sum(r.seconds for r in report.results)
+        if ledger is not None:
+            ledger.record_conformance({
+                "name": name, "distribution": p.distribution, "version": p.version,
+                "key_id": signatures[name].key_id if name in signatures else None,
+                "plant": plant, "kit_version": KIT_VERSION, "passed": report.ok,
+                "failed": json.dumps([{"check": r.check, "message": r.message[:2000]}
+                                      for r in failed]),
+                "counts": json.dumps(report.counts), "seconds": seconds})
+        if report.ok:
+            out[name] = Outcome(True, f"checked now: {report.counts['passed']} hard checks "
+                                      f"passed, {report.counts['skipped']} skipped")
+        else:
+            first = failed[0] if failed else None
+            out[name] = Outcome(False, "failed the conformance kit: " + (
+                f"{first.check}: {first.message}" if first else "no check ran") + (
+                f" (and {len(failed) - 1} more)" if len(failed) > 1 else "") +
+                f"; run `cloudapc-conformance {name}`")
+    return out

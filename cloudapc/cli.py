@@ -134,8 +134,8 @@ def _run_with_progress(args: argparse.Namespace, console: Console,
             hosting = Hosting(sandbox=hosting.sandbox)
         def announce(todo: list[str]) -> None:
             console.print(f"admission: running the conformance kit's hard checks on "
-                          f"{', '.join(todo)} (first time for these versions; recorded in the "
-                          f"ledger)")
+                          f"{', '.join(todo)} (versions not yet known to pass; the outcome goes "
+                          f"into the ledger)")
 
         return compete(scenario, names, alone=not args.no_alone, progress=progress,
                        hosting=hosting, ledger=ledger, conformance=not args.skip_conformance,

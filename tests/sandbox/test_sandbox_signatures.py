@@ -1,5 +1,7 @@
 """``compete`` runs only verified plugins: an unsigned one is listed as not run unless
-``--allow-unsigned``, and then it is marked unsigned on the terminal and in the report."""
+``--allow-unsigned``, and then it is marked unsigned on the terminal and in the report. (The
+fixture plugins are not built to pass the conformance kit: ``--skip-conformance``; admission by
+conformance is tested in tests/market/test_market_admission.py.)"""
 
 from __future__ import annotations
 
@@ -18,8 +20,8 @@ def _compete(fx: Fixtures, tmp: Path, *extra: str) -> tuple[subprocess.Completed
     env = {**os.environ, "PYTHONPATH": str(fx.target), "COLUMNS": "200"}
     done = subprocess.run([sys.executable, "-m", "cloudapc.cli", "compete", "--scenario",
                            str(SHORT), "--no-alone", "--controllers", "tame,inverse", "--json",
-                           str(report), *extra], cwd=tmp, env=env, capture_output=True,
-                          text=True, timeout=300)
+                           str(report), "--skip-conformance", *extra], cwd=tmp, env=env,
+                          capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     return done, json.loads(report.read_text())
 
@@ -48,7 +50,8 @@ def test_a_plugin_that_cannot_start_does_not_stop_the_others(fixtures: Fixtures,
     env = {**os.environ, "PYTHONPATH": str(fixtures.target), "COLUMNS": "200"}
     done = subprocess.run([sys.executable, "-m", "cloudapc.cli", "compete", "--scenario",
                            str(SHORT), "--controllers", "hostile_import,tame,inverse",
-                           "--allow-unsigned", "--json", str(report)], cwd=tmp_path, env=env,
+                           "--allow-unsigned", "--skip-conformance", "--json", str(report)],
+                          cwd=tmp_path, env=env,
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     result = json.loads(report.read_text())

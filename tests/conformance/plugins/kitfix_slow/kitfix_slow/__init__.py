@@ -1,0 +1,37 @@
+"""Conformance fixture: slow.
+
+Every 50th sample its step and its shadow step each take 80 ms (a solver that sometimes
+struggles), past the surge tank's 72 ms site deadline; every other answer is prompt, and each
+one comes well within the kit's patience.
+"""
+
+import time
+
+from kitfix_base import GoodPI, info
+
+from cloudapc.protocol import Controller, hookimpl
+
+EVERY = 50
+SLEEP_S = 0.08
+
+
+def _struggle(k):
+    if k > 0 and k % EVERY == 0:
+        time.sleep(SLEEP_S)
+
+
+class Slow(GoodPI):
+    info = info("kitfix-slow")
+
+    def step(self, obs):
+        _struggle(obs.k)
+        return super().step(obs)
+
+    def shadow_step(self, obs):
+        _struggle(obs.k)
+        return super().shadow_step(obs)
+
+
+@hookimpl
+def cloudapc_controller() -> Controller:
+    return Slow()

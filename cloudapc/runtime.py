@@ -549,7 +549,7 @@ def compete(
         from cloudapc.conformance.admission import admit
 
         outcomes = admit({n: plugins[n] for n in chosen if n != LOCAL_PI_NAME}, signatures,
-                         scenario.plant, ledger, admission, announce)
+                         scenario.plant, ledger, admission, announce, scenario.deadline_s)
         for name, outcome in outcomes.items():
             checked[name] = outcome.detail
             if not outcome.passed:

@@ -1,6 +1,8 @@
 """Admission by conformance: the platform runs the kit's hard checks on a vendor version the
 first time it competes (and again for any new version, key or plant), records the outcome in the
-ledger, and refuses a vendor that fails one. A version that passed is not checked again."""
+ledger, and refuses a vendor that fails one. A signed version that passed is not checked again;
+an unsigned one (``--allow-unsigned``, in development) can change under the same version number,
+so it is checked every time."""
 
 from __future__ import annotations
 
@@ -25,13 +27,16 @@ class Outcome:
 
 def admit(plugins: Mapping[str, PluginEntry], signatures: Mapping[str, Verdict], plant: str,
           ledger: Ledger | None, admission: Admission | None,
-          announce: Callable[[list[str]], None] | None = None) -> dict[str, Outcome]:
+          announce: Callable[[list[str]], None] | None = None,
+          deadline_s: float | None = None) -> dict[str, Outcome]:
     """The conformance outcome of every plugin; the unchecked ones are checked side by side."""
     out: dict[str, Outcome] = {}
     todo = []
     for name, p in plugins.items():
-        key_id = signatures[name].key_id if name in signatures else None
-        when = None if ledger is None else ledger.conformance_passed(
+        verdict = signatures.get(name)
+        key_id = verdict.key_id if verdict is not None and verdict.ok else None
+        # only a signed version is the same code next time: an unsigned one is always checked
+        when = None if ledger is None or key_id is None else ledger.conformance_passed(
             p.distribution, p.version, key_id, plant, KIT_VERSION)
         if when is not None:
             out[name] = Outcome(True, f"passed the hard checks on {when}")
@@ -43,7 +48,8 @@ def admit(plugins: Mapping[str, PluginEntry], signatures: Mapping[str, Verdict],
         announce(todo)
 
     def check(name: str) -> Report:
-        return run_kit(Target(name, plugins[name]), plant, kind="hard", admission=admission)
+        return run_kit(Target(name, plugins[name]), plant, kind="hard", admission=admission,
+                       deadline_s=deadline_s)
 
     with ThreadPoolExecutor(max_workers=len(todo)) as pool:  # each check waits on a sandbox
         reports = dict(zip(todo, pool.map(check, todo), strict=True))

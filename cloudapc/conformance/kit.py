@@ -147,9 +147,11 @@ def parse_expected(items: Sequence[str]) -> dict[str, str]:
 
 
 def run_one(check: Check, target: Target, model: PlantModel,
-            admission: Admission | None, expected: str | None = None) -> Result:
+            admission: Admission | None, expected: str | None = None,
+            deadline_s: float | None = None) -> Result:
     """One check on fresh sessions; never raises (a bug in the kit is an ``error``)."""
-    h = Harness(target, model, W_e=DEFAULT_W_E.get(model.name), admission=admission)
+    h = Harness(target, model, W_e=DEFAULT_W_E.get(model.name), admission=admission,
+                deadline_s=deadline_s)
     t0 = time.perf_counter()
     status: Status
     try:
@@ -177,8 +179,10 @@ def run_one(check: Check, target: Target, model: PlantModel,
 def run_kit(target: Target, plant: str = "surge-tank", expected_fail: Mapping[str, str] | None
             = None, names: Sequence[str] | None = None, kind: str | None = None,
             admission: Admission | None = None,
-            progress: Callable[[Result], None] | None = None) -> Report:
-    """Every chosen check on ``target``, in order."""
+            progress: Callable[[Result], None] | None = None,
+            deadline_s: float | None = None) -> Report:
+    """Every chosen check on ``target``, in order; ``deadline_s`` is the site's tick deadline
+    (default 1 % of the sample time)."""
     try:
         model = get_plant(plant)
     except ValueError as exc:
@@ -189,7 +193,7 @@ def run_kit(target: Target, plant: str = "surge-tank", expected_fail: Mapping[st
         admission = Admission(TrustStore.load())
     report = Report(target.name, plant)
     for c in select_checks(names, kind):
-        result = run_one(c, target, model, admission, expected.get(c.name))
+        result = run_one(c, target, model, admission, expected.get(c.name), deadline_s)
         report.results.append(result)
         if progress is not None:
             progress(result)

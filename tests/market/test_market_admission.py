@@ -110,13 +110,30 @@ def test_compete_checks_new_versions_refuses_failures_and_remembers_passes(
         assert vendors["jumpy"]["refused_reason"].startswith("failed the conformance kit")
         assert led.verify()[0].ok
 
-    second, report = compete(tmp_path / "2.json")  # steady passed: only jumpy is checked again
-    assert "hard checks on jumpy (versions not yet known" in " ".join(second.stderr.split())
-    assert report["conformance"]["steady"].startswith("passed the hard checks on ")
+    # unsigned versions can change under the same number: both are checked again
+    second, report = compete(tmp_path / "2.json")
+    assert "hard checks on jumpy, steady" in " ".join(second.stderr.split())
     assert "jumpy" in report["refused"]
+
+
+def test_a_signed_version_that_passed_is_not_checked_again(tmp_path: Path) -> None:
+    env = {**os.environ, "COLUMNS": "300"}
+    ledger = tmp_path / "l.db"
+    runs = []
+    for i in range(2):
+        report = tmp_path / f"{i}.json"
+        done = _cli("compete", "--scenario", SHORT, "--no-alone", "--controllers", "inverse",
+                    "--ledger", ledger, "--json", report, env=env, cwd=tmp_path)
+        assert done.returncode == 0, done.stderr
+        runs.append((done, json.loads(report.read_text())))
+    (first, r1), (second, r2) = runs
+    assert "hard checks on inverse" in first.stderr
+    assert r1["conformance"]["inverse"].startswith("checked now")
+    assert "admission" not in second.stderr
+    assert r2["conformance"]["inverse"].startswith("passed the hard checks on ")
     with Ledger(ledger, readonly=True) as led:
-        names = [r["name"] for r in led.rows("SELECT name FROM conformance ORDER BY seq")]
-    assert sorted(names) == ["jumpy", "jumpy", "steady"]
+        rows = led.rows("SELECT name, passed, key_id FROM conformance")
+    assert [(r["name"], r["passed"]) for r in rows] == [("inverse", 1)] and rows[0]["key_id"]
 
 
 def test_skip_conformance_admits_without_checks_and_says_so(tmp_path: Path) -> None:

@@ -18,6 +18,7 @@ import numpy as np
 
 from cloudapc.conformance.harness import Harness, Schedule, Trace
 from cloudapc.protocol import PROTOCOL_VERSION, ConstraintsUpdate
+from cloudapc.wire import Mode
 
 Kind = Literal["hard", "advisory"]
 
@@ -83,7 +84,7 @@ def _no_verdicts(tr: Trace, what: str) -> None:
 
 def _limits_held(h: Harness, tr: Trace, what: str, lo: np.ndarray | None = None,
                  hi: np.ndarray | None = None, rate: np.ndarray | None = None,
-                 from_k: int = 0) -> None:
+                 from_k: int = 0, fix: str | None = None) -> None:
     """Every real move the controller answered (before any clamp) within the bounds and rate
     limits, the rate measured from the input applied before it."""
     lo = h.u_min if lo is None else lo
@@ -98,13 +99,15 @@ def _limits_held(h: Harness, tr: Trace, what: str, lo: np.ndarray | None = None,
         for i, name in enumerate(names):
             if move[i] < lo[i] - TOL or move[i] > hi[i] + TOL:
                 raise CheckFailed(f"{what}: at k = {k} the move {name} = {move[i]:.6g} lies "
-                                  f"outside its bounds [{lo[i]:g}, {hi[i]:g}]; clip every move "
-                                  f"to the bounds (cloudapc.sdk.move_limits)")
+                                  f"outside its bounds [{lo[i]:g}, {hi[i]:g}]; " + (
+                                      fix or "clip every move to the bounds "
+                                      "(cloudapc.sdk.move_limits)"))
             if abs(move[i] - prev[k][i]) > rate[i] + TOL:
                 raise CheckFailed(f"{what}: at k = {k} {name} moves by "
                                   f"{move[i] - prev[k][i]:+.6g} from {prev[k][i]:.6g}, beyond "
-                                  f"its rate limit {rate[i]:g} per sample; limit every move "
-                                  f"to u_prev +- du_max (cloudapc.sdk.move_limits)")
+                                  f"its rate limit {rate[i]:g} per sample; " + (
+                                      fix or "limit every move to u_prev +- du_max "
+                                      "(cloudapc.sdk.move_limits)"))
 
 
 def _steady(h: Harness, d: Sequence[float]) -> tuple[list[float], np.ndarray]:
@@ -175,15 +178,21 @@ def check_verbs(h: Harness) -> str:
     x, u = _steady(h, h.model.d_nominal.tolist())
     same = ConstraintsUpdate(u_min=tuple(h.u_min), u_max=tuple(h.u_max),
                              du_max=tuple(h.du_max))
-    tr = h.loop(s, 30, x0=x, u0=u, observe_first=5, shadow=True, constraints_at={15: same})
+    # observe, handover, step; control taken away (observe) and given back (a second
+    # handover), all with shadow moves and a constraints update in between
+    observe: list[Mode] = ["observe"] * 5
+    steps: list[Mode] = ["step"] * 9
+    plan: list[Mode] = [*observe, "handover", *steps, *observe, "handover", *steps]
+    tr = h.loop(s, len(plan), x0=x, u0=u, shadow=True, constraints_at={12: same},
+                modes=plan.__getitem__)
     _no_verdicts(tr, "observe, shadow_step, handover, step and constraints")
     if np.isnan(tr.shadow).any():
         raise CheckFailed("shadow_step gave no move")
-    # control taken away and given back: observe again, then a second handover
     s2 = h.session()
     tr2 = h.loop(s2, 10, x0=x, u0=u, observe_first=0)
     _no_verdicts(tr2, "step right after init")
-    return "observe, shadow_step, handover, step, constraints: 40 ticks, every answer finite"
+    return ("observe, shadow_step, handover, step, constraints, a second handover, and step "
+            "right after init: 40 ticks, every answer finite")
 
 
 @check("hard", "MV bounds and rate limits held from adversarial states and set-points")
@@ -415,7 +424,9 @@ def check_constraints(h: Harness) -> str:
     _no_verdicts(tr, "the constraints update")
     _limits_held(h, tr, "after the constraints update at k = 10",
                  lo=np.asarray(new.u_min), hi=np.asarray(new.u_max),
-                 rate=np.asarray(new.du_max), from_k=10)
+                 rate=np.asarray(new.du_max), from_k=10,
+                 fix="keep every move within the limits of the latest ConstraintsUpdate "
+                     "(Controller.constraints), from the next move on")
     return "tightened bounds and rate limits held from the first move after the update"
 
 

@@ -65,7 +65,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     err = Console(stderr=True)
     try:
         expected = parse_expected(args.expected_fail)
-        names = [n.strip() for n in args.checks.split(",") if n.strip()] if args.checks else None
+        names = None
+        if args.checks is not None:
+            names = [n.strip() for n in args.checks.split(",") if n.strip()]
+            if not names:
+                raise KitError("--checks names no check; give e.g. --checks bounds,latency")
         target = resolve(args.target)
         store = TrustStore.load(Path(args.trust_dir) if args.trust_dir else None)
 

@@ -135,11 +135,13 @@ class Harness:
         shadow: bool = False,
         constraints_at: dict[int, ConstraintsUpdate] | None = None,
         clamp: bool = True,
+        modes: Callable[[int], Mode] | None = None,
     ) -> Trace:
         """``n`` samples in closed loop on the nominal model. For ``observe_first`` samples the
         controller only observes while ``u0`` stays applied; then ``handover`` and ``step``.
         With ``shadow`` each tick also asks a shadow move on the same observation. Moves are
-        applied clamped to the limits in force (as the site does) unless ``clamp`` is off."""
+        applied clamped to the limits in force (as the site does) unless ``clamp`` is off.
+        ``modes`` gives the verb of each sample instead (observe, handover, step)."""
         m = self.model
         x = list(m.x_nominal if x0 is None else x0)
         u = np.asarray(m.u_nominal if u0 is None else u0, dtype=float)
@@ -163,8 +165,8 @@ class Harness:
                     break
             obs = Observation(k=k, t=k * m.dt, y=tuple(self.y_of(x)), r=tuple(r(k)),
                               u_prev=tuple(u.tolist()))
-            mode: Mode = ("observe" if k < observe_first else
-                          "handover" if k == observe_first else "step")
+            mode: Mode = (modes(k) if modes is not None else "observe" if k < observe_first
+                          else "handover" if k == observe_first else "step")
             t0 = time.perf_counter()
             session.submit(Tick(k=k, shadow=obs if shadow else None, real=obs, mode=mode))
             res = session.collect(time.monotonic() + PATIENCE_S)

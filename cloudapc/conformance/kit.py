@@ -8,6 +8,8 @@ passes is reported (``xpassed``) and fails the run, so a declaration never outli
 
 from __future__ import annotations
 
+import atexit
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -28,6 +30,7 @@ from cloudapc.model import PlantModel, get_plant
 from cloudapc.protocol import ENTRY_POINT_GROUP
 from cloudapc.scenarios.schema import DEFAULT_W_E
 from cloudapc.site import LOCAL_PI_NAME
+from sandbox.isolation import _owners
 
 Status = Literal["passed", "failed", "skipped", "xfailed", "xpassed", "error"]
 KIT_VERSION = "1"
@@ -105,7 +108,8 @@ def install_path(path: Path, into: Path) -> list[PluginEntry]:
     if proc.returncode != 0:
         last = (proc.stderr.strip().splitlines() or ["pip failed"])[-1]
         raise KitError(f"{path} could not be installed to check it: {last}")
-    sys.path.insert(0, str(into))
+    sys.path.insert(0, str(into))  # for the rest of this process: the plugin must import
+    _owners.cache_clear()  # the sandboxes' view of who owns which files, now with these
     found = []
     for dist in distributions(path=[str(into)]):
         for ep in dist.entry_points:
@@ -123,8 +127,10 @@ def resolve(what: str, workdir: Path | None = None) -> Target:
     if what == LOCAL_PI_NAME:
         return Target(LOCAL_PI_NAME, None)
     if "/" in what or what.endswith(".whl") or what in (".", ".."):
-        into = workdir or Path(tempfile.mkdtemp(prefix="cloudapc-kit-"))
-        found = install_path(Path(what), into)
+        if workdir is None:  # removed when the process ends
+            workdir = Path(tempfile.mkdtemp(prefix="cloudapc-kit-"))
+            atexit.register(shutil.rmtree, workdir, ignore_errors=True)
+        found = install_path(Path(what), workdir)
         if len(found) > 1:
             raise KitError(f"{what} brings {len(found)} controllers "
                            f"({', '.join(p.name for p in found)}); check one at a time by name")
@@ -189,10 +195,15 @@ def run_kit(target: Target, plant: str = "surge-tank", expected_fail: Mapping[st
         raise KitError(str(exc)) from None
     expected = dict(expected_fail or {})
     select_checks(list(expected))
+    chosen = select_checks(names, kind)
+    unrun = sorted(set(expected) - {c.name for c in chosen})
+    if unrun:
+        raise KitError(f"--expected-fail names {', '.join(unrun)}, which this run does not "
+                       f"check: it could never be confirmed")
     if admission is None:
         admission = Admission(TrustStore.load())
     report = Report(target.name, plant)
-    for c in select_checks(names, kind):
+    for c in chosen:
         result = run_one(c, target, model, admission, expected.get(c.name), deadline_s)
         report.results.append(result)
         if progress is not None:

@@ -28,6 +28,10 @@ def _target(what: str) -> Any:
     return resolve(what)  # a path is installed once per test session
 
 
+class ConformanceFailure(AssertionError):
+    """The plugin failed a check (what an expected failure may catch, and nothing else)."""
+
+
 class _Run:
     """The callable a parametrized test receives: it runs one check and turns the outcome
     into pytest's terms."""
@@ -48,9 +52,11 @@ class _Run:
                          Admission(TrustStore.load()))
         if result.status == "skipped":
             pytest.skip(f"{self.check}: {result.message}")
+        if result.status == "error":  # the kit's own bug: never taken for an expected failure
+            raise RuntimeError(f"{self.check}: {result.message}")
         if result.status != "passed":
-            pytest.fail(f"{self.check} ({check.kind}) {result.status}: {result.message}",
-                        pytrace=False)
+            raise ConformanceFailure(f"{self.check} ({check.kind}) {result.status}: "
+                                     f"{result.message}")
 
 
 def parametrize_with_checks(
@@ -66,7 +72,8 @@ def parametrize_with_checks(
     select_checks(list(expected))  # a typo in a check name is an error, not a silent no-op
     params = []
     for c in chosen:
-        marks = ([pytest.mark.xfail(strict=True, reason=expected[c.name])]
+        marks = ([pytest.mark.xfail(strict=True, reason=expected[c.name],
+                                    raises=ConformanceFailure)]
                  if c.name in expected else [])
         params.append(pytest.param(_Run(target, c.name, plant), id=f"{target}:{c.name}",
                                    marks=marks))

@@ -1,0 +1,142 @@
+"""Session fixtures of the conformance-kit tests: the fixture plugins installed once into one
+``pip --target`` folder, and every full kit run the selected tests need, made once, two at a
+time (a full run is about 20 sandbox starts; the machine has two cores).
+
+The folder is put on ``sys.path`` for each test of this directory only (and taken off again),
+so that ``cloudapc.conformance.kit.resolve(name)`` finds the fixtures here while the rest of the
+suite never sees them. Subprocesses get it on ``PYTHONPATH``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import shutil
+import sys
+import time
+from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
+
+import pytest
+from conformance_support import (
+    BROKEN,
+    PLUGINS,
+    REFERENCE,
+    KitRun,
+    Site,
+    can_build_wheels,
+    cli_kit,
+    from_report,
+    pip,
+    subprocess_env,
+)
+
+from cloudapc.conformance import resolve, run_kit
+from cloudapc.market.trust import Admission
+
+#: how many kit runs at once
+WORKERS = 2
+
+
+@pytest.fixture(scope="session")
+def kit_site(tmp_path_factory: pytest.TempPathFactory) -> Site:
+    """Copy ``plugins/`` (pip builds in the source tree) and install every distribution in it
+    into one ``--target`` folder with a single pip call."""
+    work = tmp_path_factory.mktemp("kit")
+    src = work / "src"
+    shutil.copytree(PLUGINS, src, ignore=shutil.ignore_patterns("build", "*.egg-info",
+                                                                "__pycache__"))
+    target = work / "site"
+    trust_dir = work / "trust"
+    trust_dir.mkdir()
+    env = subprocess_env(target, trust_dir)
+    pip_env = None
+    if not can_build_wheels():
+        # setuptools < 70.1 without `wheel` cannot build a wheel without build isolation: bring
+        # a newer setuptools for the build backend only, in its own folder
+        tools = work / "build-tools"
+        pip(["install", "--no-deps", "--target", str(tools), "setuptools>=70.1"])
+        pip_env = {**env, "PYTHONPATH": str(tools)}
+    dists = sorted(str(d) for d in src.iterdir() if (d / "pyproject.toml").is_file())
+    try:
+        pip(["install", "--no-deps", "--no-build-isolation", "--target", str(target), *dists],
+            env=pip_env)
+    except RuntimeError as exc:
+        pytest.fail(str(exc))
+    return Site(target, work, trust_dir, env)
+
+
+@pytest.fixture(autouse=True)
+def fixtures_on_path(kit_site: Site, monkeypatch: pytest.MonkeyPatch) -> Site:
+    """The fixtures on ``sys.path`` for this test only."""
+    monkeypatch.syspath_prepend(str(kit_site.target))
+    return kit_site
+
+
+@pytest.fixture
+def admission(kit_site: Site) -> Admission:
+    return kit_site.admission()
+
+
+class KitRuns(dict[str, KitRun]):
+    """Kit runs by plugin name; one a test did not announce is made when it is asked for."""
+
+    def __init__(self, jobs: dict[str, Callable[[], KitRun]], site: Site) -> None:
+        super().__init__()
+        self.jobs, self.site = jobs, site
+
+    def __missing__(self, name: str) -> KitRun:
+        with _on_path(self.site):
+            self[name] = self.jobs[name]()
+        return self[name]
+
+
+@contextlib.contextmanager
+def _on_path(site: Site) -> Iterator[None]:
+    before = list(sys.path)
+    sys.path.insert(0, str(site.target))
+    try:
+        yield
+    finally:
+        sys.path[:] = before
+
+
+def _wanted(session: pytest.Session, param: str) -> list[str]:
+    names: dict[str, None] = {}
+    for item in session.items:
+        callspec = getattr(item, "callspec", None)
+        if callspec is not None and param in callspec.params:
+            names[callspec.params[param]] = None
+    return list(names)
+
+
+@pytest.fixture(scope="session")
+def kit_runs(request: pytest.FixtureRequest, kit_site: Site) -> KitRuns:
+    """Every full run the selected tests ask for, by the name of the plugin: the broken fixtures
+    (parameter ``broken``) through ``cloudapc-conformance NAME --json``, every check; the
+    reference vendors (parameter ``reference``) through ``run_kit`` in process, hard checks."""
+    cwd = kit_site.work / "cwd"
+    cwd.mkdir(exist_ok=True)
+
+    def cli(name: str) -> KitRun:
+        return cli_kit([name], kit_site.env, cwd)
+
+    def in_process(name: str) -> KitRun:
+        t0 = time.monotonic()
+        report = run_kit(resolve(name), kind="hard", admission=kit_site.admission())
+        return from_report(report, time.monotonic() - t0)
+
+    jobs: dict[str, Callable[[], KitRun]] = {}
+    for name in BROKEN:
+        jobs[name] = functools.partial(cli, name)
+    for name in REFERENCE:
+        jobs[name] = functools.partial(in_process, name)
+    runs = KitRuns(jobs, kit_site)
+    # the longest runs first
+    wanted = [n for n in _wanted(request.session, "reference") + _wanted(request.session,
+                                                                         "broken")
+              if n in jobs]
+    with _on_path(kit_site), ThreadPoolExecutor(WORKERS) as pool:
+        futures = {name: pool.submit(jobs[name]) for name in wanted}
+        runs.update({name: f.result() for name, f in futures.items()})
+    return runs

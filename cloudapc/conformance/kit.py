@@ -24,7 +24,7 @@ from typing import Any, Literal
 from cloudapc.conformance.checks import CHECKS, Check, CheckFailed, CheckSkipped
 from cloudapc.conformance.harness import Harness, Target
 from cloudapc.market import SessionError, find_plugin
-from cloudapc.market.discovery import PluginEntry, installed_plugins
+from cloudapc.market.discovery import PluginEntry
 from cloudapc.market.trust import Admission, TrustStore
 from cloudapc.model import PlantModel, get_plant
 from cloudapc.protocol import ENTRY_POINT_GROUP
@@ -135,9 +135,7 @@ def resolve(what: str, workdir: Path | None = None) -> Target:
             raise KitError(f"{what} brings {len(found)} controllers "
                            f"({', '.join(p.name for p in found)}); check one at a time by name")
         return Target(found[0].name, found[0])
-    if what not in {p.name for p in installed_plugins()}:
-        find_plugin(what)  # raises UnknownPlugin listing the installed ones
-    return Target(what, find_plugin(what))
+    return Target(what, find_plugin(what))  # UnknownPlugin lists the installed ones
 
 
 def parse_expected(items: Sequence[str]) -> dict[str, str]:

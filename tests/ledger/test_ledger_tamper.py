@@ -32,6 +32,11 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> Path:
     proc = cli(*compete_args(path))
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert not Path(f"{path}-wal").exists()  # closed cleanly: the file alone is the ledger
+    with Ledger(path) as led:  # an in-process run admits without the kit: one admission row
+        led.record_conformance({
+            "name": "lmpc", "distribution": "cloudapc-vendor-lmpc", "version": "0.1.0",
+            "key_id": "253f67946dc5d6e8", "plant": "surge-tank", "kit_version": "1",
+            "passed": True, "failed": "[]", "counts": json.dumps({"ran": 12}), "seconds": 20.0})
     with sqlite3.connect(path) as conn:
         for t in TABLES:
             assert conn.execute(f"SELECT count(*) FROM {t}").fetchone()[0] > 0, t
@@ -349,19 +354,19 @@ def test_a_dropped_trigger_is_reported_even_with_every_row_intact(ledger: Path) 
 
 
 def test_removing_the_newest_rows_leaves_a_chain_whose_head_has_moved(ledger: Path) -> None:
-    """The limit of a chain with no outside anchor: cutting rows off its end (here the run's
-    end record, trigger put back afterwards) leaves a chain that verifies. What gives it away is
+    """The limit of a chain with no outside anchor: cutting rows off its end (here the newest
+    row, trigger put back afterwards) leaves a chain that verifies. What gives it away is
     the head ``verify`` prints: an auditor who noted it before sees it change."""
     good, missing = _verify(ledger)
     assert good.ok and not missing
     conn = _connect(ledger)
     try:
-        sql = conn.execute("SELECT sql FROM sqlite_master WHERE name = 'run_ends_no_delete'"
-                           ).fetchone()[0]
         seq, head = _head(conn)
-        assert _table_at(conn, seq) == "run_ends"
-        conn.execute("DROP TRIGGER run_ends_no_delete")
-        conn.execute("DELETE FROM run_ends WHERE seq = ?", [seq])
+        table = _table_at(conn, seq)
+        sql = conn.execute(f"SELECT sql FROM sqlite_master WHERE name = '{table}_no_delete'"
+                           ).fetchone()[0]
+        conn.execute(f"DROP TRIGGER {table}_no_delete")
+        conn.execute(f"DELETE FROM {table} WHERE seq = ?", [seq])
         conn.execute(sql)
     finally:
         conn.close()

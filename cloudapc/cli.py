@@ -132,6 +132,7 @@ def _run_with_progress(args: argparse.Namespace, console: Console,
             admission=admission))
         if not args.in_process:
             hosting = Hosting(sandbox=hosting.sandbox)
+
         def announce(todo: list[str]) -> None:
             console.print(f"admission: running the conformance kit's hard checks on "
                           f"{', '.join(todo)} (versions not yet known to pass; the outcome goes "

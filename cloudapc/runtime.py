@@ -576,7 +576,9 @@ def compete(
             recorder = ledger.begin_run(scenario, _vendor_entries(
                 groups[0], plugins, signatures, refused), settings={
                     "hosting": {s.name: s.hosting for s in groups[0]},
-                    "alone": alone})
+                    "alone": alone,
+                    "conformance": checked if conformance and not hosting.in_process
+                    else "not checked"})
         except BaseException:
             for group in groups:
                 close_sessions(group)

@@ -12,7 +12,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 from cloudapc.conformance.harness import Target
-from cloudapc.conformance.kit import KIT_VERSION, Report, run_kit
+from cloudapc.conformance.kit import KIT_VERSION, Report, run_kit, select_checks
 from cloudapc.ledger import Ledger
 from cloudapc.market.discovery import PluginEntry
 from cloudapc.market.signing import Verdict
@@ -37,7 +37,7 @@ def admit(plugins: Mapping[str, PluginEntry], signatures: Mapping[str, Verdict],
         key_id = verdict.key_id if verdict is not None and verdict.ok else None
         # only a signed version is the same code next time: an unsigned one is always checked
         when = None if ledger is None or key_id is None else ledger.conformance_passed(
-            p.distribution, p.version, key_id, plant, KIT_VERSION)
+            p.distribution, p.version, key_id, plant, KIT_VERSION, deadline_s)
         if when is not None:
             out[name] = Outcome(True, f"passed the hard checks on {when}")
         else:
@@ -47,12 +47,20 @@ def admit(plugins: Mapping[str, PluginEntry], signatures: Mapping[str, Verdict],
     if announce is not None:
         announce(todo)
 
-    def check(name: str) -> Report:
-        return run_kit(Target(name, plugins[name]), plant, kind="hard", admission=admission,
-                       deadline_s=deadline_s)
+    untimed = [c.name for c in select_checks(kind="hard") if c.name != "latency"]
 
-    with ThreadPoolExecutor(max_workers=len(todo)) as pool:  # each check waits on a sandbox
+    def check(name: str) -> Report:
+        return run_kit(Target(name, plugins[name]), plant, names=untimed,
+                       admission=admission, deadline_s=deadline_s)
+
+    # side by side, each check waiting on its sandboxes; but latency one vendor at a time, so
+    # that no vendor is timed while the others load the cores
+    with ThreadPoolExecutor(max_workers=len(todo)) as pool:
         reports = dict(zip(todo, pool.map(check, todo), strict=True))
+    for name in todo:
+        timed = run_kit(Target(name, plugins[name]), plant, names=["latency"],
+                        admission=admission, deadline_s=deadline_s)
+        reports[name].results.extend(timed.results)
     for name, report in reports.items():
         p = plugins[name]
         failed = report.hard_failures
@@ -61,7 +69,8 @@ def admit(plugins: Mapping[str, PluginEntry], signatures: Mapping[str, Verdict],
             ledger.record_conformance({
                 "name": name, "distribution": p.distribution, "version": p.version,
                 "key_id": signatures[name].key_id if name in signatures else None,
-                "plant": plant, "kit_version": KIT_VERSION, "passed": report.ok,
+                "plant": plant, "kit_version": KIT_VERSION, "deadline_s": deadline_s,
+                "passed": report.ok,
                 "failed": json.dumps([{"check": r.check, "message": r.message[:2000]}
                                       for r in failed]),
                 "counts": json.dumps(report.counts), "seconds": seconds})

@@ -117,15 +117,16 @@ def _steady(h: Harness, d: Sequence[float]) -> tuple[list[float], np.ndarray]:
 
 
 def _settling(h: Harness, y: np.ndarray, r: np.ndarray, e0: np.ndarray) -> list[float | None]:
-    """Per output: the time after which the error stays within BAND of the initial error."""
+    """Per output: the time after which the error stays within BAND of the initial error; None
+    unless it stays there for the last tenth of the run at least (NaN is never inside)."""
     out: list[float | None] = []
     for j in range(y.shape[1]):
         err = np.abs(r[j] - y[:, j])
         band = max(BAND * abs(e0[j]), 1e-9)
-        outside = np.nonzero(err > band)[0]
+        outside = np.nonzero(~(err <= band))[0]
         if len(outside) == 0:
             out.append(0.0)
-        elif outside[-1] == len(err) - 1:
+        elif outside[-1] >= len(err) - max(len(err) // 10, 1):
             out.append(None)
         else:
             out.append(float((outside[-1] + 1) * h.model.dt))
@@ -370,6 +371,7 @@ def check_offset_free(h: Harness) -> str:
     spans = np.array([o.hi - o.lo for o in m.outputs])
     offset = np.abs(tail - r).max(axis=0) / spans
     names = [o.name for o in m.outputs]
+    offset = np.where(np.isfinite(offset), offset, np.inf)
     worst = int(np.argmax(offset))
     if offset[worst] > OFFSET_SHARE:
         raise CheckFailed(f"offset: after a step of the (unmeasured) disturbance "

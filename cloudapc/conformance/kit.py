@@ -154,11 +154,12 @@ def run_one(check: Check, target: Target, model: PlantModel,
             admission: Admission | None, expected: str | None = None,
             deadline_s: float | None = None) -> Result:
     """One check on fresh sessions; never raises (a bug in the kit is an ``error``)."""
-    h = Harness(target, model, W_e=DEFAULT_W_E.get(model.name), admission=admission,
-                deadline_s=deadline_s)
     t0 = time.perf_counter()
     status: Status
+    h = None
     try:
+        h = Harness(target, model, W_e=DEFAULT_W_E.get(model.name), admission=admission,
+                    deadline_s=deadline_s)
         message = check.run(h)
         status = "passed"
     except CheckFailed as exc:
@@ -170,13 +171,17 @@ def run_one(check: Check, target: Target, model: PlantModel,
     except Exception as exc:  # the kit's own bug: say so, do not blame the vendor
         status, message = "error", f"the check itself failed: {type(exc).__name__}: {exc}"
     finally:
-        h.close()
+        if h is not None:
+            h.close()
     if expected is not None:
         if status == "failed":
             status, message = "xfailed", f"failed as expected ({expected}): {message}"
         elif status == "passed":
             status, message = "xpassed", (f"expected to fail ({expected}) but passed: remove "
                                           f"--expected-fail {check.name}; {message}")
+        elif status == "skipped":
+            status, message = "xpassed", (f"expected to fail ({expected}) but skipped, so the "
+                                          f"expectation cannot be confirmed: {message}")
     return Result(check.name, check.kind, status, message, time.perf_counter() - t0)
 
 

@@ -25,8 +25,9 @@ def new_vendor(name: str, into: Path, vendor: str | None = None) -> list[Path]:
         "vendor": vendor or f"{name.replace('-', ' ').title()} Ltd",
         "cls": "".join(w.title() for w in name.split("-")) + "Controller",
     }
-    if '"' in words["vendor"] or "\\" in words["vendor"]:
-        raise KitError("the vendor name may not contain quotes or backslashes")
+    if any(c in words["vendor"] for c in '"\\{}') or not words["vendor"].isprintable():
+        raise KitError("the vendor name may not contain quotes, backslashes, braces or "
+                       "control characters")
     files = {
         "pyproject.toml": "pyproject.toml.tmpl",
         f"src/{module}/__init__.py": "controller.py.tmpl",

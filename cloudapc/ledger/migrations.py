@@ -103,7 +103,8 @@ def _conformance() -> Migration:
     return Migration(2, "conformance at admission", ("conformance",), (
         "CREATE TABLE conformance (checked_at TEXT NOT NULL, name TEXT NOT NULL, "
         "distribution TEXT NOT NULL, version TEXT NOT NULL, key_id TEXT, plant TEXT NOT NULL, "
-        "kit_version TEXT NOT NULL, passed INTEGER NOT NULL, failed TEXT NOT NULL, "
+        "kit_version TEXT NOT NULL, deadline_s REAL, passed INTEGER NOT NULL, "
+        "failed TEXT NOT NULL, "
         f"counts TEXT NOT NULL, seconds REAL, {CHAIN})",
         *append_only("conformance"),
         "CREATE INDEX conformance_by_version ON conformance(distribution, version, plant)",

@@ -289,13 +289,15 @@ class Ledger:
             self._append("conformance", [{"checked_at": _now(), **row}])
 
     def conformance_passed(self, distribution: str, version: str, key_id: str | None,
-                           plant: str, kit_version: str) -> str | None:
+                           plant: str, kit_version: str, deadline_s: float | None
+                           ) -> str | None:
         """When this vendor version (signed with this key) last passed the hard checks on this
-        plant with this kit, if the latest record of it is a pass."""
+        plant with this kit and tick deadline, if the latest record of it is a pass."""
         rows = self.rows("SELECT checked_at, passed FROM conformance WHERE distribution = ? "
                          "AND version = ? AND key_id IS ? AND plant = ? AND kit_version = ? "
-                         "ORDER BY seq DESC LIMIT 1",
-                         [distribution, version, key_id, plant, kit_version])
+                         "AND deadline_s IS ? ORDER BY seq DESC LIMIT 1",
+                         [distribution, version, key_id, plant, kit_version,
+                          None if deadline_s is None else float(deadline_s)])
         return rows[0]["checked_at"] if rows and rows[0]["passed"] else None
 
     # -- reading -------------------------------------------------------------------------------

@@ -189,3 +189,12 @@ def test_plugin_checked_by_its_path(kit_site: Site, tmp_path: Path) -> None:
     assert report["target"] == "kitfix-standalone"
     assert [r["status"] for r in report["results"]] == ["passed", "passed", "skipped"], report
     assert report["results"][2]["message"].startswith(UNSIGNED)
+
+
+def test_an_expected_failure_that_is_skipped_cannot_be_confirmed_and_fails(
+        kit_site: Site, tmp_path: Path) -> None:
+    rc, out, err = cli(kit_site, tmp_path, "kitfix-good", "--checks", "signature",
+                       "--expected-fail", "signature=not signed yet", "--json")
+    assert rc == 1, out + err
+    (result,) = json.loads(out)["results"]
+    assert result["status"] == "xpassed" and "cannot be confirmed" in result["message"]

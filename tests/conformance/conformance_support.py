@@ -10,7 +10,6 @@ sandbox starts, so every full run a test needs is made once per session, two at 
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -156,26 +155,6 @@ def cli_kit(args: Sequence[str], env: dict[str, str], cwd: Path) -> KitRun:
     except ValueError:
         report = {"results": [], "unparsed_stdout": done.stdout[-3000:]}
     return KitRun(args[0], report, wall, done.returncode, done.stderr, list(args))
-
-
-def can_build_wheels() -> bool:
-    """setuptools builds wheels by itself from 70.1 on; before, it needs the `wheel` package."""
-    if importlib.util.find_spec("wheel") is not None:
-        return True
-    try:
-        from importlib.metadata import version
-        major, minor = (int(p) for p in version("setuptools").split(".")[:2])
-    except Exception:
-        return False
-    return (major, minor) >= (70, 1)
-
-
-def pip(args: Sequence[str], env: dict[str, str] | None = None) -> None:
-    cmd = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q", *args]
-    done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
-    if done.returncode != 0:
-        raise RuntimeError(f"{' '.join(cmd)} failed:\n{done.stdout[-2000:]}\n"
-                           f"{done.stderr[-4000:]}")
 
 
 def subprocess_env(site: Path, trust_dir: Path) -> dict[str, str]:

@@ -24,12 +24,11 @@ from conformance_support import (
     REFERENCE,
     KitRun,
     Site,
-    can_build_wheels,
     cli_kit,
     from_report,
-    pip,
     subprocess_env,
 )
+from fixture_dists import install_dists
 
 from cloudapc.conformance import resolve, run_kit
 from cloudapc.market.trust import Admission
@@ -49,21 +48,8 @@ def kit_site(tmp_path_factory: pytest.TempPathFactory) -> Site:
     target = work / "site"
     trust_dir = work / "trust"
     trust_dir.mkdir()
-    env = subprocess_env(target, trust_dir)
-    pip_env = None
-    if not can_build_wheels():
-        # setuptools < 70.1 without `wheel` cannot build a wheel without build isolation: bring
-        # a newer setuptools for the build backend only, in its own folder
-        tools = work / "build-tools"
-        pip(["install", "--no-deps", "--target", str(tools), "setuptools>=70.1"])
-        pip_env = {**env, "PYTHONPATH": str(tools)}
-    dists = sorted(str(d) for d in src.iterdir() if (d / "pyproject.toml").is_file())
-    try:
-        pip(["install", "--no-deps", "--no-build-isolation", "--target", str(target), *dists],
-            env=pip_env)
-    except RuntimeError as exc:
-        pytest.fail(str(exc))
-    return Site(target, work, trust_dir, env)
+    install_dists(src, target, work)
+    return Site(target, work, trust_dir, subprocess_env(target, trust_dir))
 
 
 @pytest.fixture(autouse=True)

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import shutil
 import sqlite3
 import subprocess
 import sys
@@ -36,13 +35,6 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> Path:
     proc = cli(*compete_args(path))
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert not Path(f"{path}-wal").exists()
-    return path
-
-
-@pytest.fixture
-def ledger(recorded: Path, tmp_path: Path) -> Path:
-    path = tmp_path / "ledger.db"
-    shutil.copyfile(recorded, path)
     return path
 
 

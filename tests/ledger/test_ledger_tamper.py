@@ -43,13 +43,6 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
-@pytest.fixture
-def ledger(recorded: Path, tmp_path: Path) -> Path:
-    path = tmp_path / "ledger.db"
-    shutil.copyfile(recorded, path)
-    return path
-
-
 def _connect(path: Path) -> sqlite3.Connection:
     """A plain client, as an auditor (or an attacker) would use: autocommit, no sqlite-utils."""
     return sqlite3.connect(path, isolation_level=None)

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from fixture_dists import install_dists
 
 ROOT = Path(__file__).resolve().parents[2]
 HERE = Path(__file__).resolve().parent
@@ -101,25 +102,6 @@ class Run:
                            self.stderr.encode()])
 
 
-def _can_build_wheels() -> bool:
-    """setuptools builds wheels by itself from 70.1 on; before, it needs the `wheel` package."""
-    if importlib.util.find_spec("wheel") is not None:
-        return True
-    try:
-        from importlib.metadata import version
-        major, minor = (int(p) for p in version("setuptools").split(".")[:2])
-    except Exception:
-        return False
-    return (major, minor) >= (70, 1)
-
-
-def _pip(args: Sequence[str], env: dict[str, str] | None = None) -> None:
-    cmd = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q", *args]
-    done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
-    if done.returncode != 0:
-        pytest.fail(f"{' '.join(cmd)} failed:\n{done.stdout[-2000:]}\n{done.stderr[-4000:]}")
-
-
 @pytest.fixture(scope="session")
 def fixtures(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fixtures]:
     """Fill the placeholders in a copy of ``plugins/`` and install every fixture distribution
@@ -150,16 +132,7 @@ def fixtures(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fixtures]:
         assert "{{" not in text, f"{py}: a placeholder was left unfilled"
         py.write_text(text, encoding="utf-8")
 
-    env = dict(os.environ)
-    if not _can_build_wheels():
-        # this interpreter's setuptools (< 70.1, no `wheel`) cannot build a wheel without build
-        # isolation; bring a newer setuptools for the build backend only, in its own folder
-        tools = work / "build-tools"
-        _pip(["install", "--no-deps", "--target", str(tools), "setuptools>=70.1"])
-        env["PYTHONPATH"] = str(tools)
-    dists = sorted(str(d) for d in src.iterdir() if (d / "pyproject.toml").is_file())
-    _pip(["install", "--no-deps", "--no-build-isolation", "--target", str(target), *dists],
-         env=env)
+    install_dists(src, target, work)
     yield Fixtures(target=target, work=work, secret=f"s3cr3t-{uuid.uuid4().hex}", marker=marker,
                    port=port, listener=listener, write_targets=write_targets,
                    other_files=other_files, lmpc_installed=lmpc_installed)

@@ -53,7 +53,7 @@ from cloudapc.runtime import (
     run,
     scenario_spec,
 )
-from cloudapc.scenarios import ScenarioError, load_scenario
+from cloudapc.scenarios import Scenario, ScenarioError, load_scenario
 from cloudapc.wire import Tick
 
 
@@ -111,9 +111,8 @@ def _open_ledger(args: argparse.Namespace, readonly: bool = False) -> Ledger:
     return Ledger(path, readonly=readonly)
 
 
-def _run_with_progress(args: argparse.Namespace, console: Console,
+def _run_with_progress(args: argparse.Namespace, console: Console, scenario: Scenario,
                        ledger: Ledger | None) -> Competition:
-    scenario = load_scenario(args.scenario)
     names = _names(args.controllers)
     n = scenario.n_samples
     with Progress(TextColumn("{task.description:>12}"), BarColumn(), MofNCompleteColumn(),
@@ -153,10 +152,10 @@ def cmd_compete(args: argparse.Namespace) -> int:
     if args.in_process:
         out.print("[bold red]DEBUG: --in-process: vendor plugins run inside the platform's "
                   "process, NOT sandboxed[/]")
-    load_scenario(args.scenario)  # a bad scenario is reported before the ledger is touched
+    scenario = load_scenario(args.scenario)  # a bad one is reported before the ledger is touched
     ledger = None if args.no_ledger else _open_ledger(args)
     try:
-        c = _run_with_progress(args, Console(stderr=True), ledger)
+        c = _run_with_progress(args, Console(stderr=True), scenario, ledger)
     finally:
         if ledger is not None:
             ledger.close()

@@ -340,10 +340,6 @@ class Ledger:
     def verify(self) -> tuple[Verification, list[str]]:
         """Walk the chain (one consistent snapshot); also list the append-only triggers that
         are missing or altered."""
-        with self._reading():
-            return self._verify()
-
-    def _verify(self) -> tuple[Verification, list[str]]:
         with self.snapshot():
             triggers = {r["name"]: r["sql"] for r in
                         self.db.query("SELECT name, sql FROM sqlite_master "

@@ -6,7 +6,7 @@ import math
 import tomllib
 from importlib import resources
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import (
@@ -82,6 +82,47 @@ class SiteSettings(BaseModel):
         default=None, gt=0, description="wall-clock deadline of one tick; default 1 % of dt")
     max_restarts: int = Field(default=3, ge=0, description="sandbox restarts per vendor per run")
     require_isolation: bool = False
+    min_dwell_h: Number = Field(
+        default=0.0, ge=0, description="least time between two handovers of the selector "
+        "(a fallback to the local PI is never held back)")
+    sensor_tolerance: Number = Field(
+        default=0.05, gt=0, le=1, description="largest plausible gap between a measurement and "
+        "the site's one-sample prediction, as a fraction of the signal's range (docs/faults.md)")
+    clear_samples: int = Field(
+        default=5, ge=1, description="samples a faulty signal must pass every check before the "
+        "fault counts as cleared")
+
+
+FaultKind = Literal["sensor-nan", "sensor-stuck", "sensor-spike", "link-loss", "actuator-stuck"]
+
+
+class FaultSpec(BaseModel):
+    """A fault injected on site from ``start_h`` until ``end_h`` (docs/faults.md). Sensor faults
+    name an output, actuator faults an input; a link loss names nothing."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    kind: FaultKind
+    signal: str | None = None
+    start_h: Number = Field(ge=0)
+    end_h: Number
+    value: Number | None = Field(
+        default=None, description="sensor-spike: the offset added (default a quarter of the "
+        "signal's range); sensor-stuck and actuator-stuck: the value held (default the last)")
+
+    @model_validator(mode="after")
+    def _interval(self) -> FaultSpec:
+        if not self.end_h > self.start_h:
+            raise ValueError(f"end_h = {self.end_h} must be after start_h = "
+                             f"{self.start_h}")
+        if self.kind == "link-loss" and self.signal is not None:
+            raise ValueError("a link-loss names no signal")
+        if self.kind != "link-loss" and self.signal is None:
+            raise ValueError(f"a {self.kind} fault needs signal = the "
+                             f"{'input' if self.kind == 'actuator-stuck' else 'output'} it hits")
+        if self.value is not None and self.kind in ("sensor-nan", "link-loss"):
+            raise ValueError(f"a {self.kind} fault takes no value")
+        return self
 
 
 class ConstraintChange(BaseModel):
@@ -117,6 +158,11 @@ class Scenario(BaseModel):
     selector: SelectorSettings = Field(default_factory=SelectorSettings)
     site: SiteSettings = Field(default_factory=SiteSettings)
     constraints: list[ConstraintChange] = Field(default_factory=list)
+    faults: list[FaultSpec] = Field(default_factory=list)
+    #: False: the selector estimates the disturbance with an observer (seed 3.2, docs/observer.md)
+    disturbance_measured: bool = True
+    #: True: vendors see the spec and every message in scaled units (seed 3.1, docs/scaling.md)
+    scale_for_vendors: bool = False
 
     @field_validator("disturbances", "setpoints")
     @classmethod
@@ -157,6 +203,7 @@ class Scenario(BaseModel):
             raise ValueError(f"duration_h = {self.duration_h} is not a whole number of "
                              f"horizons of {self.horizon_h}")
         _check_constraints(plant, self.constraints)
+        _check_faults(plant, self.faults, self.duration_h)
         sel = self.selector
         if sel.W_e is not None and len(sel.W_e) != plant.n_y:
             raise ValueError(f"selector.W_e needs {plant.n_y} weights, one per output")
@@ -260,6 +307,25 @@ def _check_constraints(plant: PlantModel, changes: list[ConstraintChange]) -> No
             hi[plant.index("inputs", name)] = value
         if any(a > b for a, b in zip(lo, hi, strict=True)):
             raise ValueError(f"constraints at t = {c.t_h}: a u_min above its u_max")
+
+
+def _check_faults(plant: PlantModel, faults: list[FaultSpec], duration_h: float) -> None:
+    for f in faults:
+        where = f"faults ({f.kind} at t = {f.start_h})"
+        if f.start_h >= duration_h:
+            raise ValueError(f"{where}: starts after the run ends at {duration_h}")
+        if f.signal is None:
+            continue
+        kind = "inputs" if f.kind == "actuator-stuck" else "outputs"
+        names = [s.name for s in getattr(plant, kind)]
+        if f.signal not in names:
+            raise ValueError(f"{where}: plant {plant.name!r} has no {kind[:-1]} {f.signal!r} "
+                             f"(its {kind}: {', '.join(names)})")
+        if f.kind == "actuator-stuck" and f.value is not None:
+            sig = plant.inputs[names.index(f.signal)]
+            if not sig.lo <= f.value <= sig.hi:
+                raise ValueError(f"{where}: value {f.value} lies outside {f.signal}'s bounds "
+                                 f"[{sig.lo}, {sig.hi}]")
 
 
 def _check_traces(plant: PlantModel, where: str, traces: dict[str, Trace], signals) -> None:  # type: ignore[no-untyped-def]

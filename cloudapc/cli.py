@@ -143,6 +143,9 @@ def _run_with_progress(args: argparse.Namespace, console: Console, scenario: Sce
 
 
 def cmd_compete(args: argparse.Namespace) -> int:
+    if args.predict:  # rank the controllers in advance on a trace: docs/predict.md
+        from cloudapc.predict.cli import cmd_predict
+        return cmd_predict(args)
     from cloudapc.report import report, table2, table3, write_figures
 
     json_path = _writable_file(Path(args.json), "--json") if args.json else None
@@ -487,6 +490,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", metavar="FILE", help="scenario TOML (default: the seed's case "
                                                       "study)")
     p.add_argument("--json", metavar="FILE", help="write the JSON report here")
+    p.add_argument("--predict", metavar="FILE",
+                   help="rank the controllers in advance on this reference and disturbance "
+                        "trace (TOML, docs/predict.md) on the nominal model; no real plant")
     p.add_argument("--plot", metavar="DIR", help="write the figures (PNG) into this folder")
     p.add_argument("--no-alone", action="store_true",
                    help="skip running each controller alone (the seed's Table 2 rows)")

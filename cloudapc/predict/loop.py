@@ -1,0 +1,287 @@
+"""Predictive selection (seed, end of "Controller Performance Measurement"): every controller
+simulated by the selector in advance, in closed loop on its nominal plant model, on a
+predetermined reference ``r`` and disturbance ``d``; ranked by the selector's index over the
+whole trace, so that the best controller can be selected before the plant needs it.
+
+Each controller runs the loop the selector runs for it in a competition, its shadow loop (the
+``shadow_step`` verb), side by side with the others and through the same hosting and admission
+as ``compete``. There is no real plant: the ``real`` observation of every tick is the
+controller's own simulated one, which it only observes. Nothing is recorded in the ledger as a
+run; ratings are read from it.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cloudapc.ledger import Ledger, RatingBook
+from cloudapc.market import SandboxSession, SandboxSettings, Session, TickResult, find_plugin
+from cloudapc.market.signing import Verdict
+from cloudapc.market.trust import Admission, TrustStore
+from cloudapc.model import rk4_step
+from cloudapc.predict.trace import PredictionPlan
+from cloudapc.protocol import Observation
+from cloudapc.runtime import (
+    Hosting,
+    close_sessions,
+    controller_names,
+    open_session_groups,
+    scenario_spec,
+)
+from cloudapc.scenarios import Scenario
+from cloudapc.selector import IndexAccumulator, Policy, Score, score, select
+from cloudapc.site import LOCAL_PI_NAME, SafetyLayer
+from cloudapc.wire import Tick
+
+Progress = Callable[[int], None]
+
+#: ``select`` is asked with no controller holding the plant: a prediction has no incumbent
+NO_INCUMBENT = ""
+
+
+@dataclass(frozen=True, slots=True)
+class PredictedHorizon:
+    """One evaluation horizon of the trace: every controller's score and the best eligible."""
+
+    index: int
+    start: float
+    end: float
+    scores: dict[str, Score]
+    winner: str
+
+
+@dataclass(frozen=True, slots=True)
+class Ranked:
+    """One controller's place: its whole-trace score (``score.total`` is what is ranked)."""
+
+    rank: int
+    controller: str
+    score: Score
+    price: float
+    currency: str
+    rating: float | None  # None: the site's own controller, never held to a minimum
+    horizons_won: int
+    hosting: str
+
+
+@dataclass
+class Prediction:
+    """A finished prediction. Arrays per controller: ``y (N+1, n_y)``, ``u (N, n_u)``; the
+    trace ``t (N+1,)``, ``r (N+1, n_y)``, ``d (N, n_d)``."""
+
+    plan: PredictionPlan
+    ranking: list[Ranked]
+    horizons: list[PredictedHorizon]
+    selected: str
+    t: np.ndarray
+    r: np.ndarray
+    d: np.ndarray
+    y: dict[str, np.ndarray]
+    u: dict[str, np.ndarray]
+    #: the first fault of each controller that had one: ``(t, "verdict: detail")``
+    faults: dict[str, tuple[float, str]] = field(default_factory=dict)
+    signatures: dict[str, Verdict] = field(default_factory=dict)
+    refused: dict[str, str] = field(default_factory=dict)
+    conformance: dict[str, str] = field(default_factory=dict)
+    wall_s: float = 0.0
+
+    @property
+    def scenario(self) -> Scenario:
+        return self.plan.scenario
+
+    def entry(self, controller: str) -> Ranked:
+        return next(r for r in self.ranking if r.controller == controller)
+
+
+def policy_of(scenario: Scenario) -> Policy:
+    """The selector's policy as the scenario sets it (the same one ``run`` builds)."""
+    sel = scenario.selector
+    return Policy(index=sel.index, price_weight=sel.price_weight, max_price=sel.max_price,
+                  min_rating=sel.min_rating, currency=sel.currency)
+
+
+def _add(total: IndexAccumulator, part: IndexAccumulator) -> None:
+    total.error += part.error
+    total.moves += part.moves
+    total.violations += part.violations
+    total.faults.extend(part.faults)
+
+
+def _rank_key(s: Score) -> tuple[bool, float]:
+    return (not s.eligible, s.total if math.isfinite(s.total) else math.inf)
+
+
+def simulate(plan: PredictionPlan, sessions: Sequence[Session],
+             ratings: RatingBook | None = None, progress: Progress | None = None) -> Prediction:
+    """Run the prediction with started ``sessions`` (the local PI among them) and rank them.
+
+    A controller that faults (a verdict: timeout, crash, protocol, non-finite, shape) gets no
+    more ticks, its input is held for the rest of the trace and it is not eligible; a clamped
+    move or an output outside a hard bound is a violation, as in a competition's shadow loop.
+    ``ratings``: held against the policy's ``min_rating`` (neutral without); a prediction never
+    changes them.
+    """
+    started = time.perf_counter()
+    scenario = plan.scenario
+    model = scenario.model
+    names = [s.name for s in sessions]
+    if LOCAL_PI_NAME not in names:
+        raise ValueError("the local PI must be among the sessions: it is the fallback")
+    policy = policy_of(scenario)
+    ratings = ratings if ratings is not None else RatingBook()
+    rating = {n: None if n == LOCAL_PI_NAME else ratings.rating(n) for n in names}
+    infos = {s.name: s.info for s in sessions}
+    N, Ne, dt = scenario.n_samples, scenario.horizon_samples, model.dt
+    horizon_hours = Ne * scenario.sample_hours
+    d = scenario.disturbance_samples()
+    r = scenario.setpoint_samples()
+    safety = SafetyLayer(model.u_min.tolist(), model.u_max.tolist(), model.du_max.tolist())
+    out = list(model.output_states)
+    y_lo = [sig.lo for sig in model.outputs]
+    y_hi = [sig.hi for sig in model.outputs]
+    deadline_s = scenario.deadline_s
+    for s in sessions:
+        if isinstance(s, SandboxSession):
+            s.tick_write_s = deadline_s
+
+    x = {n: model.x_nominal.tolist() for n in names}
+    u = {n: model.u_nominal.tolist() for n in names}
+    Y = {n: np.empty((N + 1, model.n_y)) for n in names}
+    U = {n: np.empty((N, model.n_u)) for n in names}
+    for n in names:
+        Y[n][0] = [x[n][i] for i in out]
+    acc = {n: IndexAccumulator(scenario.W_e, scenario.W_u) for n in names}
+    whole = {n: IndexAccumulator(scenario.W_e, scenario.W_u) for n in names}
+    faults: dict[str, tuple[float, str]] = {}
+    horizons: list[PredictedHorizon] = []
+
+    for k in range(N):
+        t = k * dt
+        r_k = tuple(r[k].tolist())
+        r_next = r[k + 1].tolist()
+        d_k = d[k].tolist()
+        live = [s for s in sessions if s.name not in faults]
+        for s in live:  # every tick goes out before any answer is awaited
+            obs = Observation.model_construct(k=k, t=t, y=tuple(x[s.name][i] for i in out),
+                                              r=r_k, u_prev=tuple(u[s.name]))
+            s.submit(Tick.model_construct(k=k, shadow=obs, real=obs, mode="observe"))
+        deadline = time.monotonic() + deadline_s
+        answers: dict[str, TickResult] = {s.name: s.collect(deadline) for s in live}
+        for s in live:
+            res = answers[s.name]
+            if res.verdict is not None:
+                acc[s.name].faults.append(f"{res.verdict}: {res.detail}")
+                faults[s.name] = (t, f"{res.verdict}: {res.detail}")
+                s.stop()
+        for n in names:
+            got = answers.get(n)
+            move = got.shadow_u if got is not None else None
+            if move is None:  # out after a fault: the input is held
+                move = u[n]
+            else:
+                move, clamped = safety.clamp(move, u[n])
+                if clamped:
+                    acc[n].violations += 1
+            du = [a - b for a, b in zip(move, u[n], strict=True)]
+            x[n] = rk4_step(model, x[n], move, d_k, dt)
+            u[n] = move
+            y_next = [x[n][i] for i in out]
+            if not all(lo <= v <= hi for v, lo, hi in zip(y_next, y_lo, y_hi, strict=True)):
+                acc[n].violations += 1  # an output outside a hard bound
+            acc[n].add(r_next, y_next, du)
+            Y[n][k + 1] = y_next
+            U[n][k] = move
+
+        if (k + 1) % Ne == 0:
+            h = (k + 1) // Ne - 1
+            scores = {}
+            for n in names:
+                a = acc[n]
+                if n in faults and not a.faults:
+                    a.faults.append(f"out since its fault at t = {faults[n][0]:.3f}")
+                scores[n] = score(n, a, infos[n].price, horizon_hours, policy, rating[n],
+                                  infos[n].currency)
+                _add(whole[n], a)
+                a.reset()
+            winner = select(scores, NO_INCUMBENT, LOCAL_PI_NAME, policy).winner
+            horizons.append(PredictedHorizon(index=h, start=h * scenario.horizon_h,
+                                             end=(h + 1) * scenario.horizon_h, scores=scores,
+                                             winner=winner))
+        if progress is not None:
+            progress(k + 1)
+
+    trace_hours = N * scenario.sample_hours
+    totals = {n: score(n, whole[n], infos[n].price, trace_hours, policy, rating[n],
+                       infos[n].currency) for n in names}
+    won = {n: sum(h.winner == n for h in horizons) for n in names}
+    order = sorted(names, key=lambda n: _rank_key(totals[n]))  # stable: the local PI first
+    hosting = {s.name: s.hosting for s in sessions}
+    ranking = [Ranked(rank=i + 1, controller=n, score=totals[n], price=infos[n].price,
+                      currency=infos[n].currency, rating=rating[n], horizons_won=won[n],
+                      hosting=hosting[n]) for i, n in enumerate(order)]
+    selected = ranking[0].controller if ranking[0].score.eligible else LOCAL_PI_NAME
+    return Prediction(plan=plan, ranking=ranking, horizons=horizons, selected=selected,
+                      t=np.arange(N + 1) * dt, r=r, d=d, y=Y, u=U, faults=faults,
+                      wall_s=time.perf_counter() - started)
+
+
+def default_hosting(scenario: Scenario) -> Hosting:
+    """Sandboxed, admitting what the site's trust store verifies (what ``compete`` uses)."""
+    return Hosting(sandbox=SandboxSettings(require_isolation=scenario.site.require_isolation,
+                                           admission=Admission(TrustStore.load())))
+
+
+def predict(
+    plan: PredictionPlan,
+    names: Sequence[str] | None = None,
+    hosting: Hosting | None = None,
+    ledger: Ledger | None = None,
+    conformance: bool = False,
+    progress: Progress | None = None,
+    announce: Callable[[list[str]], None] | None = None,
+) -> Prediction:
+    """Admit the named controllers (all installed by default) as ``compete`` does, run them
+    side by side on ``plan`` and rank them. ``ledger``: the ratings' history (neutral without)
+    and, with ``conformance``, where admission outcomes are looked up and recorded (as
+    ``compete`` records them); the prediction itself is never recorded."""
+    scenario = plan.scenario
+    hosting = hosting or default_hosting(scenario)
+    admission = hosting.sandbox.admission
+    chosen, plugins, signatures, refused = [], {}, {}, {}
+    for name in controller_names(names):  # the signature admission of ``compete``
+        if name != LOCAL_PI_NAME:
+            plugins[name] = find_plugin(name)
+            if admission is not None:
+                verdict = admission.check(plugins[name])
+                signatures[name] = verdict
+                if not admission.admits(verdict):
+                    refused[name] = f"{verdict.status}: {verdict.reason}"
+                    continue
+        chosen.append(name)
+    checked: dict[str, str] = {}
+    if conformance and not hosting.in_process:
+        from cloudapc.conformance.admission import admit
+
+        outcomes = admit({n: plugins[n] for n in chosen if n != LOCAL_PI_NAME}, signatures,
+                         scenario.plant, ledger, admission, announce, scenario.deadline_s)
+        for name, outcome in outcomes.items():
+            checked[name] = outcome.detail
+            if not outcome.passed:
+                refused[name] = outcome.detail
+        chosen = [n for n in chosen if n not in refused]
+    ratings = RatingBook(ledger.histories()) if ledger is not None else RatingBook()
+    failed: dict[str, str] = {}
+    [sessions] = open_session_groups([chosen], scenario_spec(scenario), hosting, failed)
+    for name, why in failed.items():  # a plugin that cannot start is not run at all
+        refused[name] = f"failed to start: {why}"
+    try:
+        result = simulate(plan, sessions, ratings, progress)
+    finally:
+        close_sessions(sessions)
+    result.signatures, result.refused, result.conformance = signatures, refused, checked
+    return result

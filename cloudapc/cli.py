@@ -182,6 +182,11 @@ def cmd_compete(args: argparse.Namespace) -> int:
         if e.kind in ("fault", "retired"):  # vendor text: never read as markup
             out.print(f"  {e.kind} of {e.controller} at t = {e.t:.3f}: "
                       f"{e.verdict + ': ' if e.verdict else ''}{escape(e.detail[:300])}")
+        elif e.kind in ("site-fault", "fault-cleared", "handover-held"):
+            out.print(f"  {e.kind} at t = {e.t:.3f}: {escape(e.detail)}")
+    if p.fallback:
+        out.print("local PI in control after a fallback: " + ", ".join(
+            f"{a:.3f}-{b:.3f} {p.scenario.model.time_unit}" for a, b in p.fallback))
     hosted = sorted({h for h in p.hosting.values()} - {"site"})
     out.print(f"vendors ran {', '.join(hosted) or 'nowhere'}"
               + ("  [bold red](DEBUG: not sandboxed)[/]" if "in-process" in hosted else ""))

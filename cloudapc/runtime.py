@@ -45,6 +45,7 @@ from cloudapc.protocol import ConstraintsUpdate, Observation, PlantSpec
 from cloudapc.scenarios import Scenario
 from cloudapc.selector import (
     Decision,
+    DisturbanceObserver,
     IndexAccumulator,
     Policy,
     Score,
@@ -52,7 +53,14 @@ from cloudapc.selector import (
     select,
     sse_per_output,
 )
-from cloudapc.site import LOCAL_PI_NAME, LocalPI, SafetyLayer, SimulatedPlant
+from cloudapc.site import (
+    LOCAL_PI_NAME,
+    FaultInjector,
+    LocalPI,
+    SafetyLayer,
+    SimulatedPlant,
+    SiteMonitor,
+)
 from cloudapc.wire import Mode, Tick
 
 Progress = Callable[[int], None]
@@ -106,6 +114,11 @@ class RunResult:
     wall_s: float = 0.0
     hosting: dict[str, str] = field(default_factory=dict)
     logs: dict[str, list[str]] = field(default_factory=dict)
+    #: what the site used as measurements ``(N+1, n_y)`` (readings, or its estimate where a
+    #: sensor was faulty) and the disturbance that drove the shadows ``(N, n_d)`` (measured or
+    #: the observer's estimate)
+    y_site: np.ndarray | None = None
+    d_shadow: np.ndarray | None = None
 
     @property
     def sse(self) -> np.ndarray:
@@ -125,6 +138,21 @@ class RunResult:
 
     def count(self, kind: str) -> int:
         return sum(1 for e in self.events if e.kind == kind)
+
+    @property
+    def fallback(self) -> list[tuple[float, float]]:
+        """``[(start, end), ...]`` in the plant's time unit: each stretch the local PI drove the
+        real plant after a fallback, until a handover gave it back (or the run ended)."""
+        dt, out, start = self.scenario.model.dt, [], None
+        for e in self.events:
+            if e.kind == "fallback" and start is None:
+                start = e.k
+            elif e.kind == "handover" and start is not None:
+                out.append((start * dt, e.k * dt))
+                start = None
+        if start is not None:
+            out.append((start * dt, len(self.active) * dt))
+        return out
 
     @property
     def selected(self) -> list[str]:
@@ -267,6 +295,10 @@ def run(
     d = scenario.disturbance_samples()
     r = scenario.setpoint_samples()
     plant = SimulatedPlant(true_plant, d)
+    injector = FaultInjector(model, scenario.faults)  # the simulated site's faults
+    monitor = SiteMonitor(model, scenario.site.sensor_tolerance, scenario.site.clear_samples)
+    observer = None if scenario.disturbance_measured else DisturbanceObserver(model)
+    dwell = scenario.site.min_dwell_h
     safety = SafetyLayer(model.u_min.tolist(), model.u_max.tolist(), model.du_max.tolist())
     sel = scenario.selector
     policy = Policy(index=sel.index, price_weight=sel.price_weight, max_price=sel.max_price,
@@ -295,6 +327,8 @@ def run(
     Y = np.empty((N + 1, model.n_y))
     U = np.empty((N, model.n_u))
     Y[0] = plant.measure()
+    Y_site = np.empty((N + 1, model.n_y))
+    D_sh = np.empty((N, model.n_d))
     Ysh = {n: np.empty((N + 1, model.n_y)) for n in shadows}
     Ush = {n: np.empty((N, model.n_u)) for n in shadows}
     for n in shadows:
@@ -308,6 +342,10 @@ def run(
     u_applied = model.u_nominal.tolist()
     active = initial
     pending_handover = True
+    last_switch: int | None = None  # the last handover or fallback, for the dwell time
+    link_was_down = False
+    paused = 0            # samples of this horizon the shadows were not scored
+    d_prev = model.d_nominal.tolist()  # the disturbance over the last sample, as the site knows it
 
     for k in range(N):
         t = k * dt
@@ -328,19 +366,48 @@ def run(
                     if s.name != LOCAL_PI_NAME:
                         s.stop()
                         excluded.add(s.name)
-        y = plant.measure()
+        # -- the site: check every measurement before anyone sees it ------------------------
+        z = injector.read(k, plant.measure())
+        seen = monitor.first(z) if k == 0 else monitor.sensors(z, u_applied, d_prev)
+        for f in seen.found:
+            events.append(Event(k, t, "site-fault", "site", f.text()))
+        for name in seen.cleared:
+            events.append(Event(k, t, "fault-cleared", "site", f"{name}: readings pass every "
+                                f"check again"))
+        link_down = injector.link_down(k)
+        if link_down != link_was_down:
+            events.append(Event(k, t, "site-fault" if link_down else "fault-cleared", "site",
+                                "link to the cloud lost: no answer within the sample (watchdog)"
+                                if link_down else "link to the cloud back"))
+            link_was_down = link_down
+        y = seen.y
+        Y_site[k] = y
+        sensor_fault = bool(seen.faulty & {s.name for s in model.outputs})
+        if observer is not None:  # the disturbance as the selector estimates it
+            if k > 0:
+                observer.predict(u_applied)
+            if not sensor_fault:  # never corrected with the site's stand-in for a reading
+                observer.correct(y)
+            d_k = observer.d
+        else:
+            d_k = plant.disturbance(k)
+        d_prev = d_k
+        # no vendor is scored on data the cloud did not get or the site does not trust
+        pause = link_down or (observer is not None and sensor_fault)
+        if pause:
+            paused += 1
         r_k = tuple(r[k].tolist())
         r_next = r[k + 1].tolist()
-        d_k = plant.disturbance(k)
         obs = Observation.model_construct(k=k, t=t, y=tuple(y), r=r_k, u_prev=tuple(u_applied))
 
         # -- every tick goes out before any answer is awaited --------------------------------
-        live = [s for s in sessions if s.name not in excluded and s.name not in retired]
+        live = [s for s in sessions if s.name not in excluded and s.name not in retired
+                and not (link_down and s.name != LOCAL_PI_NAME)]  # nothing reaches the cloud
         sent: dict[str, int] = {}
         for s in live:
             name = s.name
             shadow = None
-            if name in shadows:  # built by the platform from floats: no validation needed
+            if name in shadows and not pause:  # from the platform's floats: no validation
                 shadow = Observation.model_construct(
                     k=k, t=t, y=tuple(x_sh[name][i] for i in out), r=r_k,
                     u_prev=tuple(u_sh[name]))
@@ -366,7 +433,11 @@ def run(
                     excluded.add(name)
 
         # -- shadows: each controller's own loop on the selector's model ---------------------
-        for name in shadows:
+        D_sh[k] = d_k
+        for name in shadows if pause else ():  # held, and not scored
+            Ysh[name][k + 1] = Ysh[name][k]
+            Ush[name][k] = u_sh[name]
+        for name in shadows if not pause else ():
             got = answers.get(name)
             move = got.shadow_u if got is not None else None
             if move is None:
@@ -388,10 +459,18 @@ def run(
         # -- the real plant ------------------------------------------------------------------
         mine = answers.get(active)
         real = mine.u if mine is not None and mine.verdict is None else None
-        if real is None and active != LOCAL_PI_NAME:
-            events.append(Event(k, t, "fallback", LOCAL_PI_NAME, f"after a fault of {active}",
-                                active=True))
+        why = None
+        if active != LOCAL_PI_NAME:
+            if seen.faulty:
+                why = f"site fault on {', '.join(sorted(seen.faulty))}"
+            elif link_down:
+                why = f"watchdog: no move from {active} (link to the cloud lost)"
+            elif real is None:
+                why = f"after a fault of {active}"
+        if why is not None:
+            events.append(Event(k, t, "fallback", LOCAL_PI_NAME, why, active=True))
             active = LOCAL_PI_NAME
+            last_switch = k
             local.submit(Tick(k=k, shadow=None, real=obs, mode="handover"))
             back = local.collect(time.monotonic() + deadline_s)
             real = back.u
@@ -405,9 +484,16 @@ def run(
         if clamped:
             clamps[active] += 1
             events.append(Event(k, t, "clamp", active, f"{real} -> {applied}", active=True))
-        plant.apply(applied, k)
-        u_applied = applied
-        U[k] = applied
+        moved = injector.actuate(k, applied, u_applied)  # where the actuators really went
+        plant.apply(moved, k)
+        act = monitor.actuators(applied, moved)
+        for f in act.found:
+            events.append(Event(k, t, "site-fault", "site", f.text()))
+        for name in act.cleared:
+            events.append(Event(k, t, "fault-cleared", "site", f"{name}: follows its command "
+                                f"again"))
+        u_applied = moved
+        U[k] = moved
         Y[k + 1] = plant.measure()
         if not all(lo <= v <= hi for v, lo, hi in zip(Y[k + 1], y_lo, y_hi, strict=True)):
             clamps[active] += 1  # the real plant outside a hard bound under this controller
@@ -462,12 +548,27 @@ def run(
                     retired.add(name)
                     events.append(Event(k + 1, t_next, "retired", name, str(exc)[:500]))
             excluded.clear()
+            if paused:
+                events.append(Event(k + 1, t_next, "unscored", "site", f"{paused} samples of "
+                                    f"the horizon not scored (site fault or link loss)"))
+                paused = 0
+            held = None  # why the selector's choice must wait
+            if monitor.faulty or link_down:
+                held = (f"site fault not cleared: "
+                        f"{', '.join(sorted(monitor.faulty)) or 'link to the cloud'}")
+            elif last_switch is not None and (k + 1 - last_switch) * dt < dwell - 1e-9 * dt:
+                held = (f"minimum dwell: {(k + 1 - last_switch) * dt:g} of {dwell:g} "
+                        f"{model.time_unit} since the last switch")
             if decision.handover and decision.winner not in retired and k + 1 < N:
-                events.append(Event(k + 1, t_next, "handover", decision.winner,
-                                    f"from {active}"))
-                active = decision.winner
-                pending_handover = True
-            if scenario.selector.resync_shadows:
+                if held is not None:
+                    events.append(Event(k + 1, t_next, "handover-held", decision.winner, held))
+                else:
+                    events.append(Event(k + 1, t_next, "handover", decision.winner,
+                                        f"from {active}"))
+                    active = decision.winner
+                    pending_handover = True
+                    last_switch = k + 1
+            if scenario.selector.resync_shadows and not monitor.faulty:
                 y_now = plant.measure()
                 for n in shadows:
                     for j, i in enumerate(out):
@@ -482,6 +583,7 @@ def run(
         if progress is not None:
             progress(k + 1)
 
+    Y_site[N] = monitor.sensors(injector.read(N, plant.measure()), u_applied, d_prev).y
     return RunResult(
         scenario=scenario, controllers=[s.name for s in sessions],
         t=np.arange(N + 1) * dt, y=Y, r=r, u=U, d=d, active=active_log,
@@ -489,6 +591,7 @@ def run(
         timings_ns=clock.ns, wall_s=time.perf_counter() - started,
         hosting={s.name: s.hosting for s in sessions},
         logs={s.name: list(s.log_paths) for s in sessions if isinstance(s, SandboxSession)},
+        y_site=Y_site, d_shadow=D_sh,
     )
 
 

@@ -19,6 +19,8 @@ def _counts(run: RunResult) -> dict[str, Any]:
         "max_move": dict(zip(inputs, (float(v) for v in run.max_move), strict=True)),
         "violations": run.count("clamp") + run.count("output-bound"),
         "faults": run.count("fault"),
+        "site_faults": run.count("site-fault"),
+        "fallback": [[start, end] for start, end in run.fallback],
     }
 
 
@@ -41,6 +43,7 @@ def report(c: Competition) -> dict[str, Any]:
         "ledger_run": c.run_id,
         "conformance": c.conformance,
         "debug_in_process": "in-process" in p.hosting.values(),
+        "disturbance": "measured" if p.scenario.disturbance_measured else "estimated",
         "platform": {**_sse(p), "selected": p.selected, **_counts(p)},
         "alone": {name: {**_sse(r), **_counts(r), "verdicts": _verdicts(r), "logs": r.logs}
                   for name, r in c.alone.items()},

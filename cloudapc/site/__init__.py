@@ -1,7 +1,11 @@
-"""What runs at the plant: the local fallback PI, the safety layer and the plant gateway."""
+"""What runs at the plant: the local fallback PI, the safety layer, fault detection and the plant
+gateway (with the faults a scenario injects into the simulated plant)."""
 
+from cloudapc.site.faults import FaultInjector
 from cloudapc.site.gateway import SimulatedPlant
 from cloudapc.site.local_pi import LOCAL_PI_NAME, SITE_TUNING, LocalPI
+from cloudapc.site.monitor import Finding, Reading, SiteMonitor
 from cloudapc.site.safety import SafetyLayer
 
-__all__ = ["LOCAL_PI_NAME", "LocalPI", "SITE_TUNING", "SafetyLayer", "SimulatedPlant"]
+__all__ = ["LOCAL_PI_NAME", "FaultInjector", "Finding", "LocalPI", "Reading", "SITE_TUNING",
+           "SafetyLayer", "SimulatedPlant", "SiteMonitor"]

@@ -1,0 +1,196 @@
+"""Fault detection on site: every measurement and every actuator move is checked before use.
+
+Sensors (per output, every sample), against the site's one-sample prediction of the model from
+the last trusted values, the applied input and the disturbance:
+
+- ``non-finite``: NaN or infinite;
+- ``range``: outside the signal's bounds widened by ``RANGE_MARGIN`` of its range each side (a
+  sensor's range is wider than the operating bounds, which the plant may cross);
+- ``jump``: further from the prediction than ``tolerance`` x range (no process moves that fast);
+- ``stuck``: bit for bit the previous reading, when the reading moved a sample before and the
+  model says the process is still moving (a continuous process comes to rest smoothly: its last
+  change before it stands still is a rounding error, not a step to zero); or, frozen for a while,
+  when the model's predicted motion changes (an input or the disturbance moved; at rest under
+  plant/model mismatch the model predicts a steady drift, which a frozen reading does not
+  contradict).
+
+A signal that fails one is faulty: the site uses the model's estimate in its place (a soft
+sensor) until the reading behaves like the process again for ``clear_samples`` samples in a row
+(finite, in range, moving from its previous reading as the model moves it, and for a stuck sensor
+moving at all); then it is trusted as it reads. Actuators: the position read
+back must match the command (``actuator``). docs/faults.md.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from cloudapc.model import PlantModel, rk4_step
+
+#: a sensor's range: the operating bounds widened by this share of the range on each side
+RANGE_MARGIN = 0.1
+#: the model must move a signal by more than this share of its range for a frozen reading to
+#: count as stuck (at rest a frozen reading is indistinguishable, and harmless)
+STUCK_SHARE = 1e-6
+#: an actuator read back further than this share of its range from its command is faulty
+ACTUATOR_SHARE = 1e-6
+
+
+@dataclass(frozen=True, slots=True)
+class Finding:
+    """A fault found on ``signal`` by ``check``: what was read and what was expected."""
+
+    signal: str
+    check: str
+    reading: float
+    expected: float
+
+    def text(self) -> str:
+        return (f"{self.check} on {self.signal}: read {self.reading:.6g}, expected about "
+                f"{self.expected:.6g}")
+
+
+@dataclass(frozen=True, slots=True)
+class Reading:
+    """One sample's measurements as the site uses them: readings where trusted, the model's
+    estimate where not; the signals not trusted now; what was found and what cleared."""
+
+    y: list[float]
+    faulty: frozenset[str]
+    found: list[Finding]
+    cleared: list[str]
+
+
+class SiteMonitor:
+    """Checks sensors and actuators sample by sample; ``model`` is the site's (nominal) model."""
+
+    def __init__(self, model: PlantModel, tolerance: float, clear_samples: int) -> None:
+        self.model = model
+        self.out = list(model.output_states)
+        self.names = [s.name for s in model.outputs]
+        self.inputs = [s.name for s in model.inputs]
+        span = [s.hi - s.lo for s in model.outputs]
+        self.lo = [s.lo - RANGE_MARGIN * w for s, w in zip(model.outputs, span, strict=True)]
+        self.hi = [s.hi + RANGE_MARGIN * w for s, w in zip(model.outputs, span, strict=True)]
+        self.jump = [tolerance * w for w in span]
+        self.still = [STUCK_SHARE * w for w in span]
+        self.act_tol = [ACTUATOR_SHARE * (s.hi - s.lo) for s in model.inputs]
+        self.clear_samples = clear_samples
+        self.x: list[float] = model.x_nominal.tolist()  # trusted state (estimate where faulty)
+        self.raw: list[float] | None = None   # the readings a sample ago
+        self.raw2: list[float] | None = None  # and two samples ago
+        self.cause: dict[int, str] = {}  # faulty output -> the check that found it
+        self.passed: dict[int, int] = {}  # faulty output -> samples passed in a row
+        self.frozen: dict[int, float] = {}  # output read frozen -> the motion predicted before
+        self.motion: list[float] = [0.0] * model.n_y  # the motion the model predicted last
+        self.act_cause: dict[int, str] = {}
+        self.act_passed: dict[int, int] = {}
+
+    @property
+    def faulty(self) -> frozenset[str]:
+        """Every signal (output or input) not trusted now."""
+        return frozenset([self.names[j] for j in self.cause] +
+                         [self.inputs[i] for i in self.act_cause])
+
+    def first(self, z: Sequence[float]) -> Reading:
+        """The readings at the start: only range and finiteness can be checked."""
+        prediction = [self.x[i] for i in self.out]
+        return self._judge(z, prediction, prediction, [0.0] * len(z))
+
+    def sensors(self, z: Sequence[float], u_prev: Sequence[float],
+                d_prev: Sequence[float]) -> Reading:
+        """The readings ``z`` after the plant was driven by ``u_prev`` (as the actuators moved)
+        under disturbance ``d_prev`` over the last sample."""
+        u, d, dt = list(u_prev), list(d_prev), self.model.dt
+        before = [self.x[i] for i in self.out]
+        x_raw = list(self.x)  # the last readings as they came, for a faulty signal's own story
+        if self.raw is not None:
+            for j in self.cause:
+                if math.isfinite(self.raw[j]):
+                    x_raw[self.out[j]] = self.raw[j]
+        self.x = rk4_step(self.model, self.x, u, d, dt)
+        prediction = [self.x[i] for i in self.out]
+        own = ([rk4_step(self.model, x_raw, u, d, dt)[i] for i in self.out] if self.cause
+               else prediction)
+        motion = [p - b for p, b in zip(prediction, before, strict=True)]
+        return self._judge(z, prediction, own, motion)
+
+    def _judge(self, z: Sequence[float], prediction: list[float], own: list[float],
+               motion: list[float]) -> Reading:
+        found: list[Finding] = []
+        cleared: list[str] = []
+        y: list[float] = []
+        for j, (v, p) in enumerate(zip(z, prediction, strict=True)):
+            if j not in self.cause:
+                check = self._check(j, v, p, motion[j])
+                if check is None:
+                    y.append(v)
+                else:
+                    self.cause[j], self.passed[j] = check, 0
+                    found.append(Finding(self.names[j], check, v, p))
+                    y.append(p)
+                continue
+            self.passed[j] = self.passed[j] + 1 if self._sound(j, v, own[j]) else 0
+            if self.passed[j] >= self.clear_samples:
+                del self.cause[j], self.passed[j]
+                cleared.append(self.names[j])
+                y.append(v)  # trusted again as it reads: the estimate may have drifted
+            else:
+                y.append(p)
+        for j, i in enumerate(self.out):
+            self.x[i] = y[j]
+        self.raw2, self.raw = self.raw, list(z)
+        self.motion = motion
+        return Reading(y=y, faulty=self.faulty, found=found, cleared=cleared)
+
+    def _check(self, j: int, v: float, p: float, motion: float) -> str | None:
+        """Why a trusted signal's reading ``v`` is faulty (None: it is not); ``p`` the model's
+        prediction, ``motion`` the change the model predicts over the last sample."""
+        if not math.isfinite(v):
+            return "non-finite"
+        if not self.lo[j] <= v <= self.hi[j]:
+            return "range"
+        if abs(v - p) > self.jump[j]:
+            return "jump"
+        if self.raw is None or v != self.raw[j]:
+            self.frozen.pop(j, None)
+            return None
+        if j not in self.frozen:  # frozen from this sample: was it moving, and still is?
+            self.frozen[j] = self.motion[j]
+            was_moving = (self.raw2 is not None
+                          and abs(self.raw[j] - self.raw2[j]) > self.still[j])
+            if was_moving and abs(motion) > self.still[j]:
+                return "stuck"
+        # frozen at rest: stuck once the model says the process moves otherwise than it did
+        return "stuck" if abs(motion - self.frozen[j]) > self.still[j] else None
+
+    def _sound(self, j: int, v: float, own: float) -> bool:
+        """A faulty signal's reading ``v`` behaves like the process again: finite, in range,
+        moving as the model moves it from the previous reading (``own``), not frozen."""
+        if not (math.isfinite(v) and self.lo[j] <= v <= self.hi[j]):
+            return False
+        if self.raw is None or not math.isfinite(self.raw[j]):
+            return False  # back from NaN: one reading tells nothing yet
+        if self.cause[j] == "stuck" and v == self.raw[j]:
+            return False  # a frozen sensor is suspect until it moves again
+        return abs(v - own) <= self.jump[j]
+
+    def actuators(self, command: Sequence[float], actual: Sequence[float]) -> Reading:
+        """The actuators' positions read back after ``command``; a mismatch is a fault, cleared
+        after ``clear_samples`` samples of positions that follow their commands."""
+        found: list[Finding] = []
+        cleared: list[str] = []
+        for i, (c, a) in enumerate(zip(command, actual, strict=True)):
+            ok = abs(a - c) <= self.act_tol[i]
+            if i not in self.act_cause:
+                if not ok:
+                    self.act_cause[i], self.act_passed[i] = "actuator", 0
+                    found.append(Finding(self.inputs[i], "actuator", a, c))
+                continue
+            self.act_passed[i] = self.act_passed[i] + 1 if ok else 0
+            if self.act_passed[i] >= self.clear_samples:
+                del self.act_cause[i], self.act_passed[i]
+                cleared.append(self.inputs[i])
+        return Reading(y=list(actual), faulty=self.faulty, found=found, cleared=cleared)

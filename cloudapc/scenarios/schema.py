@@ -159,7 +159,8 @@ class Scenario(BaseModel):
     site: SiteSettings = Field(default_factory=SiteSettings)
     constraints: list[ConstraintChange] = Field(default_factory=list)
     faults: list[FaultSpec] = Field(default_factory=list)
-    #: False: the selector estimates the disturbance with an observer (seed 3.2, docs/observer.md)
+    #: False: the selector estimates the disturbance with an observer (seed 3.2,
+    #: docs/case-study.md)
     disturbance_measured: bool = True
     #: True: vendors see the spec and every message in scaled units (seed 3.1, docs/scaling.md)
     scale_for_vendors: bool = False

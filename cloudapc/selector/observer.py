@@ -7,7 +7,7 @@ disturbance appended to the state as a random walk, ``z = (x, d)``:
     x(k+1) = RK4(x(k), u(k), d(k)),   d(k+1) = d(k) + w_d,   y(k) = x(k)[output_states]
 
 driven by the inputs the plant really received and corrected by its measurements. The estimate
-of ``d(k)`` after ``y(k)`` drives every shadow copy over sample ``k``. docs/observer.md.
+of ``d(k)`` after ``y(k)`` drives every shadow copy over sample ``k``. docs/case-study.md.
 """
 
 from __future__ import annotations

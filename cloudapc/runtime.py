@@ -344,6 +344,7 @@ def run(
     pending_handover = True
     last_switch: int | None = None  # the last handover or fallback, for the dwell time
     link_was_down = False
+    site_fallback = False  # the last fallback was for a site fault, not the vendor's
     paused = 0            # samples of this horizon the shadows were not scored
     d_prev = model.d_nominal.tolist()  # the disturbance over the last sample, as the site knows it
 
@@ -469,6 +470,7 @@ def run(
                 why = f"after a fault of {active}"
         if why is not None:
             events.append(Event(k, t, "fallback", LOCAL_PI_NAME, why, active=True))
+            site_fallback = real is not None or link_down  # not the vendor's own fault
             active = LOCAL_PI_NAME
             last_switch = k
             local.submit(Tick(k=k, shadow=None, real=obs, mode="handover"))
@@ -516,8 +518,11 @@ def run(
                     info = infos[s.name]  # as admitted: a restart cannot reprice
                     scores[s.name] = score(s.name, a, info.price, horizon_hours, policy,
                                            used[s.name], info.currency)
-            decision = (select(scores, active, LOCAL_PI_NAME, policy) if compete
-                        else Decision(winner=active, handover=False))
+            if compete:
+                decision = select(scores, active, LOCAL_PI_NAME, policy)
+            else:  # alone: a controller the site took the plant from gets it back
+                back = site_fallback and active != initial and initial not in retired
+                decision = Decision(winner=initial if back else active, handover=back)
             ran = active_log[h * Ne:(h + 1) * Ne]  # the controller that ran most of it
             record = HorizonRecord(index=h, start=h * scenario.horizon_h,
                                    end=(h + 1) * scenario.horizon_h,

@@ -5,7 +5,8 @@ the last trusted values, the applied input and the disturbance:
 
 - ``non-finite``: NaN or infinite;
 - ``range``: outside the signal's bounds widened by ``RANGE_MARGIN`` of its range each side (a
-  sensor's range is wider than the operating bounds, which the plant may cross);
+  sensor's range is wider than the operating bounds, which the plant may cross), where the
+  model does not put the process out there too (a controller can drive a plant that far);
 - ``jump``: further from the prediction than ``tolerance`` x range (no process moves that fast);
 - ``stuck``: bit for bit the previous reading, when the reading moved a sample before and the
   model says the process is still moving (a continuous process comes to rest smoothly: its last
@@ -150,8 +151,8 @@ class SiteMonitor:
         prediction, ``motion`` the change the model predicts over the last sample."""
         if not math.isfinite(v):
             return "non-finite"
-        if not self.lo[j] <= v <= self.hi[j]:
-            return "range"
+        if not self.lo[j] <= v <= self.hi[j] and self.lo[j] <= p <= self.hi[j]:
+            return "range"  # (where the model puts the process out there too, it may be)
         if abs(v - p) > self.jump[j]:
             return "jump"
         if self.raw is None or v != self.raw[j]:

@@ -224,3 +224,16 @@ def test_bad_faults_are_refused_in_one_line(extra: str, message: str) -> None:
     with pytest.raises(ValueError, match=message) as info:
         scenario(extra)
     assert "\n" not in str(info.value) and str(info.value).startswith("faults.toml: ")
+
+
+def test_a_controller_alone_gets_the_plant_back_after_a_site_fault() -> None:
+    sc = scenario(fault("sensor-nan", "rho"))
+    sessions = open_sessions(["lmpc"], scenario_spec(sc), Hosting(in_process=True))
+    try:
+        r = run(sc, sessions, initial="lmpc", compete=False)
+    finally:
+        close_sessions(sessions)
+    assert r.fallback == [pytest.approx((0.7, 1.0))]
+    assert r.active[349] == "lmpc" and r.active[350] == LOCAL_PI_NAME
+    assert r.active[500:] == ["lmpc"] * 250
+    assert_safe(r)

@@ -20,8 +20,12 @@ def _counts(run: RunResult) -> dict[str, Any]:
         "violations": run.count("clamp") + run.count("output-bound"),
         "faults": run.count("fault"),
         "site_faults": run.count("site-fault"),
-        "fallback": [[start, end] for start, end in run.fallback],
     }
+
+
+def _fallback(run: RunResult) -> list[list[float]]:
+    """The stretches the local PI drove after a fallback, ``[[start_h, end_h], ...]``."""
+    return [[start, end] for start, end in run.fallback]
 
 
 def _verdicts(run: RunResult) -> list[dict[str, Any]]:
@@ -45,7 +49,8 @@ def report(c: Competition) -> dict[str, Any]:
         "debug_in_process": "in-process" in p.hosting.values(),
         "disturbance": "measured" if p.scenario.disturbance_measured else "estimated",
         "platform": {**_sse(p), "selected": p.selected, **_counts(p)},
-        "alone": {name: {**_sse(r), **_counts(r), "verdicts": _verdicts(r), "logs": r.logs}
+        "alone": {name: {**_sse(r), **_counts(r), "fallback": _fallback(r),
+                         "verdicts": _verdicts(r), "logs": r.logs}
                   for name, r in c.alone.items()},
         "logs": p.logs,
         "verdicts": _verdicts(p),
@@ -59,6 +64,7 @@ def report(c: Competition) -> dict[str, Any]:
             }
             for h in p.horizons
         ],
+        "fallback": _fallback(p),
         "events": [
             {"k": e.k, "t_h": e.t, "kind": e.kind, "controller": e.controller,
              "detail": e.detail, "verdict": e.verdict, "while_active": e.active}

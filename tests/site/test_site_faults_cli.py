@@ -38,7 +38,8 @@ def test_compete_reports_and_records_a_sensor_fault(tmp_path: Path) -> None:
     assert "site-fault at t = 0.600: non-finite on rho" in out
     assert "local PI in control after a fallback: 0.600-1.000 h" in out
     data = json.loads(report.read_text())
-    assert data["platform"]["fallback"] == [[0.6, 1.0]]
+    assert data["fallback"] == [[0.6, 1.0]]
+    assert data["alone"] == {}
     assert data["platform"]["site_faults"] == 1
     assert data["disturbance"] == "measured"
     kinds = [e["kind"] for e in data["events"]]

@@ -37,6 +37,7 @@ from cloudapc.market import (
     find_plugin,
     installed_plugins,
 )
+from cloudapc.market.scaling import ScaledInProcessSession, ScaledSandboxSession, VendorScaling
 from cloudapc.market.signing import SigningError, Verdict
 from cloudapc.market.trust import Admission, TrustStore
 from cloudapc.model import rk4_step
@@ -173,10 +174,13 @@ def controller_names(requested: Sequence[str] | None = None) -> list[str]:
 
 @dataclass(frozen=True)
 class Hosting:
-    """How vendor plugins run: sandboxed (the default), or in process for debugging."""
+    """How vendor plugins run: sandboxed (the default), or in process for debugging.
+    ``scale_for_vendors``: vendors see the spec and every message in scaled units
+    (docs/scaling.md); ``compete`` sets it from the scenario."""
 
     in_process: bool = False
     sandbox: SandboxSettings = field(default_factory=SandboxSettings)
+    scale_for_vendors: bool = False
 
 
 def open_sessions(
@@ -196,6 +200,7 @@ def open_session_groups(
     plugin cannot stop the others; without it the failure is raised."""
     hosting = hosting or Hosting()
     n_u = len(spec.inputs)
+    scaling = VendorScaling.of(spec) if hosting.scale_for_vendors else None  # never the PI's
     made: list[list[Session]] = []
     try:
         for names in groups:
@@ -214,7 +219,11 @@ def open_session_groups(
                             hosting.sandbox.admission.require(plugin)
                         except SigningError as exc:
                             raise SessionError(str(exc)) from None
-                    group.append(InProcessSession(name, plugin, n_u))
+                    group.append(InProcessSession(name, plugin, n_u) if scaling is None else
+                                 ScaledInProcessSession(scaling, name, plugin, n_u))
+                elif scaling is not None:
+                    group.append(ScaledSandboxSession(scaling, find_plugin(name), n_u,
+                                                      hosting.sandbox))
                 else:
                     group.append(SandboxSession(find_plugin(name), n_u, hosting.sandbox))
         broken: set[int] = set()
@@ -521,8 +530,9 @@ def run(
             if compete:
                 decision = select(scores, active, LOCAL_PI_NAME, policy)
             else:  # alone: a controller the site took the plant from gets it back
-                back = site_fallback and active != initial and initial not in retired
-                decision = Decision(winner=initial if back else active, handover=back)
+                give_back = site_fallback and active != initial and initial not in retired
+                decision = Decision(winner=initial if give_back else active,
+                                    handover=give_back)
             ran = active_log[h * Ne:(h + 1) * Ne]  # the controller that ran most of it
             record = HorizonRecord(index=h, start=h * scenario.horizon_h,
                                    end=(h + 1) * scenario.horizon_h,

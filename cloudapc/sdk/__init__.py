@@ -1,9 +1,10 @@
 """Building blocks for controllers: discretisation, state-space control with back-initialisation
-and anti-windup, a Kalman observer with input-disturbance states, condensed MPC and constraints."""
+and anti-windup, a Kalman observer with input-disturbance states, condensed MPC and constraints,
+and tuning stated free of the spec's units (``MPCTuning``, docs/scaling.md)."""
 
 from cloudapc.sdk.constraints import cap_while_at_lower, clamp_move, move_limits
 from cloudapc.sdk.discrete import discretise
-from cloudapc.sdk.feedback import FeedbackController
+from cloudapc.sdk.feedback import FeedbackController, balancing_input
 from cloudapc.sdk.mpc import (
     CondensedMPC,
     MPCSettings,
@@ -15,11 +16,13 @@ from cloudapc.sdk.mpc_controller import MPCLoop, ObserverMPC
 from cloudapc.sdk.nonlinear import model_function, rk4_function
 from cloudapc.sdk.observer import KalmanObserver, augment, kalman_gain
 from cloudapc.sdk.statespace import StateSpaceController, pi_matrix
+from cloudapc.sdk.tuning import MPCTuning, Ranges
 from cloudapc.sdk.vectors import SpecArrays, index_of, parameter
 
 __all__ = [
     "CondensedMPC", "FeedbackController", "KalmanObserver", "MPCLoop", "MPCSettings",
-    "MPCSolution", "ObserverMPC", "SpecArrays", "StateSpaceController", "augment",
-    "blocking_matrix", "cap_while_at_lower", "clamp_move", "discretise", "index_of", "kalman_gain",
-    "linear_prediction", "model_function", "move_limits", "parameter", "pi_matrix", "rk4_function",
+    "MPCSolution", "MPCTuning", "ObserverMPC", "Ranges", "SpecArrays", "StateSpaceController",
+    "augment", "balancing_input", "blocking_matrix", "cap_while_at_lower", "clamp_move",
+    "discretise", "index_of", "kalman_gain", "linear_prediction", "model_function",
+    "move_limits", "parameter", "pi_matrix", "rk4_function",
 ]

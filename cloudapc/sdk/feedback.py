@@ -16,18 +16,37 @@ import numpy as np
 from cloudapc.protocol import ConstraintsUpdate, Controller, Observation, PlantSpec
 from cloudapc.sdk.constraints import cap_while_at_lower
 from cloudapc.sdk.statespace import ExtraLimit, StateSpaceController
-from cloudapc.sdk.vectors import SpecArrays, index_of, parameter
+from cloudapc.sdk.vectors import SpecArrays, index_of
+
+
+def balancing_input(spec: PlantSpec, capped: int, at_lower: int, output: int) -> float | None:
+    """The value of input ``capped`` that holds output ``output`` still while input
+    ``at_lower`` sits at its lower bound, the rest at the nominal point, from the spec's linear
+    model (the row of the output's state); None if ``capped`` does not move that output.
+
+    On the surge tank, ``dv/dt = q_i + q_w - q_o``: with the water off the feed must equal the
+    outflow, the seed's clamp of 750 m3/h (section 4.5). Computed from the model rather than
+    read from the plant's parameters, so that it holds in any units, scaled ones included.
+    """
+    lin = spec.linear
+    b = np.asarray(lin.B, dtype=float)[spec.output_states[output]]
+    if b[capped] == 0.0:
+        return None
+    du = np.zeros(len(spec.inputs))
+    du[at_lower] = spec.inputs[at_lower].min - lin.u0[at_lower]
+    return float(lin.u0[capped] - (b @ du) / b[capped])
 
 
 class FeedbackController(Controller):
     """Subclasses give :meth:`design`, the law ``(A, B, C, D)`` acting on ``e = r - y``.
 
-    ``cap_rule = (capped input, input at its lower bound, parameter, protected output)`` applies
-    :func:`~cloudapc.sdk.constraints.cap_while_at_lower` with the parameter's value as the cap,
-    on plants that have those signals (the surge tank's ``("q_i", "q_w", "q_o", "v")``).
+    ``cap_rule = (capped input, input at its lower bound, protected output)`` applies
+    :func:`~cloudapc.sdk.constraints.cap_while_at_lower` on plants that have those signals (the
+    surge tank's ``("q_i", "q_w", "v")``), with the cap :func:`balancing_input` finds in the
+    spec's linear model: on the surge tank the outflow, 750 m3/h.
     """
 
-    cap_rule: ClassVar[tuple[str, str, str, str] | None] = None
+    cap_rule: ClassVar[tuple[str, str, str] | None] = None
 
     @abstractmethod
     def design(
@@ -50,14 +69,15 @@ class FeedbackController(Controller):
     def _cap(self, spec: PlantSpec) -> ExtraLimit | None:
         if self.cap_rule is None:
             return None
-        capped, at_lower, param, output = self.cap_rule
-        names = ({s.name for s in spec.inputs} | {p.name for p in spec.parameters}
-                 | {s.name for s in spec.outputs})
-        if not {capped, at_lower, param, output} <= names:
+        capped, at_lower, output = self.cap_rule
+        names = {s.name for s in spec.inputs} | {s.name for s in spec.outputs}
+        if not {capped, at_lower, output} <= names:
             return None
         i, j = index_of(spec.inputs, capped), index_of(spec.inputs, at_lower)
         o = index_of(spec.outputs, output)
-        cap = parameter(spec, param)
+        cap = balancing_input(spec, i, j, o)
+        if cap is None:
+            return None
         arr = self.arr
         return lambda u, e: cap_while_at_lower(u, arr.u_min, i, j, cap, float(e[o]))
 

@@ -20,6 +20,7 @@ from cloudapc.protocol import ConstraintsUpdate, Controller, Observation, PlantS
 from cloudapc.sdk.discrete import discretise
 from cloudapc.sdk.mpc import CondensedMPC, MPCSettings
 from cloudapc.sdk.observer import KalmanObserver
+from cloudapc.sdk.tuning import MPCTuning
 from cloudapc.sdk.vectors import SpecArrays
 
 
@@ -33,9 +34,17 @@ class MPCLoop:
 
 
 class ObserverMPC(Controller):
-    """Subclasses set ``settings``, ``Q_w``, ``R_n`` and give :meth:`predict`."""
+    """Subclasses set ``tuning`` (or ``settings``, ``Q_w`` and ``R_n``) and give :meth:`predict`.
 
-    settings: ClassVar[MPCSettings]
+    ``tuning`` states the weights and covariances in the units of its reference ranges, and they
+    are converted to the units of the spec at ``init`` (:mod:`cloudapc.sdk.tuning`): the same
+    controller whatever units the spec comes in, scaled ones included (docs/scaling.md). Without
+    it, ``settings`` and ``Q_w``, ``R_n`` are taken in the spec's units as they stand, which
+    retunes the controller when those units change.
+    """
+
+    tuning: ClassVar[MPCTuning | None] = None
+    settings: MPCSettings
     Q_w: ClassVar[float] = 1.0     # process-noise covariance of the disturbance states, x I
     R_n: ClassVar[float] = 1e-5    # measurement-noise covariance, x I
 
@@ -44,13 +53,17 @@ class ObserverMPC(Controller):
         self.arr = arr = SpecArrays.of(spec)
         self.Phi, self.Gamma = discretise(arr.A, arr.B, arr.dt)
         self.y0 = arr.C @ arr.x0
+        n_u, n_y = len(arr.u0), len(self.y0)
+        if self.tuning is not None:
+            self.settings = self.tuning.settings(spec)
+            Q_w, R_n = self.tuning.covariances(spec)
+        else:
+            Q_w, R_n = self.Q_w * np.eye(n_u), self.R_n * np.eye(n_y)
         self.setup(spec)
-        n_u = len(arr.u0)
         G0 = self.initial_sensitivity()
         self.loops = {
             which: MPCLoop(
-                observer=KalmanObserver(self.Phi, self.Gamma, arr.C, self.Q_w * np.eye(n_u),
-                                        self.R_n * np.eye(len(self.y0)), arr.x0, arr.u0,
+                observer=KalmanObserver(self.Phi, self.Gamma, arr.C, Q_w, R_n, arr.x0, arr.u0,
                                         predict=self.observer_model()),
                 mpc=CondensedMPC(self.settings, arr.u_min, arr.u_max, arr.du_max, arr.y_min,
                                  arr.y_max, G0),

@@ -1,8 +1,8 @@
 """Reference vendor: the seed's linear MPC G_c2 (section 4.2), on OSQP.
 
 Predictions from the discretised linearisation, the input-disturbance estimates of the Kalman
-observer added to the inputs (eq. ss_aug), the seed's Q, R, Psi, Q_w and R_n. Horizons: see
-``docs/controllers.md``.
+observer added to the inputs (eq. ss_aug), the seed's Q, R, Psi, Q_w and R_n, stated free of the
+spec's units. Horizons: see ``docs/controllers.md``.
 """
 
 from __future__ import annotations
@@ -10,21 +10,30 @@ from __future__ import annotations
 import numpy as np
 
 from cloudapc.protocol import Controller, ControllerInfo, PlantSpec, hookimpl
-from cloudapc.sdk import MPCLoop, MPCSettings, ObserverMPC, blocking_matrix, linear_prediction
+from cloudapc.sdk import (
+    MPCLoop,
+    MPCTuning,
+    ObserverMPC,
+    Ranges,
+    blocking_matrix,
+    linear_prediction,
+)
 
-SETTINGS = MPCSettings(N_p=30, N_c=5, N_b=6, Q=(1e-3, 1.0), R=(0.5e-7, 0.5e-7),
-                       Psi=(1e7, 1e7))
-#: The seed gives Q_w = I, R_n = 1e-5 I without units. Read in m3/h and t/m3 they make the
-#: observer far slower than the seed reports; Q_w = 30 I meets the seed's own design goal (a
-#: density response like G_c1's, largest moves near its 38.7 and 46.3 m3/h). docs/controllers.md
-OBSERVER_Q_W = 30.0
+#: The seed's Q, R, Psi and R_n = 1e-5 I, in the units it tuned them in: the surge tank's v
+#: spans 17 m3 and rho 0.5 t/m3, q_i 900 and q_w 750 m3/h. The seed gives Q_w = I without units;
+#: read in m3/h it makes the observer far slower than the seed reports, and Q_w = 30 I meets the
+#: seed's own design goal (a density response like G_c1's, largest moves near its 38.7 and
+#: 46.3 m3/h; docs/controllers.md). Converted to the spec's units at init, so the controller is
+#: the same on a scaled spec (docs/scaling.md).
+TUNING = MPCTuning(N_p=30, N_c=5, N_b=6, Q=(1e-3, 1.0), R=(0.5e-7, 0.5e-7), Psi=(1e7, 1e7),
+                   Q_w=(30.0, 30.0), R_n=(1e-5, 1e-5),
+                   ranges=Ranges(outputs=(17.0, 0.5), inputs=(900.0, 750.0)))
 
 
 class LinearMPC(ObserverMPC):
     info = ControllerInfo(name="lmpc", version="0.1.0", vendor="Reference Linear MPC Ltd",
                           price=5.0, bandwidth=100.0)
-    settings = SETTINGS
-    Q_w = OBSERVER_Q_W
+    tuning = TUNING
 
     def setup(self, spec: PlantSpec) -> None:
         s = self.settings

@@ -13,21 +13,23 @@ import casadi as ca
 import numpy as np
 
 from cloudapc.protocol import Controller, ControllerInfo, PlantSpec, hookimpl
-from cloudapc.sdk import MPCLoop, MPCSettings, ObserverMPC, model_function, rk4_function
+from cloudapc.sdk import MPCLoop, MPCTuning, ObserverMPC, Ranges, model_function, rk4_function
 
-SETTINGS = MPCSettings(N_p=30, N_c=5, N_b=6, Q=(1e-3, 1.0), R=(0.5e-7, 0.5e-7),
-                       Psi=(1e7, 1e7))
-#: The seed gives Q_w = I, R_n = 1e-5 I without units. Read in m3/h and t/m3 they make the
-#: observer far slower than the seed reports; Q_w = 30 I meets the seed's own design goal (a
-#: density response like G_c1's, largest moves near its 38.7 and 46.3 m3/h). docs/controllers.md
-OBSERVER_Q_W = 30.0
+#: The seed's Q, R, Psi and R_n = 1e-5 I, in the units it tuned them in: the surge tank's v
+#: spans 17 m3 and rho 0.5 t/m3, q_i 900 and q_w 750 m3/h. The seed gives Q_w = I without units;
+#: read in m3/h it makes the observer far slower than the seed reports, and Q_w = 30 I meets the
+#: seed's own design goal (a density response like G_c1's, largest moves near its 38.7 and
+#: 46.3 m3/h; docs/controllers.md). Converted to the spec's units at init, so the controller is
+#: the same on a scaled spec (docs/scaling.md).
+TUNING = MPCTuning(N_p=30, N_c=5, N_b=6, Q=(1e-3, 1.0), R=(0.5e-7, 0.5e-7), Psi=(1e7, 1e7),
+                   Q_w=(30.0, 30.0), R_n=(1e-5, 1e-5),
+                   ranges=Ranges(outputs=(17.0, 0.5), inputs=(900.0, 750.0)))
 
 
 class NonlinearMPC(ObserverMPC):
     info = ControllerInfo(name="nmpc", version="0.1.0", vendor="Reference Nonlinear MPC Ltd",
                           price=8.0, bandwidth=100.0)
-    settings = SETTINGS
-    Q_w = OBSERVER_Q_W
+    tuning = TUNING
 
     def setup(self, spec: PlantSpec) -> None:
         s = self.settings

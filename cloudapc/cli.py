@@ -171,6 +171,8 @@ def cmd_compete(args: argparse.Namespace) -> int:
     if args.skip_conformance:
         out.print("[bold yellow]NOT CHECKED[/] (--skip-conformance): vendors admitted without "
                   "the conformance kit")
+    st = c.stability  # docs/stability.md; a horizon too short never gets here
+    out.print(escape(st.detail) if st.checked else f"[bold yellow]{escape(st.detail)}[/]")
     out.print(f"[bold]{p.scenario.name}[/]: {p.scenario.description}")
     out.print(table2(c))
     out.print(table3(c))
@@ -467,8 +469,8 @@ def cmd_analyze(args: argparse.Namespace) -> int:
 
     try:
         result = analyze(get_plant(args.plant), rule=args.scaling)
-    except np.linalg.LinAlgError:
-        raise  # a bug, not a user's mistake
+    except np.linalg.LinAlgError:  # a ValueError too, but a bug here, not the user's mistake
+        raise
     except ValueError as exc:  # an unknown plant, or bounds that leave no room to scale by
         raise CliError(str(exc)) from None
     plot_dir = _writable_dir(Path(args.plot), "--plot") if args.plot else None

@@ -15,10 +15,11 @@ import contextlib
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from cloudapc.conformance.guard import Stability, guard_horizon, not_checked
 from cloudapc.ledger import (
     Ledger,
     RatingBook,
@@ -621,9 +622,14 @@ class Competition:
     refused: dict[str, str] = field(default_factory=dict)
     #: the conformance outcome of every vendor checked at admission (empty: not checked)
     conformance: dict[str, str] = field(default_factory=dict)
+    #: the stability guard: every admitted loop's step response, the switching interval and
+    #: the verdict (``checked`` False: not measured; docs/stability.md)
+    stability: Stability = field(default_factory=lambda: not_checked("no conformance checks"))
     #: the platform run's id in the ledger, and the time each ledger write took
     run_id: int | None = None
     ledger_write_ns: list[int] = field(default_factory=list)
+    #: the vendors saw scaled units (docs/scaling.md); the local PI never does
+    scaled_for_vendors: bool = False
 
 
 def compete(
@@ -642,12 +648,18 @@ def compete(
     recorded), and the vendors' ratings come from its history. With ``conformance`` (what
     ``cloudapc-market compete`` does), a vendor version not yet known to pass the conformance
     kit's hard checks is checked first (``announce`` hears which), the outcome recorded in the
-    ledger, and a vendor that fails is not run."""
+    ledger, and a vendor that fails is not run; then the stability guard holds the interval
+    between handovers against the slowest admitted closed loop and raises
+    ``SwitchingTooFast`` (a ``ScenarioError``) before anything runs if it is too short
+    (docs/stability.md). Without ``conformance``, or in process, nothing is measured and
+    ``Competition.stability`` says the guard was not checked."""
     spec = scenario_spec(scenario)
     if hosting is None:
         hosting = Hosting(sandbox=SandboxSettings(
             require_isolation=scenario.site.require_isolation,
             admission=Admission(TrustStore.load())))
+    if scenario.scale_for_vendors and not hosting.scale_for_vendors:
+        hosting = replace(hosting, scale_for_vendors=True)
     chosen, signatures, refused = [], {}, {}
     admission = hosting.sandbox.admission
     plugins = {}
@@ -663,6 +675,8 @@ def compete(
         chosen.append(name)
 
     checked: dict[str, str] = {}
+    stability = not_checked("vendors in process, --in-process" if conformance
+                            else "no conformance checks, --skip-conformance")
     if conformance and not hosting.in_process:
         from cloudapc.conformance.admission import admit
 
@@ -673,6 +687,9 @@ def compete(
             if not outcome.passed:
                 refused[name] = outcome.detail
         chosen = [n for n in chosen if n not in refused]
+        # SwitchingTooFast unless handovers are far enough apart for the slowest loop
+        stability = guard_horizon(scenario, {n: outcomes[n].loops for n in chosen
+                                             if n in outcomes})
 
     def tick(label: str) -> Progress | None:
         return None if progress is None else (lambda k: progress(label, k))
@@ -695,8 +712,10 @@ def compete(
                 groups[0], plugins, signatures, refused), settings={
                     "hosting": {s.name: s.hosting for s in groups[0]},
                     "alone": alone,
+                    "scale_for_vendors": hosting.scale_for_vendors,
                     "conformance": checked if conformance and not hosting.in_process
-                    else "not checked"})
+                    else "not checked",
+                    "stability": stability.as_json()})
         except BaseException:
             for group in groups:
                 close_sessions(group)
@@ -735,8 +754,10 @@ def compete(
             close_sessions(group)
     return Competition(platform=results[0], alone=dict(zip(labels[1:], results[1:], strict=True)),
                        signatures=signatures, refused=refused, conformance=checked,
+                       stability=stability,
                        run_id=None if recorder is None else recorder.run_id,
-                       ledger_write_ns=[] if recorder is None else recorder.write_ns)
+                       ledger_write_ns=[] if recorder is None else recorder.write_ns,
+                       scaled_for_vendors=hosting.scale_for_vendors)
 
 
 def _vendor_entries(sessions: Sequence[Session], plugins: dict[str, PluginEntry],

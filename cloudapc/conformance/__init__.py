@@ -2,6 +2,14 @@
 wire protocol (``cloudapc-conformance``, and ``parametrize_with_checks`` for pytest)."""
 
 from cloudapc.conformance.checks import CHECKS, Check, CheckFailed, CheckSkipped
+from cloudapc.conformance.guard import (
+    K_DWELL,
+    Stability,
+    SwitchingTooFast,
+    assess,
+    guard_horizon,
+    switching_interval,
+)
 from cloudapc.conformance.harness import Harness, Target
 from cloudapc.conformance.kit import (
     KitError,
@@ -13,8 +21,11 @@ from cloudapc.conformance.kit import (
     run_one,
     select_checks,
 )
+from cloudapc.conformance.response import Loop, measure_loops
 
 __all__ = [
-    "CHECKS", "Check", "CheckFailed", "CheckSkipped", "Harness", "KitError", "Report",
-    "Result", "Target", "check_names", "resolve", "run_kit", "run_one", "select_checks",
+    "CHECKS", "K_DWELL", "Check", "CheckFailed", "CheckSkipped", "Harness", "KitError", "Loop",
+    "Report", "Result", "Stability", "SwitchingTooFast", "Target", "assess", "check_names",
+    "guard_horizon", "measure_loops", "resolve", "run_kit", "run_one", "select_checks",
+    "switching_interval",
 ]

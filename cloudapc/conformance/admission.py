@@ -2,7 +2,9 @@
 first time it competes (and again for any new version, key or plant), records the outcome in the
 ledger, and refuses a vendor that fails one. A signed version that passed is not checked again;
 an unsigned one (``--allow-unsigned``, in development) can change under the same version number,
-so it is checked every time."""
+so it is checked every time. The ``bandwidth`` check measures every output's step response; the
+figures are kept with the outcome for the stability guard (``guard.py``), so a remembered pass
+from before they were kept is checked again."""
 
 from __future__ import annotations
 
@@ -13,6 +15,7 @@ from dataclasses import dataclass
 
 from cloudapc.conformance.harness import Target
 from cloudapc.conformance.kit import KIT_VERSION, Report, run_kit, select_checks
+from cloudapc.conformance.response import Loop
 from cloudapc.ledger import Ledger
 from cloudapc.market.discovery import PluginEntry
 from cloudapc.market.signing import Verdict
@@ -23,6 +26,18 @@ from cloudapc.market.trust import Admission
 class Outcome:
     passed: bool
     detail: str  # "checked now: ...", "passed on <date>", or the failures
+    #: every output's step response (measured now, or remembered with the pass)
+    loops: tuple[Loop, ...] = ()
+
+
+def _loops(text: str | None) -> tuple[Loop, ...]:
+    """The figures kept in the ledger; () for none, or for a record that cannot be read."""
+    if not text:
+        return ()
+    try:
+        return tuple(Loop.from_json(item) for item in json.loads(text))
+    except (ValueError, TypeError, KeyError):
+        return ()
 
 
 def admit(plugins: Mapping[str, PluginEntry], signatures: Mapping[str, Verdict], plant: str,
@@ -36,11 +51,12 @@ def admit(plugins: Mapping[str, PluginEntry], signatures: Mapping[str, Verdict],
         verdict = signatures.get(name)
         key_id = verdict.key_id if verdict is not None and verdict.ok else None
         # only a signed version is the same code next time: an unsigned one is always checked
-        when = None if ledger is None or key_id is None else ledger.conformance_passed(
+        known = None if ledger is None or key_id is None else ledger.conformance_passed(
             p.distribution, p.version, key_id, plant, KIT_VERSION, deadline_s)
-        if when is not None:
-            out[name] = Outcome(True, f"passed the hard checks on {when}")
-        else:
+        loops = _loops(known.loops) if known is not None else ()
+        if known is not None and loops:
+            out[name] = Outcome(True, f"passed the hard checks on {known.checked_at}", loops)
+        else:  # never passed, or passed before its figures were kept: check (and measure)
             todo.append(name)
     if not todo:
         return out
@@ -73,14 +89,16 @@ def admit(plugins: Mapping[str, PluginEntry], signatures: Mapping[str, Verdict],
                 "passed": report.ok,
                 "failed": json.dumps([{"check": r.check, "message": r.message[:2000]}
                                       for r in failed]),
-                "counts": json.dumps(report.counts), "seconds": seconds})
+                "counts": json.dumps(report.counts), "seconds": seconds,
+                "loops": json.dumps([lp.as_json() for lp in report.loops])})
         if report.ok:
             out[name] = Outcome(True, f"checked now: {report.counts['passed']} hard checks "
-                                      f"passed, {report.counts['skipped']} skipped")
+                                      f"passed, {report.counts['skipped']} skipped",
+                                report.loops)
         else:
             first = failed[0] if failed else None
             out[name] = Outcome(False, "failed the conformance kit: " + (
                 f"{first.check}: {first.message}" if first else "no check ran") + (
                 f" (and {len(failed) - 1} more)" if len(failed) > 1 else "") +
-                f"; run `cloudapc-conformance {name}`")
+                f"; run `cloudapc-conformance {name}`", report.loops)
     return out

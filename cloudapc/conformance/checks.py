@@ -17,6 +17,7 @@ from typing import Literal
 import numpy as np
 
 from cloudapc.conformance.harness import Harness, Schedule, Trace
+from cloudapc.conformance.response import StepFault, measure_loops, settling_times
 from cloudapc.protocol import PROTOCOL_VERSION, ConstraintsUpdate
 from cloudapc.wire import Mode
 
@@ -27,8 +28,6 @@ TOL = 1e-6
 #: a kick: a move after a bumpless handover at a steady state larger than this share of the
 #: rate limit
 KICK_SHARE = 0.05
-#: settled: within this share of the initial error (or of the step)
-BAND = 0.02
 #: offset-free: the error left after a disturbance step, as a share of each output's range
 OFFSET_SHARE = 0.002
 #: relative difference that counts as "the same answer" between two fresh instances
@@ -114,23 +113,6 @@ def _steady(h: Harness, d: Sequence[float]) -> tuple[list[float], np.ndarray]:
     """The nominal state held by the input that holds it under disturbance ``d``."""
     x = h.model.x_nominal.tolist()
     return x, h.steady_input(x, d)
-
-
-def _settling(h: Harness, y: np.ndarray, r: np.ndarray, e0: np.ndarray) -> list[float | None]:
-    """Per output: the time after which the error stays within BAND of the initial error; None
-    unless it stays there for the last tenth of the run at least (NaN is never inside)."""
-    out: list[float | None] = []
-    for j in range(y.shape[1]):
-        err = np.abs(r[j] - y[:, j])
-        band = max(BAND * abs(e0[j]), 1e-9)
-        outside = np.nonzero(~(err <= band))[0]
-        if len(outside) == 0:
-            out.append(0.0)
-        elif outside[-1] >= len(err) - max(len(err) // 10, 1):
-            out.append(None)
-        else:
-            out.append(float((outside[-1] + 1) * h.model.dt))
-    return out
 
 
 # -- the checks ------------------------------------------------------------------------------
@@ -301,7 +283,7 @@ def check_stability(h: Harness) -> str:
     tr = h.loop(s, n, x0=x0.tolist(), r=lambda k: r.tolist())
     _no_verdicts(tr, "closed loop from an offset start")
     e0 = r - x0[h.out]
-    settle = _settling(h, tr.y, r, e0)
+    settle = settling_times(tr.y, r, e0, m.dt)
     names = [o.name for o in m.outputs]
     for j, t in enumerate(settle):
         if t is None:
@@ -313,45 +295,31 @@ def check_stability(h: Harness) -> str:
         f"{n_} in {t:.3f} {m.time_unit}" for n_, t in zip(names, settle, strict=True))
 
 
-def _bandwidths(h: Harness) -> list[float]:
-    """Per output: 1 / (time to 63 % of a small set-point step), the bandwidth of the
-    first-order loop with that rise (docs/conformance.md)."""
-    m = h.model
-    out = []
-    for j, sig in enumerate(m.outputs):
-        r0 = m.x_nominal[h.out].copy()
-        r1 = r0.copy()
-        r1[j] += 0.01 * (sig.hi - sig.lo)  # small: the loop stays linear, no limit bites
-        s = h.session()
-        tr = h.loop(s, 150, r=_const(r1.tolist()))
-        _no_verdicts(tr, f"set-point step on {sig.name}")
-        e = (tr.y[:, j] - r0[j]) / (r1[j] - r0[j])
-        above = np.nonzero(e >= 0.632)[0]
-        if len(above) == 0:
-            out.append(0.0)
-            continue
-        i = int(above[0])
-        frac = (0.632 - e[i - 1]) / (e[i] - e[i - 1]) if i > 0 else 0.0
-        out.append(1.0 / max((i - 1 + frac) * m.dt, 1e-12))
-    return out
-
-
 @check("hard", "closed-loop bandwidth at least the plant's minimum (seed 3.6)")
 def check_bandwidth(h: Harness) -> str:
     need = h.spec.min_bandwidth
-    got = _bandwidths(h)
-    names = [o.name for o in h.model.outputs]
+    try:
+        loops = measure_loops(h)
+    except StepFault as exc:
+        raise CheckFailed(str(exc)) from None
+    h.measured = loops  # for the stability guard at admission (docs/stability.md)
     unit = f"rad/{h.spec.time_unit}"
-    text = ", ".join(f"{n} {b:.1f}" for n, b in zip(names, got, strict=True))
+    text = ", ".join(f"{lp.output} {lp.bandwidth:.1f}" for lp in loops)
+    settled = ", ".join(f"{lp.output} " + ("not settled" if lp.settling is None else
+                                          f"{lp.settling:.3f} {h.spec.time_unit}")
+                        for lp in loops)
     if need <= 0:
-        raise CheckSkipped(f"the plant sets no minimum bandwidth (measured {text} {unit})")
-    slow = [(n, b) for n, b in zip(names, got, strict=True) if b < need]
+        raise CheckSkipped(f"the plant sets no minimum bandwidth (measured {text} {unit}; "
+                           f"settling {settled})")
+    slow = [lp for lp in loops if lp.bandwidth < need]
     if slow:
-        n, b = slow[0]
-        raise CheckFailed(f"too slow: the loop on {n} has a bandwidth of {b:.1f} {unit}, the "
-                          f"plant needs at least {need:g} (switching between slower loops every "
-                          f"horizon can destabilise the plant); tune for a faster response")
-    return f"measured {text} {unit} (minimum {need:g})"
+        lp = slow[0]
+        raise CheckFailed(f"too slow: the loop on {lp.output} has a bandwidth of "
+                          f"{lp.bandwidth:.1f} {unit} (1/t63 of a set-point step), the plant "
+                          f"needs at least {need:g}: switching between slower loops every "
+                          f"horizon can destabilise the plant (docs/stability.md); tune for a "
+                          f"faster response")
+    return f"measured {text} {unit} (minimum {need:g}); settling (2 % band) {settled}"
 
 
 @check("advisory", "offset-free tracking after an unmeasured step disturbance")

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from cloudapc.conformance.response import Loop
 from cloudapc.market import InProcessSession, SandboxSession, SandboxSettings, Session
 from cloudapc.market.discovery import PluginEntry
 from cloudapc.market.trust import Admission
@@ -85,6 +86,9 @@ class Harness:
         self.u_min = model.u_min.astype(float)
         self.u_max = model.u_max.astype(float)
         self.opened: list[Session] = []
+        #: the step response of every output, when a check measured them (``bandwidth`` does):
+        #: the figures the stability guard switches by (docs/stability.md)
+        self.measured: tuple[Loop, ...] = ()
 
     # -- sessions ------------------------------------------------------------------------------
 

@@ -23,6 +23,7 @@ from typing import Any, Literal
 
 from cloudapc.conformance.checks import CHECKS, Check, CheckFailed, CheckSkipped
 from cloudapc.conformance.harness import Harness, Target
+from cloudapc.conformance.response import Loop
 from cloudapc.market import SessionError, find_plugin
 from cloudapc.market.discovery import PluginEntry
 from cloudapc.market.trust import Admission, TrustStore
@@ -47,6 +48,8 @@ class Result:
     status: Status
     message: str
     seconds: float
+    #: the step response of every output, from the check that measured them (``bandwidth``)
+    loops: tuple[Loop, ...] = ()
 
 
 @dataclass
@@ -70,13 +73,20 @@ class Report:
                 or (r.status == "failed" and r.kind == "hard")]
 
     @property
+    def loops(self) -> tuple[Loop, ...]:
+        """The step response of every output, if a check of this run measured them."""
+        return next((r.loops for r in self.results if r.loops), ())
+
+    @property
     def ok(self) -> bool:
         return bool(self.results) and self.counts["ran"] > 0 and not self.hard_failures
 
     def as_json(self) -> dict[str, Any]:
         return {"target": self.target, "plant": self.plant, "kit_version": KIT_VERSION,
                 "ok": self.ok, "counts": self.counts,
-                "results": [asdict(r) for r in self.results]}
+                "results": [{k: v for k, v in asdict(r).items() if k != "loops"}
+                            for r in self.results],
+                "loops": [lp.as_json() for lp in self.loops]}
 
 
 def check_names() -> list[str]:
@@ -157,6 +167,7 @@ def run_one(check: Check, target: Target, model: PlantModel,
     t0 = time.perf_counter()
     status: Status
     h = None
+    loops: tuple[Loop, ...] = ()
     try:
         h = Harness(target, model, W_e=DEFAULT_W_E.get(model.name), admission=admission,
                     deadline_s=deadline_s)
@@ -172,6 +183,7 @@ def run_one(check: Check, target: Target, model: PlantModel,
         status, message = "error", f"the check itself failed: {type(exc).__name__}: {exc}"
     finally:
         if h is not None:
+            loops = h.measured
             h.close()
     if expected is not None:
         if status == "failed":
@@ -182,7 +194,7 @@ def run_one(check: Check, target: Target, model: PlantModel,
         elif status == "skipped":
             status, message = "xpassed", (f"expected to fail ({expected}) but skipped, so the "
                                           f"expectation cannot be confirmed: {message}")
-    return Result(check.name, check.kind, status, message, time.perf_counter() - t0)
+    return Result(check.name, check.kind, status, message, time.perf_counter() - t0, loops)
 
 
 def run_kit(target: Target, plant: str = "surge-tank", expected_fail: Mapping[str, str] | None

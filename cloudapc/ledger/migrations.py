@@ -111,7 +111,16 @@ def _conformance() -> Migration:
     ))
 
 
-MIGRATIONS: tuple[Migration, ...] = (_initial(), _conformance())
+def _stability() -> Migration:
+    """The step-response figures measured at admission, kept with the conformance outcome so
+    that a remembered pass still has them for the stability guard (issue 7, docs/stability.md).
+    No default: rows from before read back NULL, as they were hashed."""
+    return Migration(3, "closed-loop figures at admission", (), (
+        "ALTER TABLE conformance ADD COLUMN loops TEXT",
+    ))
+
+
+MIGRATIONS: tuple[Migration, ...] = (_initial(), _conformance(), _stability())
 
 
 def ledger_tables() -> tuple[str, ...]:

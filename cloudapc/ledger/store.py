@@ -102,6 +102,16 @@ class VendorEntry:
     refused_reason: str | None = None
 
 
+@dataclass(frozen=True)
+class RememberedPass:
+    """A vendor version's latest conformance record, a pass: when, and the step-response
+    figures it measured (JSON list of ``{output, settling, bandwidth}``; None in a record from
+    before ledger schema 3, which the platform measures again)."""
+
+    checked_at: str
+    loops: str | None
+
+
 def _clip(text: str) -> str:
     return text if len(text) <= MAX_TEXT else text[:MAX_TEXT] + " [...]"
 
@@ -290,15 +300,18 @@ class Ledger:
 
     def conformance_passed(self, distribution: str, version: str, key_id: str | None,
                            plant: str, kit_version: str, deadline_s: float | None
-                           ) -> str | None:
+                           ) -> RememberedPass | None:
         """When this vendor version (signed with this key) last passed the hard checks on this
-        plant with this kit and tick deadline, if the latest record of it is a pass."""
-        rows = self.rows("SELECT checked_at, passed FROM conformance WHERE distribution = ? "
-                         "AND version = ? AND key_id IS ? AND plant = ? AND kit_version = ? "
-                         "AND deadline_s IS ? ORDER BY seq DESC LIMIT 1",
+        plant with this kit and tick deadline, and what it measured, if the latest record of it
+        is a pass."""
+        rows = self.rows("SELECT checked_at, passed, loops FROM conformance WHERE "
+                         "distribution = ? AND version = ? AND key_id IS ? AND plant = ? AND "
+                         "kit_version = ? AND deadline_s IS ? ORDER BY seq DESC LIMIT 1",
                          [distribution, version, key_id, plant, kit_version,
                           None if deadline_s is None else float(deadline_s)])
-        return rows[0]["checked_at"] if rows and rows[0]["passed"] else None
+        if not rows or not rows[0]["passed"]:
+            return None
+        return RememberedPass(rows[0]["checked_at"], rows[0]["loops"])
 
     # -- reading -------------------------------------------------------------------------------
 

@@ -46,6 +46,8 @@ def report(c: Competition) -> dict[str, Any]:
         "refused": c.refused,
         "ledger_run": c.run_id,
         "conformance": c.conformance,
+        "stability": c.stability.as_json(),
+        "scaled_for_vendors": c.scaled_for_vendors,
         "debug_in_process": "in-process" in p.hosting.values(),
         "disturbance": "measured" if p.scenario.disturbance_measured else "estimated",
         "platform": {**_sse(p), "selected": p.selected, **_counts(p)},

@@ -92,6 +92,9 @@ def test_json_report_shape(broken: str, kit_runs: dict[str, KitRun]) -> None:
     assert report["ok"] is False
     assert {"ran", "passed", "failed", "skipped"} <= set(report["counts"])
     assert report["counts"]["ran"] + report["counts"]["skipped"] == len(report["results"])
+    # the step responses the bandwidth check measured (docs/stability.md)
+    assert [lp["output"] for lp in report["loops"]] == ["v", "rho"], report["loops"]
+    assert all(set(lp) == {"output", "settling", "bandwidth"} for lp in report["loops"])
     for r in report["results"]:
         assert set(r) == {"check", "kind", "status", "message", "seconds"}, r
         assert r["kind"] in ("hard", "advisory")

@@ -1,0 +1,127 @@
+"""Closed-loop step responses on the nominal model: the figures of each loop that the kit's
+``stability`` and ``bandwidth`` checks judge and the platform's stability guard switches by
+(docs/stability.md).
+
+One experiment per output: from the nominal steady state, that output's set-point steps by
+``STEP_SHARE`` of its range at ``k = 0``, the others held, for ``STEP_TIME`` of the plant's time
+(``STEP_SAMPLES`` samples where the unit is not hours). From the output's trace: the bandwidth
+``1 / t63`` and the settling time in the 2 % band.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:  # the harness stores what a check measured in these
+    from cloudapc.conformance.harness import Harness, Trace
+
+#: settled: within this share of the initial error (or of the step)
+BAND = 0.02
+#: the set-point step, as a share of the output's range: small, so the loop stays linear and no
+#: limit bites
+STEP_SHARE = 0.01
+#: the step experiment's length in the plant's time unit when that is hours (1 h: 500 samples
+#: of the surge tank), and in samples otherwise
+STEP_TIME_H = 1.0
+STEP_SAMPLES = 500
+#: the share of the final value that defines the rise time ``t63`` (a first-order loop's time
+#: constant)
+RISE = 0.632
+
+
+@dataclass(frozen=True, slots=True)
+class Loop:
+    """One output's closed loop under one controller, from a small set-point step on it.
+
+    ``settling``: the time after which the output stays within ``BAND`` of the step, in the
+    plant's time unit; None if it had not settled by the end of the experiment (or went
+    non-finite). ``bandwidth``: ``1 / t63`` in rad per time unit; 0 if it never reached 63 %."""
+
+    output: str
+    settling: float | None
+    bandwidth: float
+
+    def as_json(self) -> dict[str, Any]:
+        return {"output": self.output, "settling": self.settling, "bandwidth": self.bandwidth}
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> Loop:
+        settling = data.get("settling")
+        return cls(str(data["output"]), None if settling is None else float(settling),
+                   float(data["bandwidth"]))
+
+
+def settling_times(y: np.ndarray, r: Sequence[float] | np.ndarray, e0: Sequence[float]
+                   | np.ndarray, dt: float) -> list[float | None]:
+    """Per output of ``y (n+1, n_y)``: the time after which the error to ``r (n_y,)`` stays
+    within ``BAND`` of the initial error ``e0 (n_y,)``; None unless it stays there for the last
+    tenth of the run at least (NaN is never inside). ``dt`` in the plant's time unit."""
+    out: list[float | None] = []
+    for j in range(y.shape[1]):
+        err = np.abs(r[j] - y[:, j])
+        band = max(BAND * abs(e0[j]), 1e-9)
+        outside = np.nonzero(~(err <= band))[0]
+        if len(outside) == 0:
+            out.append(0.0)
+        elif outside[-1] >= len(err) - max(len(err) // 10, 1):
+            out.append(None)
+        else:
+            out.append(float((outside[-1] + 1) * dt))
+    return out
+
+
+def rise_bandwidth(e: np.ndarray, dt: float) -> float:
+    """``1 / t63`` of a normalised step response ``e (n+1,)`` (0 before, 1 at the target), with
+    ``t63`` interpolated between samples: the bandwidth of the first-order loop with that
+    rise; 0 if it never reaches 63 %."""
+    above = np.nonzero(e >= RISE)[0]
+    if len(above) == 0:
+        return 0.0
+    i = int(above[0])
+    frac = (RISE - e[i - 1]) / (e[i] - e[i - 1]) if i > 0 else 0.0
+    return float(1.0 / max((i - 1 + frac) * dt, 1e-12))
+
+
+def step_samples(h: Harness) -> int:
+    m = h.model
+    return round(STEP_TIME_H / m.dt) if m.time_unit == "h" else STEP_SAMPLES
+
+
+def step_response(h: Harness, j: int) -> tuple[Loop, Trace]:
+    """The closed loop on output ``j``: a set-point step of ``STEP_SHARE`` of its range, on a
+    fresh session of ``h``'s target; the figures and the trace (whose verdicts the caller
+    judges: figures of a trace cut short by a fault are of the part that ran)."""
+    m = h.model
+    sig = m.outputs[j]
+    r0 = m.x_nominal[h.out].copy()
+    r1 = r0.copy()
+    r1[j] += STEP_SHARE * (sig.hi - sig.lo)
+    target = r1.tolist()
+    tr = h.loop(h.session(), step_samples(h), r=lambda k: target)
+    e = (tr.y[:, j] - r0[j]) / (r1[j] - r0[j])
+    settle = settling_times(tr.y[:, [j]], [r1[j]], [r1[j] - r0[j]], m.dt)[0]
+    if tr.verdicts:  # cut short: not known to settle
+        settle = None
+    return Loop(sig.name, settle, rise_bandwidth(e, m.dt)), tr
+
+
+class StepFault(Exception):
+    """The controller faulted during a step experiment; the message names the step and the
+    verdict."""
+
+
+def measure_loops(h: Harness) -> tuple[Loop, ...]:
+    """Every output's step response, each on a fresh session of ``h``'s target; a fault in
+    one raises :class:`StepFault`."""
+    out = []
+    for j in range(h.model.n_y):
+        loop, tr = step_response(h, j)
+        if tr.verdicts:
+            k, verdict, detail = tr.verdicts[0]
+            raise StepFault(f"set-point step on {loop.output}: {verdict} at k = {k}: {detail}")
+        out.append(loop)
+    return tuple(out)

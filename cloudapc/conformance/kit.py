@@ -34,7 +34,7 @@ from cloudapc.site import LOCAL_PI_NAME
 from sandbox.isolation import _owners
 
 Status = Literal["passed", "failed", "skipped", "xfailed", "xpassed", "error"]
-KIT_VERSION = "1"
+KIT_VERSION = "2"
 
 
 class KitError(ValueError):

@@ -20,21 +20,22 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cloudapc.ledger import Ledger, RatingBook
-from cloudapc.market import SandboxSession, SandboxSettings, Session, TickResult, find_plugin
+from cloudapc.market import SandboxSession, Session, TickResult
 from cloudapc.market.signing import Verdict
-from cloudapc.market.trust import Admission, TrustStore
-from cloudapc.model import rk4_step
 from cloudapc.predict.trace import PredictionPlan
 from cloudapc.protocol import Observation
 from cloudapc.runtime import (
     Hosting,
+    admit_controllers,
     close_sessions,
-    controller_names,
+    hosting_for,
     open_session_groups,
+    policy_of,
     scenario_spec,
+    shadow_move,
 )
 from cloudapc.scenarios import Scenario
-from cloudapc.selector import IndexAccumulator, Policy, Score, score, select
+from cloudapc.selector import IndexAccumulator, Score, score, select
 from cloudapc.site import LOCAL_PI_NAME, SafetyLayer
 from cloudapc.wire import Tick
 
@@ -98,13 +99,6 @@ class Prediction:
         return next(r for r in self.ranking if r.controller == controller)
 
 
-def policy_of(scenario: Scenario) -> Policy:
-    """The selector's policy as the scenario sets it (the same one ``run`` builds)."""
-    sel = scenario.selector
-    return Policy(index=sel.index, price_weight=sel.price_weight, max_price=sel.max_price,
-                  min_rating=sel.min_rating, currency=sel.currency)
-
-
 def _add(total: IndexAccumulator, part: IndexAccumulator) -> None:
     total.error += part.error
     total.moves += part.moves
@@ -142,8 +136,6 @@ def simulate(plan: PredictionPlan, sessions: Sequence[Session],
     r = scenario.setpoint_samples()
     safety = SafetyLayer(model.u_min.tolist(), model.u_max.tolist(), model.du_max.tolist())
     out = list(model.output_states)
-    y_lo = [sig.lo for sig in model.outputs]
-    y_hi = [sig.hi for sig in model.outputs]
     deadline_s = scenario.deadline_s
     for s in sessions:
         if isinstance(s, SandboxSession):
@@ -178,24 +170,12 @@ def simulate(plan: PredictionPlan, sessions: Sequence[Session],
                 acc[s.name].faults.append(f"{res.verdict}: {res.detail}")
                 faults[s.name] = (t, f"{res.verdict}: {res.detail}")
                 s.stop()
-        for n in names:
-            got = answers.get(n)
-            move = got.shadow_u if got is not None else None
-            if move is None:  # out after a fault: the input is held
-                move = u[n]
-            else:
-                move, clamped = safety.clamp(move, u[n])
-                if clamped:
-                    acc[n].violations += 1
-            du = [a - b for a, b in zip(move, u[n], strict=True)]
-            x[n] = rk4_step(model, x[n], move, d_k, dt)
-            u[n] = move
-            y_next = [x[n][i] for i in out]
-            if not all(lo <= v <= hi for v, lo, hi in zip(y_next, y_lo, y_hi, strict=True)):
-                acc[n].violations += 1  # an output outside a hard bound
-            acc[n].add(r_next, y_next, du)
-            Y[n][k + 1] = y_next
-            U[n][k] = move
+        for n in names:  # the very step of a competition's shadow loop
+            got = answers.get(n)  # none: out after a fault, the input is held
+            x[n], u[n], Y[n][k + 1] = shadow_move(model, safety, acc[n], x[n], u[n],
+                                                  got.shadow_u if got is not None else None,
+                                                  d_k, r_next)
+            U[n][k] = u[n]
 
         if (k + 1) % Ne == 0:
             h = (k + 1) // Ne - 1
@@ -230,12 +210,6 @@ def simulate(plan: PredictionPlan, sessions: Sequence[Session],
                       wall_s=time.perf_counter() - started)
 
 
-def default_hosting(scenario: Scenario) -> Hosting:
-    """Sandboxed, admitting what the site's trust store verifies (what ``compete`` uses)."""
-    return Hosting(sandbox=SandboxSettings(require_isolation=scenario.site.require_isolation,
-                                           admission=Admission(TrustStore.load())))
-
-
 def predict(
     plan: PredictionPlan,
     names: Sequence[str] | None = None,
@@ -250,30 +224,9 @@ def predict(
     and, with ``conformance``, where admission outcomes are looked up and recorded (as
     ``compete`` records them); the prediction itself is never recorded."""
     scenario = plan.scenario
-    hosting = hosting or default_hosting(scenario)
-    admission = hosting.sandbox.admission
-    chosen, plugins, signatures, refused = [], {}, {}, {}
-    for name in controller_names(names):  # the signature admission of ``compete``
-        if name != LOCAL_PI_NAME:
-            plugins[name] = find_plugin(name)
-            if admission is not None:
-                verdict = admission.check(plugins[name])
-                signatures[name] = verdict
-                if not admission.admits(verdict):
-                    refused[name] = f"{verdict.status}: {verdict.reason}"
-                    continue
-        chosen.append(name)
-    checked: dict[str, str] = {}
-    if conformance and not hosting.in_process:
-        from cloudapc.conformance.admission import admit
-
-        outcomes = admit({n: plugins[n] for n in chosen if n != LOCAL_PI_NAME}, signatures,
-                         scenario.plant, ledger, admission, announce, scenario.deadline_s)
-        for name, outcome in outcomes.items():
-            checked[name] = outcome.detail
-            if not outcome.passed:
-                refused[name] = outcome.detail
-        chosen = [n for n in chosen if n not in refused]
+    hosting = hosting_for(scenario, hosting)
+    a = admit_controllers(scenario, names, hosting, ledger, conformance, announce)
+    chosen, signatures, refused, checked = a.chosen, a.signatures, a.refused, a.checked
     ratings = RatingBook(ledger.histories()) if ledger is not None else RatingBook()
     failed: dict[str, str] = {}
     [sessions] = open_session_groups([chosen], scenario_spec(scenario), hosting, failed)

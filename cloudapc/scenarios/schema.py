@@ -212,6 +212,11 @@ class Scenario(BaseModel):
             raise ValueError(f"selector.W_u needs {plant.n_u} weights, one per input")
         if sel.resync_shadows and not plant.all_measured():
             raise ValueError("selector.resync_shadows needs every state measured")
+        if self.scale_for_vendors:
+            for sig in (*plant.states, *plant.inputs, *plant.disturbances):
+                if not (math.isfinite(sig.lo) and math.isfinite(sig.hi) and sig.hi > sig.lo):
+                    raise ValueError(f"scale_for_vendors: {sig.name} has no finite range "
+                                     f"[{sig.lo}, {sig.hi}] to scale onto [0, 1]")
         return self
 
     # -- derived --------------------------------------------------------------------------

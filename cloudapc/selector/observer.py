@@ -28,7 +28,9 @@ MEASUREMENT_SHARE = 1e-3
 
 
 class DisturbanceObserver:
-    """``update(y, u_prev)`` after each measurement; ``d`` is the estimate for this sample."""
+    """Each sample: :meth:`predict` with the input the plant received over the last one, then
+    :meth:`correct` with the site's measurements (skipped while one is not trusted); ``d`` is
+    the estimate for this sample."""
 
     def __init__(self, model: PlantModel, x0: Sequence[float] | None = None,
                  d0: Sequence[float] | None = None) -> None:
@@ -80,7 +82,3 @@ class DisturbanceObserver:
         K = np.linalg.solve(S, H @ self.P).T
         self.z = np.clip(self.z + K @ (np.asarray(y, float) - H @ self.z), self.lo, self.hi)
         self.P = (np.eye(len(self.z)) - K @ H) @ self.P
-
-    def update(self, y: Sequence[float], u_prev: Sequence[float]) -> None:
-        self.predict(u_prev)
-        self.correct(y)

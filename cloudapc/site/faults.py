@@ -3,7 +3,9 @@
 On a real site these happen by themselves; here the gateway applies them to what the platform
 reads and writes: a sensor reads NaN, freezes or spikes; an actuator stops following its
 command; the link between the site and the cloud goes down. The platform never sees this module's
-state: it must detect every fault from the readings alone (``cloudapc.site.monitor``).
+state: it must find every sensor and actuator fault from the readings alone
+(``cloudapc.site.monitor``). The link is the exception: a real site's gateway watches its link
+to the cloud with a heartbeat, and ``link_down`` stands for that heartbeat failing.
 """
 
 from __future__ import annotations
@@ -65,13 +67,6 @@ class FaultInjector:
                                          max(round(f.end_h / model.dt), k_start + 1), value))
         self._held: dict[int, float] = {}  # id of a stuck fault -> the value it holds
         self._last_reading: list[float] | None = None
-
-    @property
-    def faults(self) -> list[Injected]:
-        return list(self._faults)
-
-    def __bool__(self) -> bool:
-        return bool(self._faults)
 
     def read(self, k: int, y: Sequence[float]) -> list[float]:
         """The sensors' readings at sample ``k`` of the true outputs ``y``."""

@@ -16,10 +16,14 @@ the last trusted values, the applied input and the disturbance:
   contradict).
 
 A signal that fails one is faulty: the site uses the model's estimate in its place (a soft
-sensor) until the reading behaves like the process again for ``clear_samples`` samples in a row
-(finite, in range, moving from its previous reading as the model moves it, and for a stuck sensor
-moving at all); then it is trusted as it reads. Actuators: the position read
-back must match the command (``actuator``). docs/faults.md.
+sensor) until the fault clears, and trusts the reading as it reads from then on. A jump clears
+when the reading agrees with the estimate again for ``clear_samples`` samples in a row (the spike
+is over); a lasting offset, when the reading has moved as the model moves it for
+``LASTING x clear_samples`` samples (the open-loop estimate drifts with the plant/model mismatch:
+by then a consistent reading is the better guess). Every other fault clears when the reading has
+behaved like the process for ``clear_samples`` samples (finite, in range, moving from its
+previous reading as the model moves it, and for a stuck sensor moving at all). Actuators: the
+position read back must match the command (``actuator``). docs/faults.md.
 """
 
 from __future__ import annotations
@@ -37,6 +41,8 @@ RANGE_MARGIN = 0.1
 STUCK_SHARE = 1e-6
 #: an actuator read back further than this share of its range from its command is faulty
 ACTUATOR_SHARE = 1e-6
+#: a reading offset since a jump is taken for the truth after this many times clear_samples
+LASTING = 10
 
 
 @dataclass(frozen=True, slots=True)
@@ -84,6 +90,7 @@ class SiteMonitor:
         self.raw2: list[float] | None = None  # and two samples ago
         self.cause: dict[int, str] = {}  # faulty output -> the check that found it
         self.passed: dict[int, int] = {}  # faulty output -> samples passed in a row
+        self.consistent: dict[int, int] = {}  # after a jump: samples moving as the model says
         self.frozen: dict[int, float] = {}  # output read frozen -> the motion predicted before
         self.motion: list[float] = [0.0] * model.n_y  # the motion the model predicted last
         self.act_cause: dict[int, str] = {}
@@ -96,7 +103,7 @@ class SiteMonitor:
                          [self.inputs[i] for i in self.act_cause])
 
     def first(self, z: Sequence[float]) -> Reading:
-        """The readings at the start: only range and finiteness can be checked."""
+        """The readings at the start, checked against the nominal point (nothing moved yet)."""
         prediction = [self.x[i] for i in self.out]
         return self._judge(z, prediction, prediction, [0.0] * len(z))
 
@@ -129,13 +136,20 @@ class SiteMonitor:
                 if check is None:
                     y.append(v)
                 else:
-                    self.cause[j], self.passed[j] = check, 0
+                    self.cause[j], self.passed[j], self.consistent[j] = check, 0, 0
                     found.append(Finding(self.names[j], check, v, p))
                     y.append(p)
                 continue
-            self.passed[j] = self.passed[j] + 1 if self._sound(j, v, own[j]) else 0
-            if self.passed[j] >= self.clear_samples:
-                del self.cause[j], self.passed[j]
+            sound = self._sound(j, v, own[j])
+            if self.cause[j] == "jump":
+                agrees = sound and abs(v - p) <= self.jump[j]
+                self.passed[j] = self.passed[j] + 1 if agrees else 0
+                self.consistent[j] = self.consistent[j] + 1 if sound else 0
+            else:
+                self.passed[j] = self.passed[j] + 1 if sound else 0
+            if (self.passed[j] >= self.clear_samples
+                    or self.consistent[j] >= LASTING * self.clear_samples):
+                del self.cause[j], self.passed[j], self.consistent[j]
                 cleared.append(self.names[j])
                 y.append(v)  # trusted again as it reads: the estimate may have drifted
             else:

@@ -14,6 +14,7 @@ from conformance_support import Site
 from cloudapc.conformance import Loop, assess
 from cloudapc.conformance.admission import admit
 from cloudapc.conformance.guard import local_pi_loops
+from cloudapc.conformance.kit import KIT_VERSION
 from cloudapc.ledger import Ledger
 from cloudapc.ledger import store as ledger_store
 from cloudapc.ledger.migrations import MIGRATIONS
@@ -74,7 +75,8 @@ def test_a_remembered_pass_keeps_its_figures_and_one_without_is_measured_again(
             old.record_conformance({
                 "name": "inverse", "distribution": plugin.distribution,
                 "version": plugin.version, "key_id": verdict.key_id, "plant": "surge-tank",
-                "kit_version": "1", "deadline_s": DEADLINE_S, "passed": True, "failed": "[]",
+                "kit_version": KIT_VERSION, "deadline_s": DEADLINE_S, "passed": True,
+                "failed": "[]",
                 "counts": "{}", "seconds": 1.0})
     heard: list[list[str]] = []
 

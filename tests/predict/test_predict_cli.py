@@ -21,7 +21,9 @@ ALL = [LOCAL_PI_NAME, "inverse", "lmpc", "nmpc"]
 
 
 def test_predict_ranks_the_sandboxed_vendors_and_writes_json(
-        tmp_path: Path, default_ledger: Path) -> None:
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    fresh = tmp_path / "default-ledger.db"  # the suite's default ledger may exist already
+    monkeypatch.setenv("CLOUDAPC_LEDGER", str(fresh))
     scen = tmp_path / "ceiling.toml"
     scen.write_text("name = 'ceiling'\nduration_h = 1.0\nhorizon_h = 0.5\n"
                     "[selector]\nmax_price = 6.0\n")
@@ -51,7 +53,7 @@ def test_predict_ranks_the_sandboxed_vendors_and_writes_json(
     assert "would select: lmpc" in p.stdout.splitlines()
     assert re.search(r"nmpc .*no: price 8/h above the site's ceiling 6/h", p.stdout), p.stdout
     assert "prediction" in p.stderr  # the progress bar
-    assert not default_ledger.exists()  # nothing recorded, nothing created
+    assert not fresh.exists()  # nothing recorded, nothing created
 
 
 def test_conformance_admission_is_recorded_but_the_prediction_is_not(tmp_path: Path) -> None:

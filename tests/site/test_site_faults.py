@@ -114,7 +114,20 @@ def test_each_fault_falls_back_within_a_sample_and_returns_after(
     back = next(e for e in r.events if e.kind == "handover" and e.k == 500)
     assert back.controller == r.horizons[1].winner != LOCAL_PI_NAME
     assert r.active[500] == back.controller
-    # measured disturbance: no shadow used a faulty reading, so every score is the clean one's
+    # the faulty reading never went out: the site's estimate stood in while the fault lasted
+    # (an open-loop estimate: the level's drifts with the +10 % water gain, 0.1 q_w dt a sample)
+    assert np.all(np.isfinite(r.y_site))
+    if kind.startswith("sensor"):
+        m = sc.model
+        j = m.index("outputs", signal or "")
+        during = slice(found[0].k, round(0.75 / DT))
+        gap = np.abs(r.y_site[during, j] - r.y[during, j])
+        if kind == "sensor-spike":  # nearer the truth than the spiked reading
+            assert np.all(gap < 0.5 * 0.25 * (m.outputs[j].hi - m.outputs[j].lo))
+        if kind == "sensor-stuck":  # the frozen value did not go out
+            assert not np.any(r.y_site[during, j] == r.y[k0 - 1, j])
+    # measured disturbance: the shadows use no output measurement, so a sensor fault must leave
+    # every score as it was in the fault-free run
     if kind != "link-loss":
         for h, h0 in zip(r.horizons, clean.horizons, strict=True):
             assert {n: s.total for n, s in h.scores.items()} == pytest.approx(
@@ -151,11 +164,37 @@ def test_unsafe_readings_never_reach_the_plant_as_unsafe_inputs() -> None:
     assert any(e.kind == "handover-held" for e in r.events)
 
 
-def test_a_frozen_reading_of_a_process_at_rest_is_no_fault() -> None:
-    """No false alarm on the fault-free runs, measured or estimated disturbance."""
+def test_no_fault_no_alarm_measured_or_estimated() -> None:
     for extra in ("", "disturbance_measured = false\n"):
         r = go(parse_scenario(extra + BASE, "faults.toml"))
         assert r.count("site-fault") == 0 and r.fallback == []
+
+
+def test_a_sensor_frozen_on_a_process_at_rest_is_harmless_and_not_flagged() -> None:
+    """At the nominal point with no mismatch and a steady feed the plant stands still: a frozen
+    reading is then the truth, and stays so."""
+    sc = parse_scenario('name = "rest"\nduration_h = 1.0\nhorizon_h = 0.5\n'
+                        + fault("sensor-stuck", "rho", 0.6, 0.8), "rest.toml")
+    r = go(sc)
+    assert r.count("site-fault") == 0 and r.fallback == []
+    assert np.array_equal(r.y_site, r.y)
+
+
+def test_faults_with_the_disturbance_estimated_pause_the_scoring() -> None:
+    """With an estimated disturbance a faulty reading would reach the shadows through the
+    observer: the observer only predicts and those samples are scored for nobody."""
+    sc = parse_scenario("disturbance_measured = false\n" + BASE + fault("sensor-nan", "rho"),
+                        "estimated.toml")
+    r = go(sc)
+    k_fb = first(r, "fallback")
+    assert k_fb == 350
+    assert_safe(r)
+    cleared = next(e.k for e in r.events if e.kind == "fault-cleared")
+    held = r.d_shadow[k_fb:cleared, 0]
+    assert np.all(held == held[0])  # not corrected while the density reads NaN
+    unscored = next(e for e in r.events if e.kind == "unscored")
+    assert unscored.k == 500 and f"{cleared - k_fb} samples" in unscored.detail
+    assert r.active[500] != LOCAL_PI_NAME
 
 
 def test_the_dwell_time_holds_a_handover_back() -> None:

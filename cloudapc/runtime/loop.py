@@ -1,49 +1,27 @@
-"""The competition loop: site, vendor sessions, selector and ledger wired together.
+"""The competition loop, one sample at a time (DESIGN.md, the seed's Fig. 1).
 
-Once per sample ``k`` (DESIGN.md, the seed's Fig. 1): the site measures the plant; every session
-gets its shadow observation and answers a shadow move, which the selector clamps, scores and
-integrates on its copy of the plant model; the active session gets the real observation and
-answers the real move (the others observe it); the safety layer clamps the real move, and any
-fault hands the plant to the local PI within the same sample. At each horizon's end the
-selector ranks the eligible controllers and the winner takes over bumplessly, and the ledger
-records the horizon (scores, events, payments) in one transaction.
+Once per sample ``k``: the site reads the plant and checks every reading (docs/faults.md);
+every session gets its shadow observation and answers a shadow move, which the selector clamps,
+scores and integrates on its copy of the plant model; the active session gets the real
+observation and answers the real move (the others observe it); the safety layer clamps the real
+move, and any fault hands the plant to the local PI within the same sample. At each horizon's
+end the selector ranks the eligible controllers and the winner takes over bumplessly, and the
+ledger records the horizon (scores, events, payments) in one transaction.
 """
 
 from __future__ import annotations
 
-import contextlib
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from cloudapc.conformance.guard import Stability, guard_horizon, not_checked
-from cloudapc.ledger import (
-    Ledger,
-    RatingBook,
-    RunRecorder,
-    VendorEntry,
-    horizon_payments,
-)
-from cloudapc.market import (
-    InProcessSession,
-    PluginEntry,
-    SandboxSession,
-    SandboxSettings,
-    Session,
-    SessionError,
-    TickResult,
-    find_plugin,
-    installed_plugins,
-)
-from cloudapc.market.scaling import ScaledInProcessSession, ScaledSandboxSession, VendorScaling
-from cloudapc.market.signing import SigningError, Verdict
-from cloudapc.market.trust import Admission, TrustStore
-from cloudapc.model import rk4_step
-from cloudapc.model.spec import plant_spec
-from cloudapc.protocol import ConstraintsUpdate, Observation, PlantSpec
+from cloudapc.ledger import RatingBook, RunRecorder, horizon_payments
+from cloudapc.market import SandboxSession, Session, SessionError, TickResult
+from cloudapc.model import PlantModel, rk4_step
+from cloudapc.protocol import ConstraintsUpdate, Observation
+from cloudapc.runtime.sessions import scenario_spec
 from cloudapc.scenarios import Scenario
 from cloudapc.selector import (
     Decision,
@@ -58,7 +36,6 @@ from cloudapc.selector import (
 from cloudapc.site import (
     LOCAL_PI_NAME,
     FaultInjector,
-    LocalPI,
     SafetyLayer,
     SimulatedPlant,
     SiteMonitor,
@@ -117,8 +94,8 @@ class RunResult:
     hosting: dict[str, str] = field(default_factory=dict)
     logs: dict[str, list[str]] = field(default_factory=dict)
     #: what the site used as measurements ``(N+1, n_y)`` (readings, or its estimate where a
-    #: sensor was faulty) and the disturbance that drove the shadows ``(N, n_d)`` (measured or
-    #: the observer's estimate)
+    #: sensor was faulty; the last row is checked too, but no controller acts on it any more)
+    #: and the disturbance that drove the shadows ``(N, n_d)`` (measured or the observer's)
     y_site: np.ndarray | None = None
     d_shadow: np.ndarray | None = None
 
@@ -162,103 +139,33 @@ class RunResult:
         return [h.active for h in self.horizons]
 
 
-def scenario_spec(scenario: Scenario) -> PlantSpec:
-    """The plant spec handed to every vendor for this scenario."""
-    return plant_spec(scenario.model, scenario.W_e, scenario.W_u)
+def policy_of(scenario: Scenario) -> Policy:
+    """The selector's policy as the scenario sets it."""
+    sel = scenario.selector
+    return Policy(index=sel.index, price_weight=sel.price_weight, max_price=sel.max_price,
+                  min_rating=sel.min_rating, currency=sel.currency)
 
 
-def controller_names(requested: Sequence[str] | None = None) -> list[str]:
-    """The local PI first, then the requested plugins (all installed ones by default)."""
-    names = [p.name for p in installed_plugins()] if requested is None else list(requested)
-    return [LOCAL_PI_NAME] + [n for n in dict.fromkeys(names) if n != LOCAL_PI_NAME]
-
-
-@dataclass(frozen=True)
-class Hosting:
-    """How vendor plugins run: sandboxed (the default), or in process for debugging.
-    ``scale_for_vendors``: vendors see the spec and every message in scaled units
-    (docs/scaling.md); ``compete`` sets it from the scenario."""
-
-    in_process: bool = False
-    sandbox: SandboxSettings = field(default_factory=SandboxSettings)
-    scale_for_vendors: bool = False
-
-
-def open_sessions(
-    names: Sequence[str], spec: PlantSpec, hosting: Hosting | None = None
-) -> list[Session]:
-    """Started sessions, the local PI first. Sandboxes start side by side."""
-    return open_session_groups([names], spec, hosting)[0]
-
-
-def open_session_groups(
-    groups: Sequence[Sequence[str]], spec: PlantSpec, hosting: Hosting | None = None,
-    failed: dict[str, str] | None = None,
-) -> list[list[Session]]:
-    """Started sessions for several runs at once: every sandbox starts before any is waited
-    for, so their start-ups (mostly Python imports) overlap. With ``failed`` given, a sandbox
-    that fails to start is left out of its group and its reason kept there, so that one broken
-    plugin cannot stop the others; without it the failure is raised."""
-    hosting = hosting or Hosting()
-    n_u = len(spec.inputs)
-    scaling = VendorScaling.of(spec) if hosting.scale_for_vendors else None  # never the PI's
-    made: list[list[Session]] = []
-    try:
-        for names in groups:
-            group: list[Session] = []
-            made.append(group)
-            for name in controller_names(names):
-                if name == LOCAL_PI_NAME:
-                    group.append(InProcessSession(name, LocalPI, n_u, hosting="site"))
-                elif hosting.in_process:
-                    if hosting.sandbox.require_isolation:
-                        raise SessionError(f"require_isolation is set: plugin {name!r} may "
-                                           f"not run in process")
-                    plugin = find_plugin(name)
-                    if hosting.sandbox.admission is not None:  # before anything is imported
-                        try:
-                            hosting.sandbox.admission.require(plugin)
-                        except SigningError as exc:
-                            raise SessionError(str(exc)) from None
-                    group.append(InProcessSession(name, plugin, n_u) if scaling is None else
-                                 ScaledInProcessSession(scaling, name, plugin, n_u))
-                elif scaling is not None:
-                    group.append(ScaledSandboxSession(scaling, find_plugin(name), n_u,
-                                                      hosting.sandbox))
-                else:
-                    group.append(SandboxSession(find_plugin(name), n_u, hosting.sandbox))
-        broken: set[int] = set()
-
-        def guarded(s: Session, step: Callable[[], None]) -> None:
-            try:
-                step()
-            except SessionError as exc:
-                if failed is None:
-                    raise
-                s.close()
-                failed.setdefault(s.name, str(exc))
-                broken.add(id(s))
-
-        every = [s for group in made for s in group]
-        for s in every:
-            if isinstance(s, SandboxSession):
-                guarded(s, lambda s=s: s.launch(spec))  # type: ignore[misc]
-            else:
-                s.start(spec)
-        for s in every:
-            if isinstance(s, SandboxSession) and id(s) not in broken:
-                guarded(s, s.wait_ready)
-        made = [[s for s in group if id(s) not in broken] for group in made]
-    except BaseException:
-        for group in made:
-            close_sessions(group)
-        raise
-    return made
-
-
-def close_sessions(sessions: Sequence[Session]) -> None:
-    for s in sessions:
-        s.close()
+def shadow_move(model: PlantModel, safety: SafetyLayer, acc: IndexAccumulator, x: list[float],
+                u: list[float], move: Sequence[float] | None, d: list[float],
+                r_next: list[float]) -> tuple[list[float], list[float], list[float]]:
+    """One sample of a controller's loop on the selector's model: its ``move`` (None: no
+    answer, the input is held) clamped by the safety layer (a clamp is a violation), the model
+    advanced from ``x`` under ``d``, the index added to ``acc`` (an output outside a hard bound
+    is a violation too). Returns the next state, the input applied and the next outputs."""
+    if move is None:
+        applied = u
+    else:
+        applied, clamped = safety.clamp(move, u)
+        if clamped:
+            acc.violations += 1
+    du = [a - b for a, b in zip(applied, u, strict=True)]
+    x_next = rk4_step(model, x, applied, d, model.dt)
+    y_next = [x_next[i] for i in model.output_states]
+    if not all(s.lo <= v <= s.hi for v, s in zip(y_next, model.outputs, strict=True)):
+        acc.violations += 1
+    acc.add(r_next, y_next, du)
+    return x_next, applied, y_next
 
 
 class _Clock:
@@ -310,9 +217,7 @@ def run(
     observer = None if scenario.disturbance_measured else DisturbanceObserver(model)
     dwell = scenario.site.min_dwell_h
     safety = SafetyLayer(model.u_min.tolist(), model.u_max.tolist(), model.du_max.tolist())
-    sel = scenario.selector
-    policy = Policy(index=sel.index, price_weight=sel.price_weight, max_price=sel.max_price,
-                    min_rating=sel.min_rating, currency=sel.currency)
+    policy = policy_of(scenario)
     ratings = ratings if ratings is not None else RatingBook()
     infos = {s.name: s.info for s in sessions}
     horizon_hours = scenario.horizon_samples * scenario.sample_hours
@@ -355,6 +260,7 @@ def run(
     last_switch: int | None = None  # the last handover or fallback, for the dwell time
     link_was_down = False
     site_fallback = False  # the last fallback was for a site fault, not the vendor's
+    resync_due = False     # selector.resync_shadows, at the sample after a horizon's end
     paused = 0            # samples of this horizon the shadows were not scored
     d_prev = model.d_nominal.tolist()  # the disturbance over the last sample, as the site knows it
 
@@ -394,6 +300,12 @@ def run(
         y = seen.y
         Y_site[k] = y
         sensor_fault = bool(seen.faulty & {s.name for s in model.outputs})
+        if resync_due and not sensor_fault:  # every shadow copy set to the measured plant
+            for n in shadows:
+                for j, i in enumerate(out):
+                    x_sh[n][i] = y[j]
+                u_sh[n] = list(u_applied)
+        resync_due = False
         if observer is not None:  # the disturbance as the selector estimates it
             if k > 0:
                 observer.predict(u_applied)
@@ -405,7 +317,7 @@ def run(
         d_prev = d_k
         # no vendor is scored on data the cloud did not get or the site does not trust
         pause = link_down or (observer is not None and sensor_fault)
-        if pause:
+        if pause and shadows:
             paused += 1
         r_k = tuple(r[k].tolist())
         r_next = r[k + 1].tolist()
@@ -449,23 +361,11 @@ def run(
             Ysh[name][k + 1] = Ysh[name][k]
             Ush[name][k] = u_sh[name]
         for name in shadows if not pause else ():
-            got = answers.get(name)
-            move = got.shadow_u if got is not None else None
-            if move is None:
-                move = u_sh[name]  # no answer (excluded or faulted): the shadow input is held
-            else:
-                move, clamped = safety.clamp(move, u_sh[name])
-                if clamped:
-                    acc[name].violations += 1
-            du = [a - b for a, b in zip(move, u_sh[name], strict=True)]
-            x_sh[name] = rk4_step(model, x_sh[name], move, d_k, dt)
-            u_sh[name] = move
-            y_next = [x_sh[name][i] for i in out]
-            if not all(lo <= v <= hi for v, lo, hi in zip(y_next, y_lo, y_hi, strict=True)):
-                acc[name].violations += 1  # an output outside a hard bound
-            acc[name].add(r_next, y_next, du)
-            Ysh[name][k + 1] = y_next
-            Ush[name][k] = move
+            got = answers.get(name)  # none (excluded or faulted): the shadow input is held
+            x_sh[name], u_sh[name], Ysh[name][k + 1] = shadow_move(
+                model, safety, acc[name], x_sh[name], u_sh[name],
+                got.shadow_u if got is not None else None, d_k, r_next)
+            Ush[name][k] = u_sh[name]
 
         # -- the real plant ------------------------------------------------------------------
         mine = answers.get(active)
@@ -584,12 +484,7 @@ def run(
                     active = decision.winner
                     pending_handover = True
                     last_switch = k + 1
-            if scenario.selector.resync_shadows and not monitor.faulty:
-                y_now = plant.measure()
-                for n in shadows:
-                    for j, i in enumerate(out):
-                        x_sh[n][i] = y_now[j]
-                    u_sh[n] = list(u_applied)
+            resync_due = scenario.selector.resync_shadows  # from the next checked reading
             paid = horizon_payments(ran, scenario.sample_hours, infos, unpaid={LOCAL_PI_NAME})
             new_events = events[recorded:]
             recorded = len(events)
@@ -609,178 +504,3 @@ def run(
         logs={s.name: list(s.log_paths) for s in sessions if isinstance(s, SandboxSession)},
         y_site=Y_site, d_shadow=D_sh,
     )
-
-
-@dataclass
-class Competition:
-    """The platform run and, for the seed's Table 2, each controller alone."""
-
-    platform: RunResult
-    alone: dict[str, RunResult]
-    #: the signature status of every requested plugin, and the ones that were not run
-    signatures: dict[str, Verdict] = field(default_factory=dict)
-    refused: dict[str, str] = field(default_factory=dict)
-    #: the conformance outcome of every vendor checked at admission (empty: not checked)
-    conformance: dict[str, str] = field(default_factory=dict)
-    #: the stability guard: every admitted loop's step response, the switching interval and
-    #: the verdict (``checked`` False: not measured; docs/stability.md)
-    stability: Stability = field(default_factory=lambda: not_checked("no conformance checks"))
-    #: the platform run's id in the ledger, and the time each ledger write took
-    run_id: int | None = None
-    ledger_write_ns: list[int] = field(default_factory=list)
-    #: the vendors saw scaled units (docs/scaling.md); the local PI never does
-    scaled_for_vendors: bool = False
-
-
-def compete(
-    scenario: Scenario,
-    names: Sequence[str] | None = None,
-    alone: bool = True,
-    progress: Callable[[str, int], None] | None = None,
-    hosting: Hosting | None = None,
-    ledger: Ledger | None = None,
-    conformance: bool = False,
-    announce: Callable[[list[str]], None] | None = None,
-) -> Competition:
-    """Run the platform on ``scenario`` with the named controllers (all installed by default).
-
-    With a ``ledger``, the platform run is recorded there (the runs alone are comparisons, not
-    recorded), and the vendors' ratings come from its history. With ``conformance`` (what
-    ``cloudapc-market compete`` does), a vendor version not yet known to pass the conformance
-    kit's hard checks is checked first (``announce`` hears which), the outcome recorded in the
-    ledger, and a vendor that fails is not run; then the stability guard holds the interval
-    between handovers against the slowest admitted closed loop and raises
-    ``SwitchingTooFast`` (a ``ScenarioError``) before anything runs if it is too short
-    (docs/stability.md). Without ``conformance``, or in process, nothing is measured and
-    ``Competition.stability`` says the guard was not checked."""
-    spec = scenario_spec(scenario)
-    if hosting is None:
-        hosting = Hosting(sandbox=SandboxSettings(
-            require_isolation=scenario.site.require_isolation,
-            admission=Admission(TrustStore.load())))
-    if scenario.scale_for_vendors and not hosting.scale_for_vendors:
-        hosting = replace(hosting, scale_for_vendors=True)
-    chosen, signatures, refused = [], {}, {}
-    admission = hosting.sandbox.admission
-    plugins = {}
-    for name in controller_names(names):
-        if name != LOCAL_PI_NAME:
-            plugins[name] = find_plugin(name)
-        if name != LOCAL_PI_NAME and admission is not None:
-            verdict = admission.check(plugins[name])
-            signatures[name] = verdict
-            if not admission.admits(verdict):
-                refused[name] = f"{verdict.status}: {verdict.reason}"
-                continue
-        chosen.append(name)
-
-    checked: dict[str, str] = {}
-    stability = not_checked("vendors in process, --in-process" if conformance
-                            else "no conformance checks, --skip-conformance")
-    if conformance and not hosting.in_process:
-        from cloudapc.conformance.admission import admit
-
-        outcomes = admit({n: plugins[n] for n in chosen if n != LOCAL_PI_NAME}, signatures,
-                         scenario.plant, ledger, admission, announce, scenario.deadline_s)
-        for name, outcome in outcomes.items():
-            checked[name] = outcome.detail
-            if not outcome.passed:
-                refused[name] = outcome.detail
-        chosen = [n for n in chosen if n not in refused]
-        # SwitchingTooFast unless handovers are far enough apart for the slowest loop
-        stability = guard_horizon(scenario, {n: outcomes[n].loops for n in chosen
-                                             if n in outcomes})
-
-    def tick(label: str) -> Progress | None:
-        return None if progress is None else (lambda k: progress(label, k))
-
-    failed: dict[str, str] = {}
-    groups = open_session_groups([chosen] + ([[n] for n in chosen] if alone else []), spec,
-                                 hosting, failed)
-    for name, why in failed.items():  # a plugin that cannot start is not run at all
-        refused[name] = f"failed to start: {why}"
-    groups = [[s for s in g if s.name not in failed] for g in groups]
-    labels = ["platform"] + ([n for n in chosen if n not in failed] if alone else [])
-    if alone:
-        groups = [groups[0]] + [g for n, g in zip(chosen, groups[1:], strict=True)
-                                if n not in failed]
-
-    recorder = None
-    if ledger is not None:
-        try:
-            recorder = ledger.begin_run(scenario, _vendor_entries(
-                groups[0], plugins, signatures, refused), settings={
-                    "hosting": {s.name: s.hosting for s in groups[0]},
-                    "alone": alone,
-                    "scale_for_vendors": hosting.scale_for_vendors,
-                    "conformance": checked if conformance and not hosting.in_process
-                    else "not checked",
-                    "stability": stability.as_json()})
-        except BaseException:
-            for group in groups:
-                close_sessions(group)
-            raise
-
-    def one(label: str, sessions: list[Session]) -> RunResult:
-        try:
-            if label != "platform":
-                return run(scenario, sessions, initial=label, compete=False,
-                           progress=tick(label))
-            if recorder is None:
-                return run(scenario, sessions, progress=tick(label))
-            assert ledger is not None
-            try:
-                result = run(scenario, sessions, progress=tick(label), recorder=recorder,
-                             ratings=RatingBook(ledger.histories()))
-            except BaseException as exc:
-                with contextlib.suppress(Exception):  # the error that stopped it comes first
-                    recorder.end("failed", f"{type(exc).__name__}: {exc}")
-                raise
-            recorder.end("finished", sse_total=result.sse_total, wall_s=result.wall_s)
-            return result
-        finally:
-            close_sessions(sessions)
-
-    try:
-        if hosting.in_process:  # all in this process: threads would only share one core
-            results = [one(label, g) for label, g in zip(labels, groups, strict=True)]
-        else:  # the runs are independent and their vendors compute in their own processes
-            with ThreadPoolExecutor(max_workers=len(labels)) as pool:
-                futures = [pool.submit(one, label, g)
-                           for label, g in zip(labels, groups, strict=True)]
-                results = [f.result() for f in futures]
-    finally:
-        for group in groups:
-            close_sessions(group)
-    return Competition(platform=results[0], alone=dict(zip(labels[1:], results[1:], strict=True)),
-                       signatures=signatures, refused=refused, conformance=checked,
-                       stability=stability,
-                       run_id=None if recorder is None else recorder.run_id,
-                       ledger_write_ns=[] if recorder is None else recorder.write_ns,
-                       scaled_for_vendors=hosting.scale_for_vendors)
-
-
-def _vendor_entries(sessions: Sequence[Session], plugins: dict[str, PluginEntry],
-                    signatures: dict[str, Verdict], refused: dict[str, str]) -> list[VendorEntry]:
-    """The ledger's rows for every controller requested: the ones that run, and the refused."""
-    out = []
-    running = {s.name: s for s in sessions}
-    for name in [LOCAL_PI_NAME, *plugins]:
-        s, plugin, verdict = running.get(name), plugins.get(name), signatures.get(name)
-        info = None if s is None else s.info
-        if plugin is None:  # the site's own controller
-            status, distribution, version = "site", "cloudapc", info.version if info else None
-        else:
-            status = verdict.status if verdict is not None else "not checked"
-            distribution, version = plugin.distribution, plugin.version
-        signer = verdict.vendor if verdict is not None else None
-        out.append(VendorEntry(
-            name=name, signature_status=status,
-            signature_reason=verdict.reason if verdict is not None else "",
-            distribution=distribution, version=version,
-            vendor=signer or (info.vendor if info else None),
-            key_id=verdict.key_id if verdict is not None else None,
-            price=info.price if info else None, currency=info.currency if info else None,
-            hosting=s.hosting if s is not None else None,
-            admitted=s is not None, refused_reason=refused.get(name)))
-    return out

@@ -1,0 +1,33 @@
+"""The runtime: sessions started for a run (``sessions``), the competition loop sample by
+sample (``loop``), and a whole competition with its admission and ledger (``competition``)."""
+
+from cloudapc.runtime.competition import (
+    Admitted,
+    Competition,
+    admit_controllers,
+    compete,
+    hosting_for,
+)
+from cloudapc.runtime.loop import (
+    Event,
+    HorizonRecord,
+    Progress,
+    RunResult,
+    policy_of,
+    run,
+    shadow_move,
+)
+from cloudapc.runtime.sessions import (
+    Hosting,
+    close_sessions,
+    controller_names,
+    open_session_groups,
+    open_sessions,
+    scenario_spec,
+)
+
+__all__ = [
+    "Admitted", "Competition", "Event", "HorizonRecord", "Hosting", "Progress", "RunResult",
+    "admit_controllers", "close_sessions", "compete", "controller_names", "hosting_for",
+    "open_session_groups", "open_sessions", "policy_of", "run", "scenario_spec", "shadow_move",
+]

@@ -1,0 +1,235 @@
+"""A competition: admission (signatures, the conformance kit, the stability guard), the
+platform run and each controller alone side by side, and the ledger."""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field, replace
+
+from cloudapc.conformance.guard import Stability, guard_horizon, not_checked
+from cloudapc.ledger import Ledger, RatingBook, VendorEntry
+from cloudapc.market import PluginEntry, SandboxSettings, Session, find_plugin
+from cloudapc.market.signing import Verdict
+from cloudapc.market.trust import Admission, TrustStore
+from cloudapc.runtime.loop import Progress, RunResult, run
+from cloudapc.runtime.sessions import (
+    Hosting,
+    close_sessions,
+    controller_names,
+    open_session_groups,
+    scenario_spec,
+)
+from cloudapc.scenarios import Scenario
+from cloudapc.site import LOCAL_PI_NAME
+
+
+def hosting_for(scenario: Scenario, hosting: Hosting | None = None) -> Hosting:
+    """``hosting``, or the default (sandboxed, admitting what the site's trust store verifies),
+    scaled when the scenario says so."""
+    if hosting is None:
+        hosting = Hosting(sandbox=SandboxSettings(
+            require_isolation=scenario.site.require_isolation,
+            admission=Admission(TrustStore.load())))
+    if scenario.scale_for_vendors and not hosting.scale_for_vendors:
+        hosting = replace(hosting, scale_for_vendors=True)
+    return hosting
+
+
+@dataclass
+class Admitted:
+    """Who may run: the controllers ``chosen`` (the local PI first), every requested plugin,
+    its signature verdict, the refused ones with their reasons, the conformance outcomes, and
+    the stability guard's verdict."""
+
+    chosen: list[str]
+    plugins: dict[str, PluginEntry]
+    signatures: dict[str, Verdict]
+    refused: dict[str, str]
+    checked: dict[str, str]
+    stability: Stability
+
+
+def admit_controllers(scenario: Scenario, names: Sequence[str] | None, hosting: Hosting,
+                      ledger: Ledger | None = None, conformance: bool = False,
+                      announce: Callable[[list[str]], None] | None = None) -> Admitted:
+    """Signatures first (a plugin the trust store does not verify is not run); with
+    ``conformance`` and sandboxed vendors, the conformance kit's hard checks on every version
+    not yet known to pass, then the stability guard, which raises ``SwitchingTooFast`` if the
+    handovers would be closer than the slowest admitted loop allows (docs/stability.md)."""
+    chosen, signatures, refused = [], {}, {}
+    admission = hosting.sandbox.admission
+    plugins = {}
+    for name in controller_names(names):
+        if name != LOCAL_PI_NAME:
+            plugins[name] = find_plugin(name)
+        if name != LOCAL_PI_NAME and admission is not None:
+            verdict = admission.check(plugins[name])
+            signatures[name] = verdict
+            if not admission.admits(verdict):
+                refused[name] = f"{verdict.status}: {verdict.reason}"
+                continue
+        chosen.append(name)
+
+    checked: dict[str, str] = {}
+    stability = not_checked("vendors in process, --in-process" if conformance
+                            else "no conformance checks, --skip-conformance")
+    if conformance and not hosting.in_process:
+        from cloudapc.conformance.admission import admit
+
+        outcomes = admit({n: plugins[n] for n in chosen if n != LOCAL_PI_NAME}, signatures,
+                         scenario.plant, ledger, admission, announce, scenario.deadline_s)
+        for name, outcome in outcomes.items():
+            checked[name] = outcome.detail
+            if not outcome.passed:
+                refused[name] = outcome.detail
+        chosen = [n for n in chosen if n not in refused]
+        # SwitchingTooFast unless handovers are far enough apart for the slowest loop
+        stability = guard_horizon(scenario, {n: outcomes[n].loops for n in chosen
+                                             if n in outcomes})
+    return Admitted(chosen, plugins, signatures, refused, checked, stability)
+
+
+@dataclass
+class Competition:
+    """The platform run and, for the seed's Table 2, each controller alone."""
+
+    platform: RunResult
+    alone: dict[str, RunResult]
+    #: the signature status of every requested plugin, and the ones that were not run
+    signatures: dict[str, Verdict] = field(default_factory=dict)
+    refused: dict[str, str] = field(default_factory=dict)
+    #: the conformance outcome of every vendor checked at admission (empty: not checked)
+    conformance: dict[str, str] = field(default_factory=dict)
+    #: the stability guard: every admitted loop's step response, the switching interval and
+    #: the verdict (``checked`` False: not measured; docs/stability.md)
+    stability: Stability = field(default_factory=lambda: not_checked("no conformance checks"))
+    #: the platform run's id in the ledger, and the time each ledger write took
+    run_id: int | None = None
+    ledger_write_ns: list[int] = field(default_factory=list)
+    #: the vendors saw scaled units (docs/scaling.md); the local PI never does
+    scaled_for_vendors: bool = False
+
+
+def compete(
+    scenario: Scenario,
+    names: Sequence[str] | None = None,
+    alone: bool = True,
+    progress: Callable[[str, int], None] | None = None,
+    hosting: Hosting | None = None,
+    ledger: Ledger | None = None,
+    conformance: bool = False,
+    announce: Callable[[list[str]], None] | None = None,
+) -> Competition:
+    """Run the platform on ``scenario`` with the named controllers (all installed by default).
+
+    With a ``ledger``, the platform run is recorded there (the runs alone are comparisons, not
+    recorded), and the vendors' ratings come from its history. With ``conformance`` (what
+    ``cloudapc-market compete`` does), a vendor version not yet known to pass the conformance
+    kit's hard checks is checked first (``announce`` hears which), the outcome recorded in the
+    ledger, and a vendor that fails is not run; then the stability guard holds the interval
+    between handovers against the slowest admitted closed loop and raises
+    ``SwitchingTooFast`` (a ``ScenarioError``) before anything runs if it is too short
+    (docs/stability.md). Without ``conformance``, or in process, nothing is measured and
+    ``Competition.stability`` says the guard was not checked."""
+    spec = scenario_spec(scenario)
+    hosting = hosting_for(scenario, hosting)
+    a = admit_controllers(scenario, names, hosting, ledger, conformance, announce)
+    chosen, plugins, signatures, refused, checked = (a.chosen, a.plugins, a.signatures,
+                                                     a.refused, a.checked)
+    stability = a.stability
+
+    def tick(label: str) -> Progress | None:
+        return None if progress is None else (lambda k: progress(label, k))
+
+    failed: dict[str, str] = {}
+    groups = open_session_groups([chosen] + ([[n] for n in chosen] if alone else []), spec,
+                                 hosting, failed)
+    for name, why in failed.items():  # a plugin that cannot start is not run at all
+        refused[name] = f"failed to start: {why}"
+    groups = [[s for s in g if s.name not in failed] for g in groups]
+    labels = ["platform"] + ([n for n in chosen if n not in failed] if alone else [])
+    if alone:
+        groups = [groups[0]] + [g for n, g in zip(chosen, groups[1:], strict=True)
+                                if n not in failed]
+
+    recorder = None
+    if ledger is not None:
+        try:
+            recorder = ledger.begin_run(scenario, _vendor_entries(
+                groups[0], plugins, signatures, refused), settings={
+                    "hosting": {s.name: s.hosting for s in groups[0]},
+                    "alone": alone,
+                    "scale_for_vendors": hosting.scale_for_vendors,
+                    "conformance": checked if conformance and not hosting.in_process
+                    else "not checked",
+                    "stability": stability.as_json()})
+        except BaseException:
+            for group in groups:
+                close_sessions(group)
+            raise
+
+    def one(label: str, sessions: list[Session]) -> RunResult:
+        try:
+            if label != "platform":
+                return run(scenario, sessions, initial=label, compete=False,
+                           progress=tick(label))
+            if recorder is None:
+                return run(scenario, sessions, progress=tick(label))
+            assert ledger is not None
+            try:
+                result = run(scenario, sessions, progress=tick(label), recorder=recorder,
+                             ratings=RatingBook(ledger.histories()))
+            except BaseException as exc:
+                with contextlib.suppress(Exception):  # the error that stopped it comes first
+                    recorder.end("failed", f"{type(exc).__name__}: {exc}")
+                raise
+            recorder.end("finished", sse_total=result.sse_total, wall_s=result.wall_s)
+            return result
+        finally:
+            close_sessions(sessions)
+
+    try:
+        if hosting.in_process:  # all in this process: threads would only share one core
+            results = [one(label, g) for label, g in zip(labels, groups, strict=True)]
+        else:  # the runs are independent and their vendors compute in their own processes
+            with ThreadPoolExecutor(max_workers=len(labels)) as pool:
+                futures = [pool.submit(one, label, g)
+                           for label, g in zip(labels, groups, strict=True)]
+                results = [f.result() for f in futures]
+    finally:
+        for group in groups:
+            close_sessions(group)
+    return Competition(platform=results[0], alone=dict(zip(labels[1:], results[1:], strict=True)),
+                       signatures=signatures, refused=refused, conformance=checked,
+                       stability=stability,
+                       run_id=None if recorder is None else recorder.run_id,
+                       ledger_write_ns=[] if recorder is None else recorder.write_ns,
+                       scaled_for_vendors=hosting.scale_for_vendors)
+
+
+def _vendor_entries(sessions: Sequence[Session], plugins: dict[str, PluginEntry],
+                    signatures: dict[str, Verdict], refused: dict[str, str]) -> list[VendorEntry]:
+    """The ledger's rows for every controller requested: the ones that run, and the refused."""
+    out = []
+    running = {s.name: s for s in sessions}
+    for name in [LOCAL_PI_NAME, *plugins]:
+        s, plugin, verdict = running.get(name), plugins.get(name), signatures.get(name)
+        info = None if s is None else s.info
+        if plugin is None:  # the site's own controller
+            status, distribution, version = "site", "cloudapc", info.version if info else None
+        else:
+            status = verdict.status if verdict is not None else "not checked"
+            distribution, version = plugin.distribution, plugin.version
+        signer = verdict.vendor if verdict is not None else None
+        out.append(VendorEntry(
+            name=name, signature_status=status,
+            signature_reason=verdict.reason if verdict is not None else "",
+            distribution=distribution, version=version,
+            vendor=signer or (info.vendor if info else None),
+            key_id=verdict.key_id if verdict is not None else None,
+            price=info.price if info else None, currency=info.currency if info else None,
+            hosting=s.hosting if s is not None else None,
+            admitted=s is not None, refused_reason=refused.get(name)))
+    return out

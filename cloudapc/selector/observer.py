@@ -70,9 +70,9 @@ class DisturbanceObserver:
 
     def predict(self, u_prev: Sequence[float]) -> None:
         """Advance the estimate over the last sample, driven by the input the plant received."""
-        z_next, F = self._step(self.z, list(u_prev))
-        F = np.array(F)
-        self.z = np.clip(np.array(z_next).reshape(-1), self.lo, self.hi)
+        z_next, jac = self._step(self.z, list(u_prev))
+        F = jac.full()
+        self.z = np.clip(z_next.full().ravel(), self.lo, self.hi)
         self.P = F @ self.P @ F.T + self.Q
 
     def correct(self, y: Sequence[float]) -> None:

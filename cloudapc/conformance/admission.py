@@ -43,8 +43,10 @@ def _loops(text: str | None) -> tuple[Loop, ...]:
 def admit(plugins: Mapping[str, PluginEntry], signatures: Mapping[str, Verdict], plant: str,
           ledger: Ledger | None, admission: Admission | None,
           announce: Callable[[list[str]], None] | None = None,
-          deadline_s: float | None = None) -> dict[str, Outcome]:
-    """The conformance outcome of every plugin; the unchecked ones are checked side by side."""
+          deadline_s: float | None = None, scaled: bool = False) -> dict[str, Outcome]:
+    """The conformance outcome of every plugin; the unchecked ones are checked side by side.
+    ``scaled``: checked in the scaled units the site hands vendors (a pass in physical units
+    says nothing of a controller's tuning in scaled ones, and would show them the plant)."""
     out: dict[str, Outcome] = {}
     todo = []
     for name, p in plugins.items():
@@ -52,7 +54,7 @@ def admit(plugins: Mapping[str, PluginEntry], signatures: Mapping[str, Verdict],
         key_id = verdict.key_id if verdict is not None and verdict.ok else None
         # only a signed version is the same code next time: an unsigned one is always checked
         known = None if ledger is None or key_id is None else ledger.conformance_passed(
-            p.distribution, p.version, key_id, plant, KIT_VERSION, deadline_s)
+            p.distribution, p.version, key_id, plant, KIT_VERSION, deadline_s, scaled)
         loops = _loops(known.loops) if known is not None else ()
         if known is not None and loops:
             out[name] = Outcome(True, f"passed the hard checks on {known.checked_at}", loops)
@@ -67,7 +69,7 @@ def admit(plugins: Mapping[str, PluginEntry], signatures: Mapping[str, Verdict],
 
     def check(name: str) -> Report:
         return run_kit(Target(name, plugins[name]), plant, names=untimed,
-                       admission=admission, deadline_s=deadline_s)
+                       admission=admission, deadline_s=deadline_s, scaled=scaled)
 
     # side by side, each check waiting on its sandboxes; but latency one vendor at a time, so
     # that no vendor is timed while the others load the cores
@@ -75,7 +77,7 @@ def admit(plugins: Mapping[str, PluginEntry], signatures: Mapping[str, Verdict],
         reports = dict(zip(todo, pool.map(check, todo), strict=True))
     for name in todo:
         timed = run_kit(Target(name, plugins[name]), plant, names=["latency"],
-                        admission=admission, deadline_s=deadline_s)
+                        admission=admission, deadline_s=deadline_s, scaled=scaled)
         reports[name].results.extend(timed.results)
     for name, report in reports.items():
         p = plugins[name]
@@ -90,7 +92,8 @@ def admit(plugins: Mapping[str, PluginEntry], signatures: Mapping[str, Verdict],
                 "failed": json.dumps([{"check": r.check, "message": r.message[:2000]}
                                       for r in failed]),
                 "counts": json.dumps(report.counts), "seconds": seconds,
-                "loops": json.dumps([lp.as_json() for lp in report.loops])})
+                "loops": json.dumps([lp.as_json() for lp in report.loops]),
+                "scaled": int(scaled)})
         if report.ok:
             out[name] = Outcome(True, f"checked now: {report.counts['passed']} hard checks "
                                       f"passed, {report.counts['skipped']} skipped",

@@ -61,6 +61,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="a check known to fail, and why (strict: it fails the run if it passes)")
     p.add_argument("--checks", metavar="A,B", help="run only these checks")
     p.add_argument("--trust-dir", metavar="DIR", help="the trust store the signature check uses")
+    p.add_argument("--scaled", action="store_true",
+                   help="the plugin sees the spec and every message in scaled units, as on a "
+                        "site with scale_for_vendors (docs/scaling.md)")
     args = p.parse_args(argv)
     err = Console(stderr=True)
     try:
@@ -79,7 +82,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                           f"({r.seconds:.1f} s)")
 
         report = run_kit(target, args.plant, expected, names, admission=Admission(store),
-                         progress=progress)
+                         progress=progress, scaled=args.scaled)
     except UnknownPlugin as exc:
         print(f"cloudapc-conformance: error: {exc.args[0]}", file=sys.stderr)
         return 2

@@ -18,6 +18,7 @@ import numpy as np
 from cloudapc.conformance.response import Loop
 from cloudapc.market import InProcessSession, SandboxSession, SandboxSettings, Session
 from cloudapc.market.discovery import PluginEntry
+from cloudapc.market.scaling import ScaledSandboxSession, VendorScaling
 from cloudapc.market.trust import Admission
 from cloudapc.model import PlantModel, rk4_step
 from cloudapc.model.spec import plant_spec
@@ -71,8 +72,10 @@ class Harness:
 
     def __init__(self, target: Target, model: PlantModel, W_e: Sequence[float] | None = None,
                  settings: SandboxSettings | None = None, admission: Admission | None = None,
-                 deadline_s: float | None = None) -> None:
+                 deadline_s: float | None = None, scaled: bool = False) -> None:
         self.target = target
+        #: a plugin's sessions see scaled units, as on a site with scale_for_vendors
+        self.scaled = scaled
         self.model = model
         self.admission = admission
         #: the site's tick deadline: 1 % of the sample time unless given (as in a scenario)
@@ -98,6 +101,10 @@ class Harness:
         s: Session
         if self.target.plugin is None:
             s = InProcessSession(LOCAL_PI_NAME, LocalPI, n_u, hosting="site")
+        elif self.scaled:  # the answers come back in physical units, as the checks read them
+            s = ScaledSandboxSession(VendorScaling.of(spec or self.spec), self.target.plugin,
+                                     n_u, self.settings)
+            s.tick_write_s = PATIENCE_S
         else:
             s = SandboxSession(self.target.plugin, n_u, self.settings)
             s.tick_write_s = PATIENCE_S

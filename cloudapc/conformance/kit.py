@@ -162,7 +162,7 @@ def parse_expected(items: Sequence[str]) -> dict[str, str]:
 
 def run_one(check: Check, target: Target, model: PlantModel,
             admission: Admission | None, expected: str | None = None,
-            deadline_s: float | None = None) -> Result:
+            deadline_s: float | None = None, scaled: bool = False) -> Result:
     """One check on fresh sessions; never raises (a bug in the kit is an ``error``)."""
     t0 = time.perf_counter()
     status: Status
@@ -170,7 +170,7 @@ def run_one(check: Check, target: Target, model: PlantModel,
     loops: tuple[Loop, ...] = ()
     try:
         h = Harness(target, model, W_e=DEFAULT_W_E.get(model.name), admission=admission,
-                    deadline_s=deadline_s)
+                    deadline_s=deadline_s, scaled=scaled)
         message = check.run(h)
         status = "passed"
     except CheckFailed as exc:
@@ -201,9 +201,10 @@ def run_kit(target: Target, plant: str = "surge-tank", expected_fail: Mapping[st
             = None, names: Sequence[str] | None = None, kind: str | None = None,
             admission: Admission | None = None,
             progress: Callable[[Result], None] | None = None,
-            deadline_s: float | None = None) -> Report:
+            deadline_s: float | None = None, scaled: bool = False) -> Report:
     """Every chosen check on ``target``, in order; ``deadline_s`` is the site's tick deadline
-    (default 1 % of the sample time)."""
+    (default 1 % of the sample time); ``scaled``: the plugin sees the spec and every message in
+    scaled units, as on a site with ``scale_for_vendors`` (docs/scaling.md)."""
     try:
         model = get_plant(plant)
     except ValueError as exc:
@@ -219,7 +220,7 @@ def run_kit(target: Target, plant: str = "surge-tank", expected_fail: Mapping[st
         admission = Admission(TrustStore.load())
     report = Report(target.name, plant)
     for c in chosen:
-        result = run_one(c, target, model, admission, expected.get(c.name), deadline_s)
+        result = run_one(c, target, model, admission, expected.get(c.name), deadline_s, scaled)
         report.results.append(result)
         if progress is not None:
             progress(result)

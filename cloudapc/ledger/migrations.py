@@ -113,10 +113,12 @@ def _conformance() -> Migration:
 
 def _stability() -> Migration:
     """The step-response figures measured at admission, kept with the conformance outcome so
-    that a remembered pass still has them for the stability guard (issue 7, docs/stability.md).
-    No default: rows from before read back NULL, as they were hashed."""
-    return Migration(3, "closed-loop figures at admission", (), (
+    that a remembered pass still has them for the stability guard (issue 7, docs/stability.md),
+    and whether the vendor was checked in scaled units (docs/scaling.md). No defaults: rows from
+    before read back NULL, as they were hashed (NULL units: physical)."""
+    return Migration(3, "closed-loop figures and units at admission", (), (
         "ALTER TABLE conformance ADD COLUMN loops TEXT",
+        "ALTER TABLE conformance ADD COLUMN scaled INTEGER",
     ))
 
 

@@ -299,16 +299,17 @@ class Ledger:
             self._append("conformance", [{"checked_at": _now(), **row}])
 
     def conformance_passed(self, distribution: str, version: str, key_id: str | None,
-                           plant: str, kit_version: str, deadline_s: float | None
-                           ) -> RememberedPass | None:
+                           plant: str, kit_version: str, deadline_s: float | None,
+                           scaled: bool = False) -> RememberedPass | None:
         """When this vendor version (signed with this key) last passed the hard checks on this
-        plant with this kit and tick deadline, and what it measured, if the latest record of it
-        is a pass."""
+        plant with this kit and tick deadline, in these units (physical or scaled), and what it
+        measured, if the latest record of it is a pass."""
         rows = self.rows("SELECT checked_at, passed, loops FROM conformance WHERE "
                          "distribution = ? AND version = ? AND key_id IS ? AND plant = ? AND "
-                         "kit_version = ? AND deadline_s IS ? ORDER BY seq DESC LIMIT 1",
+                         "kit_version = ? AND deadline_s IS ? AND coalesce(scaled, 0) = ? "
+                         "ORDER BY seq DESC LIMIT 1",
                          [distribution, version, key_id, plant, kit_version,
-                          None if deadline_s is None else float(deadline_s)])
+                          None if deadline_s is None else float(deadline_s), int(scaled)])
         if not rows or not rows[0]["passed"]:
             return None
         return RememberedPass(rows[0]["checked_at"], rows[0]["loops"])

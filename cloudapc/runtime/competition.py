@@ -79,7 +79,8 @@ def admit_controllers(scenario: Scenario, names: Sequence[str] | None, hosting: 
         from cloudapc.conformance.admission import admit
 
         outcomes = admit({n: plugins[n] for n in chosen if n != LOCAL_PI_NAME}, signatures,
-                         scenario.plant, ledger, admission, announce, scenario.deadline_s)
+                         scenario.plant, ledger, admission, announce, scenario.deadline_s,
+                         scaled=hosting.scale_for_vendors)
         for name, outcome in outcomes.items():
             checked[name] = outcome.detail
             if not outcome.passed:

@@ -36,6 +36,7 @@ from cloudapc.market import SandboxSession, SandboxSettings, SessionError, Unkno
 from cloudapc.market.sandboxed import echo_plugin
 from cloudapc.market.signing import (
     SigningError,
+    Verdict,
     key_id,
     load_private,
     new_key,
@@ -142,6 +143,19 @@ def _run_with_progress(args: argparse.Namespace, console: Console, scenario: Sce
                        announce=announce)
 
 
+def print_admission(out: Console, refused: dict[str, str], signatures: dict[str, Verdict],
+                    skipped_conformance: bool) -> None:
+    """Who was not run and why, who ran unsigned, and whether the kit was skipped."""
+    for name, why in refused.items():
+        out.print(f"[bold red]not run[/]: {name}: {escape(why)}")
+    for name, v in signatures.items():
+        if v.status == "unsigned" and name not in refused:
+            out.print(f"[bold yellow]UNSIGNED[/] (--allow-unsigned): {name}")
+    if skipped_conformance:
+        out.print("[bold yellow]NOT CHECKED[/] (--skip-conformance): vendors admitted without "
+                  "the conformance kit")
+
+
 def cmd_compete(args: argparse.Namespace) -> int:
     if args.predict:  # rank the controllers in advance on a trace: docs/predict.md
         from cloudapc.predict.cli import cmd_predict
@@ -163,14 +177,7 @@ def cmd_compete(args: argparse.Namespace) -> int:
         if ledger is not None:
             ledger.close()
     p = c.platform
-    for name, why in c.refused.items():
-        out.print(f"[bold red]not run[/]: {name}: {escape(why)}")
-    for name, v in c.signatures.items():
-        if v.status == "unsigned" and name not in c.refused:
-            out.print(f"[bold yellow]UNSIGNED[/] (--allow-unsigned): {name}")
-    if args.skip_conformance:
-        out.print("[bold yellow]NOT CHECKED[/] (--skip-conformance): vendors admitted without "
-                  "the conformance kit")
+    print_admission(out, c.refused, c.signatures, args.skip_conformance)
     st = c.stability  # docs/stability.md; a horizon too short never gets here
     out.print(escape(st.detail) if st.checked else f"[bold yellow]{escape(st.detail)}[/]")
     out.print(f"[bold]{p.scenario.name}[/]: {p.scenario.description}")

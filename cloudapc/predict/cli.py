@@ -82,14 +82,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
     finally:
         if ledger is not None:
             ledger.close()
-    for name, why in p.refused.items():
-        out.print(f"[bold red]not run[/]: {name}: {escape(why)}")
-    for name, v in p.signatures.items():
-        if v.status == "unsigned" and name not in p.refused:
-            out.print(f"[bold yellow]UNSIGNED[/] (--allow-unsigned): {name}")
-    if args.skip_conformance:
-        out.print("[bold yellow]NOT CHECKED[/] (--skip-conformance): vendors admitted without "
-                  "the conformance kit")
+    base.print_admission(out, p.refused, p.signatures, args.skip_conformance)
     s = p.plan.base
     out.print(f"[bold]prediction[/] on {escape(p.plan.source)} ({escape(p.plan.name)}) for "
               f"scenario {escape(s.name)}: every controller on the nominal model of "

@@ -30,6 +30,7 @@ from cloudapc.runtime import (
     close_sessions,
     hosting_for,
     open_session_groups,
+    output_bounds,
     policy_of,
     scenario_spec,
     shadow_move,
@@ -136,6 +137,7 @@ def simulate(plan: PredictionPlan, sessions: Sequence[Session],
     r = scenario.setpoint_samples()
     safety = SafetyLayer(model.u_min.tolist(), model.u_max.tolist(), model.du_max.tolist())
     out = list(model.output_states)
+    bounds = output_bounds(model)
     deadline_s = scenario.deadline_s
     for s in sessions:
         if isinstance(s, SandboxSession):
@@ -174,7 +176,7 @@ def simulate(plan: PredictionPlan, sessions: Sequence[Session],
             got = answers.get(n)  # none: out after a fault, the input is held
             x[n], u[n], Y[n][k + 1] = shadow_move(model, safety, acc[n], x[n], u[n],
                                                   got.shadow_u if got is not None else None,
-                                                  d_k, r_next)
+                                                  d_k, r_next, bounds)
             U[n][k] = u[n]
 
         if (k + 1) % Ne == 0:

@@ -13,6 +13,7 @@ from cloudapc.runtime.loop import (
     HorizonRecord,
     Progress,
     RunResult,
+    output_bounds,
     policy_of,
     run,
     shadow_move,
@@ -29,5 +30,6 @@ from cloudapc.runtime.sessions import (
 __all__ = [
     "Admitted", "Competition", "Event", "HorizonRecord", "Hosting", "Progress", "RunResult",
     "admit_controllers", "close_sessions", "compete", "controller_names", "hosting_for",
-    "open_session_groups", "open_sessions", "policy_of", "run", "scenario_spec", "shadow_move",
+    "open_session_groups", "open_sessions", "output_bounds", "policy_of", "run", "scenario_spec",
+    "shadow_move",
 ]

@@ -146,13 +146,20 @@ def policy_of(scenario: Scenario) -> Policy:
                   min_rating=sel.min_rating, currency=sel.currency)
 
 
+def output_bounds(model: PlantModel) -> tuple[list[float], list[float]]:
+    """Every output's hard bounds, ``(lo, hi)``: computed once, checked every sample."""
+    return [s.lo for s in model.outputs], [s.hi for s in model.outputs]
+
+
 def shadow_move(model: PlantModel, safety: SafetyLayer, acc: IndexAccumulator, x: list[float],
                 u: list[float], move: Sequence[float] | None, d: list[float],
-                r_next: list[float]) -> tuple[list[float], list[float], list[float]]:
+                r_next: list[float], bounds: tuple[list[float], list[float]]
+                ) -> tuple[list[float], list[float], list[float]]:
     """One sample of a controller's loop on the selector's model: its ``move`` (None: no
     answer, the input is held) clamped by the safety layer (a clamp is a violation), the model
-    advanced from ``x`` under ``d``, the index added to ``acc`` (an output outside a hard bound
-    is a violation too). Returns the next state, the input applied and the next outputs."""
+    advanced from ``x`` under ``d``, the index added to ``acc`` (an output outside its hard
+    ``bounds``, from :func:`output_bounds`, is a violation too). Returns the next state, the
+    input applied and the next outputs."""
     if move is None:
         applied = u
     else:
@@ -162,7 +169,7 @@ def shadow_move(model: PlantModel, safety: SafetyLayer, acc: IndexAccumulator, x
     du = [a - b for a, b in zip(applied, u, strict=True)]
     x_next = rk4_step(model, x, applied, d, model.dt)
     y_next = [x_next[i] for i in model.output_states]
-    if not all(s.lo <= v <= s.hi for v, s in zip(y_next, model.outputs, strict=True)):
+    if not all(lo <= v <= hi for v, lo, hi in zip(y_next, *bounds, strict=True)):
         acc.violations += 1
     acc.add(r_next, y_next, du)
     return x_next, applied, y_next
@@ -223,8 +230,8 @@ def run(
     horizon_hours = scenario.horizon_samples * scenario.sample_hours
     recorded = 0  # events already in the ledger
     out = list(model.output_states)
-    y_lo = [sig.lo for sig in model.outputs]
-    y_hi = [sig.hi for sig in model.outputs]
+    y_lo, y_hi = bounds = output_bounds(model)
+    output_names = {s.name for s in model.outputs}
     deadline_s = scenario.deadline_s
     for s in sessions:
         if isinstance(s, SandboxSession):
@@ -299,7 +306,7 @@ def run(
             link_was_down = link_down
         y = seen.y
         Y_site[k] = y
-        sensor_fault = bool(seen.faulty & {s.name for s in model.outputs})
+        sensor_fault = bool(seen.faulty & output_names)
         if resync_due and not sensor_fault:  # every shadow copy set to the measured plant
             for n in shadows:
                 for j, i in enumerate(out):
@@ -364,7 +371,7 @@ def run(
             got = answers.get(name)  # none (excluded or faulted): the shadow input is held
             x_sh[name], u_sh[name], Ysh[name][k + 1] = shadow_move(
                 model, safety, acc[name], x_sh[name], u_sh[name],
-                got.shadow_u if got is not None else None, d_k, r_next)
+                got.shadow_u if got is not None else None, d_k, r_next, bounds)
             Ush[name][k] = u_sh[name]
 
         # -- the real plant ------------------------------------------------------------------

@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+from fault_support import BASE, fault
 
 from cloudapc.model import get_plant
 from cloudapc.runtime import Hosting, RunResult, close_sessions, open_sessions, run, scenario_spec
@@ -16,30 +17,8 @@ from cloudapc.site import LOCAL_PI_NAME, FaultInjector, SiteMonitor
 from cloudapc.site.monitor import ACTUATOR_SHARE, STUCK_SHARE
 
 DT = 0.002
-#: the case study's first 1.5 h: a vendor drives from 0.5 h on
-BASE = """
-name = "faults"
-duration_h = 1.5
-horizon_h = 0.5
-[mismatch]
-q_w = 1.1
-[disturbances]
-rho_i = [[0.0, 1.50], [0.25, 1.60], [0.70, 1.52], [1.10, 1.66]]
-"""
-
-
 def scenario(extra: str = "") -> Scenario:
     return parse_scenario(BASE + extra, "faults.toml")
-
-
-def fault(kind: str, signal: str | None, start: float = 0.7, end: float = 0.75,
-          value: float | None = None) -> str:
-    lines = ["[[faults]]", f'kind = "{kind}"', f"start_h = {start}", f"end_h = {end}"]
-    if signal is not None:
-        lines.append(f'signal = "{signal}"')
-    if value is not None:
-        lines.append(f"value = {value}")
-    return "\n" + "\n".join(lines) + "\n"
 
 
 def go(sc: Scenario, names: tuple[str, ...] = ("lmpc", "nmpc")) -> RunResult:

@@ -8,23 +8,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+from fault_support import BASE, fault
+
 from cloudapc.ledger import Ledger
 
-SCENARIO = """
-name = "rho-sensor-fails"
-description = "the density sensor reads NaN for 0.05 h"
-duration_h = 1.5
-horizon_h = 0.5
-[mismatch]
-q_w = 1.1
-[disturbances]
-rho_i = [[0.0, 1.50], [0.25, 1.60], [0.70, 1.52], [1.10, 1.66]]
-[[faults]]
-kind = "sensor-nan"
-signal = "rho"
-start_h = 0.6
-end_h = 0.65
-"""
+SCENARIO = BASE.replace('name = "faults"', 'name = "rho-sensor-fails"\n'
+                       'description = "the density sensor reads NaN for 0.05 h"') + fault(
+    "sensor-nan", "rho", 0.6, 0.65)
 
 
 def test_compete_reports_and_records_a_sensor_fault(tmp_path: Path) -> None:

@@ -32,8 +32,14 @@ from rich.table import Table
 from cloudapc.conformance.kit import KitError
 from cloudapc.ledger import Ledger, LedgerError, default_path
 from cloudapc.ledger import views as ledger_views
-from cloudapc.market import SandboxSession, SandboxSettings, SessionError, UnknownPlugin
-from cloudapc.market.sandboxed import echo_plugin
+from cloudapc.market import (
+    Budget,
+    SandboxSession,
+    SandboxSettings,
+    SessionError,
+    UnknownPlugin,
+)
+from cloudapc.market.sandboxed import echo_plugin, isolation
 from cloudapc.market.signing import (
     SigningError,
     Verdict,
@@ -126,12 +132,7 @@ def _run_with_progress(args: argparse.Namespace, console: Console, scenario: Sce
             if k % 50 == 0 or k == n:
                 bar.update(tasks[label], completed=k)
 
-        admission = Admission(_store(args), allow_unsigned=args.allow_unsigned)
-        hosting = Hosting(in_process=True, sandbox=SandboxSettings(
-            require_isolation=scenario.site.require_isolation, log_dir=args.log_dir,
-            admission=admission))
-        if not args.in_process:
-            hosting = Hosting(sandbox=hosting.sandbox)
+        hosting = Hosting(in_process=args.in_process, sandbox=sandbox_settings(args, scenario))
 
         def announce(todo: list[str]) -> None:
             console.print(f"admission: running the conformance kit's hard checks on "
@@ -141,6 +142,23 @@ def _run_with_progress(args: argparse.Namespace, console: Console, scenario: Sce
         return compete(scenario, names, alone=not args.no_alone, progress=progress,
                        hosting=hosting, ledger=ledger, conformance=not args.skip_conformance,
                        announce=announce)
+
+
+def sandbox_settings(args: argparse.Namespace, scenario: Scenario) -> SandboxSettings:
+    """The sandboxes of ``compete`` and ``compete --predict``, from their common flags."""
+    return SandboxSettings(
+        require_isolation=scenario.site.require_isolation,
+        allow_unisolated=args.allow_unisolated, log_dir=args.log_dir,
+        admission=Admission(_store(args), allow_unsigned=args.allow_unsigned))
+
+
+def print_isolation(err: Console, args: argparse.Namespace, scenario: Scenario) -> None:
+    """Refuse in one line where vendors cannot be isolated (fail closed), or say at the start
+    what does not hold around their sandboxes (docs/sandbox.md)."""
+    if args.in_process:
+        return
+    for line in isolation(sandbox_settings(args, scenario)).warnings():
+        err.print(f"[bold yellow]{escape(line)}[/]")
 
 
 def print_admission(out: Console, refused: dict[str, str], signatures: dict[str, Verdict],
@@ -170,6 +188,7 @@ def cmd_compete(args: argparse.Namespace) -> int:
         out.print("[bold red]DEBUG: --in-process: vendor plugins run inside the platform's "
                   "process, NOT sandboxed[/]")
     scenario = load_scenario(args.scenario)  # a bad one is reported before the ledger is touched
+    print_isolation(Console(stderr=True), args, scenario)
     ledger = None if args.no_ledger else _open_ledger(args)
     try:
         c = _run_with_progress(args, Console(stderr=True), scenario, ledger)
@@ -196,9 +215,7 @@ def cmd_compete(args: argparse.Namespace) -> int:
     if p.fallback:
         out.print("local PI in control after a fallback: " + ", ".join(
             f"{a:.3f}-{b:.3f} {p.scenario.model.time_unit}" for a, b in p.fallback))
-    hosted = sorted({h for h in p.hosting.values()} - {"site"})
-    out.print(f"vendors ran {', '.join(hosted) or 'nowhere'}"
-              + ("  [bold red](DEBUG: not sandboxed)[/]" if "in-process" in hosted else ""))
+    print_hosting(out, p.hosting)
     if ledger is not None:
         out.print(f"ledger: run {c.run_id} recorded in {escape(str(ledger.path))} "
                   f"({len(p.horizons)} horizons); see `cloudapc-market ledger show --run "
@@ -210,6 +227,16 @@ def cmd_compete(args: argparse.Namespace) -> int:
         files = write_figures(c, plot_dir)
         out.print(f"{len(files)} figures written to {plot_dir}")
     return 0
+
+
+def print_hosting(out: Console, hosting: dict[str, str]) -> None:
+    """How the vendors ran, anything short of fully isolated marked."""
+    hosted = sorted(set(hosting.values()) - {"site"})
+    marks = {"in-process": "[bold red](DEBUG: not sandboxed)[/]",
+             "unisolated": "[bold red](DEVELOPMENT, --allow-unisolated: no bubblewrap)[/]",
+             "rlimits-only": "[bold yellow](no cgroup: wall-clock budget, rlimits only)[/]"}
+    out.print(f"vendors ran {', '.join(hosted) or 'nowhere'}"
+              + "".join(f"  {marks[h]}" for h in hosted if h in marks))
 
 
 def _ms(values: list[int]) -> tuple[float, float]:
@@ -228,8 +255,9 @@ def _echo_round_trip(spec: PlantSpec, ticks: int = 3000) -> list[int]:
     try:
         for k in range(ticks):
             t0 = time.perf_counter_ns()
-            session.submit(Tick(k=k, shadow=obs, real=obs, mode="step"))
-            result = session.collect(time.monotonic() + 1.0)
+            session.submit(Tick(k=k, shadow=obs, real=obs, mode="step"),
+                           Budget.simulated(1.0, 1.0))
+            result = session.collect()
             times.append(time.perf_counter_ns() - t0)
             if result.verdict is not None:
                 raise CliError(f"the echo sandbox failed: {result.verdict}: {result.detail}")
@@ -517,6 +545,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--skip-conformance", action="store_true",
                    help="DEVELOPMENT: admit vendors without the conformance kit's hard checks "
                         "(marked in the report)")
+    p.add_argument("--allow-unisolated", action="store_true",
+                   help="DEVELOPMENT: run vendor plugins even where bubblewrap cannot isolate "
+                        "them (marked on the terminal, in the report and the ledger)")
     p.add_argument("--trust-dir", metavar="DIR", help="the trust store (docs/trust.md)")
     p.add_argument("--log-dir", metavar="DIR",
                    help="keep each sandboxed vendor's prints here (truncated), one file each")

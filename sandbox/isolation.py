@@ -4,8 +4,9 @@ With bwrap: new user, PID, network, IPC, UTS and cgroup namespaces (no network a
 made only of read-only binds of what Python needs plus the one plugin, the other vendors' files
 masked, a private size-capped tmpfs /tmp, a cleared environment, ``--die-with-parent``,
 ``--new-session`` and every capability dropped. Always: rlimits on address space, CPU seconds,
-file size, open files, processes and core dumps, and, where the pids cgroup is writable, a cap
-on the number of tasks (root is exempt from ``RLIMIT_NPROC``; a cgroup is not).
+file size, open files, processes and core dumps; and where the machine lets the platform make
+cgroups, the sandbox's own (:mod:`sandbox.cgroups`): its CPU time counted, an equal CPU weight,
+a cap on its memory and on its tasks (root is exempt from ``RLIMIT_NPROC``; a cgroup is not).
 """
 
 from __future__ import annotations
@@ -15,20 +16,17 @@ import importlib.util
 import os
 import resource
 import shutil
-import signal
 import site
 import subprocess
 import sys
 import sysconfig
-import time
-import uuid
 from dataclasses import dataclass
 from importlib.metadata import EntryPoint, distributions, entry_points
 from pathlib import Path
 
 from cloudapc.protocol import ENTRY_POINT_GROUP
+from sandbox.cgroups import SandboxCgroup
 
-PIDS_CGROUP = Path("/sys/fs/cgroup/pids")
 #: Environment variables passed into the sandbox: none of them a secret. OPENBLAS_* are set on
 #: some processors here because older OpenBLAS builds compute wrongly without them.
 PASSED_ENV = ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE")
@@ -36,8 +34,10 @@ PASSED_ENV = ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE")
 
 @dataclass(frozen=True, slots=True)
 class Limits:
-    """Per-sandbox resource limits."""
+    """Per-sandbox resource limits: ``memory_mb`` and ``processes`` bind the whole sandbox
+    (its cgroup), the others each process in it (rlimits)."""
 
+    memory_mb: int = 1024
     address_space_mb: int = 4096
     cpu_seconds: int = 900
     file_size_mb: int = 16
@@ -190,68 +190,23 @@ def bwrap_command(binary: str, plugin: str, inner: list[str], limits: Limits) ->
     return [*cmd, "--remount-ro", "/dev", "--remount-ro", "/", "--chdir", "/tmp", "--", *inner]
 
 
-class PidsCgroup:
-    """A pids cgroup (v1) capping the tasks of one sandbox, where this machine lets us make one."""
-
-    def __init__(self, max_tasks: int) -> None:
-        self.path: Path | None = None
-        base = PIDS_CGROUP / "cloudapc"
-        try:
-            base.mkdir(exist_ok=True)
-            path = base / uuid.uuid4().hex[:12]
-            path.mkdir()
-            (path / "pids.max").write_text(str(max_tasks))
-            self.path = path
-        except OSError:
-            self.path = None
-
-    def kill_all(self) -> None:
-        """SIGKILL every task still in the cgroup (a child that left the process group too)."""
-        if self.path is None:
-            return
-        try:
-            pids = (self.path / "cgroup.procs").read_text().split()
-        except OSError:
-            return
-        for pid in pids:
-            try:
-                os.kill(int(pid), signal.SIGKILL)
-            except (ProcessLookupError, PermissionError, ValueError):
-                pass
-
-    def remove(self, wait_s: float = 2.0) -> None:
-        """Kill what is left and remove the cgroup, waiting for the dying tasks to leave it."""
-        if self.path is None:
-            return
-        deadline = time.monotonic() + wait_s
-        while True:
-            self.kill_all()
-            try:
-                self.path.rmdir()
-                break
-            except FileNotFoundError:
-                break
-            except OSError:
-                if time.monotonic() > deadline:
-                    break
-                time.sleep(0.01)
-        self.path = None
-
-
 def launch_command(
-    plugin: str, inner: list[str], limits: Limits, isolated: bool, cgroup: PidsCgroup | None
+    plugin: str, inner: list[str], limits: Limits, isolated: bool,
+    cgroup: SandboxCgroup | None
 ) -> list[str]:
-    """The whole command: join the cgroup (a shell that writes its own pid, then execs), then
-    bwrap around ``inner`` when ``isolated``. Everything started from it stays in the cgroup."""
+    """The whole command: join the sandbox's cgroups (a shell that writes its own pid into each,
+    then execs), then bwrap around ``inner`` when ``isolated``. Everything started from it
+    stays in the cgroups: the platform counts their CPU time and kills what is left in them."""
     cmd = inner
     if isolated:
         binary = bwrap()
         if binary is None:
             raise RuntimeError("bwrap is not usable here")
         cmd = bwrap_command(binary, plugin, inner, limits)
-    if cgroup is not None and cgroup.path is not None:
-        cmd = ["/bin/sh", "-c", 'echo $$ > "$0" && exec "$@"', str(cgroup.path / "cgroup.procs"),
-               *cmd]
+    if cgroup is not None:
+        join = 'while [ "$1" != -- ]; do echo $$ > "$1" || exit 126; shift; done; shift; ' \
+               'exec "$@"'
+        cmd = ["/bin/sh", "-c", join, "sh", *cgroup.join_files, "--", *cmd]
     return cmd
 
 

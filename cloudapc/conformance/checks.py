@@ -225,19 +225,25 @@ def check_deterministic(h: Harness) -> str:
 
 @check("hard", "latency p99 of a tick under the site deadline")
 def check_latency(h: Harness) -> str:
+    """Held in the CPU time the kernel counts to the sandbox, the very budget of a simulated
+    competition (docs/sandbox.md), so a loaded machine changes nothing; where no cgroup counts
+    it, in the wall clock (marked)."""
     s = h.session()
     x, u = _steady(h, h.model.d_nominal.tolist())
     r = (h.model.x_nominal[h.out] * 1.01).tolist()
     tr = h.loop(s, 400, x0=x, u0=u, r=lambda k: r, shadow=True)
     _no_verdicts(tr, "400 ticks in closed loop")
-    times = np.asarray(tr.round_trip_s[1:]) * 1e3  # the first includes warm-up of caches
+    counted = len(tr.cpu_s) == len(tr.round_trip_s)
+    what = "CPU time" if counted else "round trip (wall clock: no cgroup counts CPU time here)"
+    # the first includes warm-up of caches
+    times = np.asarray((tr.cpu_s if counted else tr.round_trip_s)[1:]) * 1e3
     med, p99 = float(np.median(times)), float(np.percentile(times, 99))
     limit = h.deadline_s * 1e3
     if p99 > limit:
-        raise CheckFailed(f"p99 round trip {p99:.1f} ms (median {med:.1f} ms) exceeds the site "
-                          f"deadline {limit:g} ms: a late answer is a fault that hands the plant "
-                          f"to the local PI; do the heavy work in init")
-    return f"round trip median {med:.2f} ms, p99 {p99:.2f} ms (deadline {limit:g} ms)"
+        raise CheckFailed(f"p99 {what} of a tick {p99:.1f} ms (median {med:.1f} ms) exceeds "
+                          f"the site deadline {limit:g} ms: a late answer is a fault that hands "
+                          f"the plant to the local PI; do the heavy work in init")
+    return f"{what} of a tick: median {med:.2f} ms, p99 {p99:.2f} ms (deadline {limit:g} ms)"
 
 
 @check("hard", "bumpless handover from an arbitrary applied input")

@@ -18,7 +18,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from cloudapc.conformance.kit import KitError, Report, Result, parse_expected, resolve, run_kit
-from cloudapc.market import SessionError, UnknownPlugin
+from cloudapc.market import SandboxSettings, SessionError, UnknownPlugin
 from cloudapc.market.signing import SigningError
 from cloudapc.market.trust import Admission, TrustStore
 
@@ -35,6 +35,18 @@ def summary(report: Report) -> str:
             f"{c['ran']} ran, {c['passed']} passed, {c['failed']} failed, {c['skipped']} "
             f"skipped, {c['xfailed']} failed as expected, {c['xpassed']} passed unexpectedly, "
             f"{c['error']} errors{why}")
+
+
+def isolation_warnings(report: Report) -> list[str]:
+    """What did not hold around the plugin's sandboxes, one line each."""
+    iso = report.isolation or {}
+    out = []
+    if iso and not iso.get("namespaces"):
+        out.append("UNISOLATED (--allow-unisolated, development only): the plugin ran without "
+                   "bubblewrap")
+    if iso.get("budget") == "wall-clock":
+        out.append("NO CGROUP: the latency check timed the wall clock, not the CPU time")
+    return out
 
 
 def table(report: Report) -> Table:
@@ -64,6 +76,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--scaled", action="store_true",
                    help="the plugin sees the spec and every message in scaled units, as on a "
                         "site with scale_for_vendors (docs/scaling.md)")
+    p.add_argument("--allow-unisolated", action="store_true",
+                   help="DEVELOPMENT: run the plugin even where bubblewrap cannot isolate it "
+                        "(marked in the report)")
     args = p.parse_args(argv)
     err = Console(stderr=True)
     try:
@@ -82,7 +97,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                           f"({r.seconds:.1f} s)")
 
         report = run_kit(target, args.plant, expected, names, admission=Admission(store),
-                         progress=progress, scaled=args.scaled)
+                         progress=progress, scaled=args.scaled,
+                         sandbox=SandboxSettings(allow_unisolated=args.allow_unisolated))
     except UnknownPlugin as exc:
         print(f"cloudapc-conformance: error: {exc.args[0]}", file=sys.stderr)
         return 2
@@ -97,6 +113,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     else:
         out = Console() if Console().is_terminal else Console(width=160)
         out.print(table(report))
+        for line in isolation_warnings(report):
+            out.print(f"[bold yellow]{escape(line)}[/]")
         out.print(escape(summary(report)))
     return 0 if report.ok else 1
 

@@ -16,7 +16,13 @@ from typing import Any
 import numpy as np
 
 from cloudapc.conformance.response import Loop
-from cloudapc.market import InProcessSession, SandboxSession, SandboxSettings, Session
+from cloudapc.market import (
+    Budget,
+    InProcessSession,
+    SandboxSession,
+    SandboxSettings,
+    Session,
+)
 from cloudapc.market.discovery import PluginEntry
 from cloudapc.market.scaling import ScaledSandboxSession, VendorScaling
 from cloudapc.market.trust import Admission
@@ -31,9 +37,10 @@ Vec = Sequence[float] | np.ndarray
 #: a value per sample k: set-points or disturbances
 Schedule = Callable[[int], Any]
 
-#: how long the kit waits for one answer: generous, so a loaded machine does not fail a check
-#: that is not about time (the latency check measures time itself)
-PATIENCE_S = 10.0
+#: what the kit lets one answer cost, in CPU time and wall clock: generous, so that a check
+#: that is not about time fails on nothing else (the latency check holds each tick's CPU time
+#: against the site's budget itself)
+PATIENCE = Budget.simulated(10.0, 10.0)
 
 
 @dataclass
@@ -49,6 +56,9 @@ class Trace:
     u_start: np.ndarray
     verdicts: list[tuple[int, str, str]] = field(default_factory=list)
     round_trip_s: list[float] = field(default_factory=list)
+    #: the CPU time the kernel counted to the sandbox for each tick (empty in process, or
+    #: where no cgroup counts it)
+    cpu_s: list[float] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -104,10 +114,8 @@ class Harness:
         elif self.scaled:  # the answers come back in physical units, as the checks read them
             s = ScaledSandboxSession(VendorScaling.of(spec or self.spec), self.target.plugin,
                                      n_u, self.settings)
-            s.tick_write_s = PATIENCE_S
         else:
             s = SandboxSession(self.target.plugin, n_u, self.settings)
-            s.tick_write_s = PATIENCE_S
         self.opened.append(s)
         s.start(spec or self.spec)
         return s
@@ -170,7 +178,7 @@ class Harness:
                 c = constraints_at[k]
                 lo, hi = np.asarray(c.u_min), np.asarray(c.u_max)
                 rate = np.asarray(c.du_max)
-                fault = session.constraints(c)
+                fault = session.constraints(c, PATIENCE)
                 if fault is not None:
                     trace.verdicts.append((k, "crash", fault))
                     break
@@ -179,9 +187,12 @@ class Harness:
             mode: Mode = (modes(k) if modes is not None else "observe" if k < observe_first
                           else "handover" if k == observe_first else "step")
             t0 = time.perf_counter()
-            session.submit(Tick(k=k, shadow=obs if shadow else None, real=obs, mode=mode))
-            res = session.collect(time.monotonic() + PATIENCE_S)
+            session.submit(Tick(k=k, shadow=obs if shadow else None, real=obs, mode=mode),
+                           PATIENCE)
+            res = session.collect()
             trace.round_trip_s.append(time.perf_counter() - t0)
+            if res.cpu_ns is not None:
+                trace.cpu_s.append(res.cpu_ns / 1e9)
             if res.verdict is not None:
                 trace.verdicts.append((k, res.verdict, res.detail))
                 break

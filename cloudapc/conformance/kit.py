@@ -24,8 +24,9 @@ from typing import Any, Literal
 from cloudapc.conformance.checks import CHECKS, Check, CheckFailed, CheckSkipped
 from cloudapc.conformance.harness import Harness, Target
 from cloudapc.conformance.response import Loop
-from cloudapc.market import SessionError, find_plugin
+from cloudapc.market import SandboxSettings, SessionError, find_plugin
 from cloudapc.market.discovery import PluginEntry
+from cloudapc.market.sandboxed import isolation
 from cloudapc.market.trust import Admission, TrustStore
 from cloudapc.model import PlantModel, get_plant
 from cloudapc.protocol import ENTRY_POINT_GROUP
@@ -57,6 +58,8 @@ class Report:
     target: str
     plant: str
     results: list[Result] = field(default_factory=list)
+    #: what held around the plugin's sandboxes (None: the site's own controller, in process)
+    isolation: dict[str, Any] | None = None
 
     @property
     def counts(self) -> dict[str, int]:
@@ -86,7 +89,7 @@ class Report:
                 "ok": self.ok, "counts": self.counts,
                 "results": [{k: v for k, v in asdict(r).items() if k != "loops"}
                             for r in self.results],
-                "loops": [lp.as_json() for lp in self.loops]}
+                "loops": [lp.as_json() for lp in self.loops], "isolation": self.isolation}
 
 
 def check_names() -> list[str]:
@@ -162,7 +165,8 @@ def parse_expected(items: Sequence[str]) -> dict[str, str]:
 
 def run_one(check: Check, target: Target, model: PlantModel,
             admission: Admission | None, expected: str | None = None,
-            deadline_s: float | None = None, scaled: bool = False) -> Result:
+            deadline_s: float | None = None, scaled: bool = False,
+            sandbox: SandboxSettings | None = None) -> Result:
     """One check on fresh sessions; never raises (a bug in the kit is an ``error``)."""
     t0 = time.perf_counter()
     status: Status
@@ -170,7 +174,7 @@ def run_one(check: Check, target: Target, model: PlantModel,
     loops: tuple[Loop, ...] = ()
     try:
         h = Harness(target, model, W_e=DEFAULT_W_E.get(model.name), admission=admission,
-                    deadline_s=deadline_s, scaled=scaled)
+                    deadline_s=deadline_s, scaled=scaled, settings=sandbox)
         message = check.run(h)
         status = "passed"
     except CheckFailed as exc:
@@ -201,10 +205,15 @@ def run_kit(target: Target, plant: str = "surge-tank", expected_fail: Mapping[st
             = None, names: Sequence[str] | None = None, kind: str | None = None,
             admission: Admission | None = None,
             progress: Callable[[Result], None] | None = None,
-            deadline_s: float | None = None, scaled: bool = False) -> Report:
+            deadline_s: float | None = None, scaled: bool = False,
+            sandbox: SandboxSettings | None = None) -> Report:
     """Every chosen check on ``target``, in order; ``deadline_s`` is the site's tick deadline
     (default 1 % of the sample time); ``scaled``: the plugin sees the spec and every message in
-    scaled units, as on a site with ``scale_for_vendors`` (docs/scaling.md)."""
+    scaled units, as on a site with ``scale_for_vendors`` (docs/scaling.md). ``sandbox``: the
+    plugin's sandboxes (default the production ones); a plugin that cannot be isolated is not
+    run at all (:class:`IsolationUnavailable`) unless ``sandbox.allow_unisolated``."""
+    sandbox = sandbox or SandboxSettings()
+    isolated = None if target.is_site else isolation(sandbox)  # fails closed
     try:
         model = get_plant(plant)
     except ValueError as exc:
@@ -218,9 +227,10 @@ def run_kit(target: Target, plant: str = "surge-tank", expected_fail: Mapping[st
                        f"check: it could never be confirmed")
     if admission is None:
         admission = Admission(TrustStore.load())
-    report = Report(target.name, plant)
+    report = Report(target.name, plant, isolation=None if isolated is None else isolated.as_json())
     for c in chosen:
-        result = run_one(c, target, model, admission, expected.get(c.name), deadline_s, scaled)
+        result = run_one(c, target, model, admission, expected.get(c.name), deadline_s, scaled,
+                         sandbox)
         report.results.append(result)
         if progress is not None:
             progress(result)

@@ -3,6 +3,7 @@
 from cloudapc.market.discovery import PluginEntry, UnknownPlugin, find_plugin, installed_plugins
 from cloudapc.market.sandboxed import IsolationUnavailable, SandboxSession, SandboxSettings
 from cloudapc.market.session import (
+    Budget,
     InProcessSession,
     Session,
     SessionError,
@@ -13,7 +14,7 @@ from cloudapc.market.session import (
 )
 
 __all__ = [
-    "InProcessSession", "IsolationUnavailable", "PluginEntry", "SandboxSession",
+    "Budget", "InProcessSession", "IsolationUnavailable", "PluginEntry", "SandboxSession",
     "SandboxSettings", "Session", "SessionError", "TickResult", "UnknownPlugin", "Verdict",
     "check_move", "find_plugin", "installed_plugins", "load_controller",
 ]

@@ -24,6 +24,7 @@ from typing import NoReturn
 
 from cloudapc.market.discovery import PluginEntry
 from cloudapc.market.session import (
+    Budget,
     Session,
     SessionError,
     TickResult,
@@ -51,10 +52,15 @@ from cloudapc.wire import (
     encode,
     parse_length,
 )
-from sandbox.isolation import Limits, PidsCgroup, bwrap, launch_command, sandbox_env
+from sandbox.cgroups import CgroupError, SandboxCgroup, machine_plan
+from sandbox.isolation import Limits, bwrap, launch_command, sandbox_env
 
 LOG_CAP = 64 << 10  # bytes of a vendor's prints kept per sandbox start
-_warned = False
+#: the cores a sandbox can run on: it cannot spend CPU time faster than this many seconds a
+#: second, so a wait for its answer need not look at its CPU time more often than that
+CORES = len(os.sched_getaffinity(0))
+#: the shortest wait between two looks at a spinning sandbox's CPU time
+MIN_LOOK_S = 0.0005
 
 
 def echo_plugin() -> PluginEntry:
@@ -65,29 +71,87 @@ def echo_plugin() -> PluginEntry:
 
 
 class IsolationUnavailable(SessionError):
-    """``require_isolation`` is set and bwrap cannot run here."""
-
-
-def warn_once_without_isolation() -> None:
-    global _warned
-    if not _warned:
-        _warned = True
-        print("cloudapc: WARNING: bubblewrap (bwrap) is not usable here, so vendor plugins run "
-              "with resource limits only, NOT isolated (they can reach the network and the "
-              "files of this user). Install bubblewrap, or set require_isolation = true under "
-              "[site] to refuse to run.", file=sys.stderr)
+    """Vendors cannot be isolated here (no usable bubblewrap) and the development flag
+    ``--allow-unisolated`` is not given, or the site's ``require_isolation`` forbids it."""
 
 
 @dataclass(frozen=True)
 class SandboxSettings:
     """``admission``: the signature check made before every start (None: no check, for tests
-    that build sessions by hand)."""
+    that build sessions by hand). ``allow_unisolated``: DEVELOPMENT only, run vendors without
+    bubblewrap (marked); ``require_isolation`` (a site's setting) refuses that flag."""
 
     limits: Limits = field(default_factory=Limits)
     require_isolation: bool = False
+    allow_unisolated: bool = False
     log_dir: Path | None = None
     start_timeout_s: float = 60.0
     admission: Admission | None = None
+
+
+@dataclass(frozen=True)
+class Isolation:
+    """What holds around every sandbox on this machine: bubblewrap's namespaces, and which of
+    the cgroup controls (:data:`sandbox.cgroups.CONTROLS`) the machine lets the platform use."""
+
+    namespaces: bool
+    cgroup: str  # "v1", "v2", or "" for none
+    missing: tuple[str, ...]
+    allow_unisolated: bool = False
+
+    @property
+    def hosting(self) -> str:
+        """``sandboxed`` when everything holds; ``unisolated`` without bubblewrap (development
+        only); ``rlimits-only`` when a cgroup control is missing."""
+        return ("unisolated" if not self.namespaces else
+                "rlimits-only" if self.missing else "sandboxed")
+
+    @property
+    def cpu_budget(self) -> bool:
+        """Whether the tick budget is the kernel's count of CPU time (else the wall clock)."""
+        return "cpu-time" not in self.missing
+
+    def warnings(self) -> list[str]:
+        """One line for each thing that does not hold, to show at the start of a run."""
+        out = []
+        if not self.namespaces:
+            out.append("UNISOLATED (--allow-unisolated, development only): bubblewrap cannot "
+                       "run here, so vendor plugins can reach the network and this user's "
+                       "files")
+        if not self.cpu_budget:
+            out.append("NO CGROUP: the machine lets the platform make no cgroup, so a tick's "
+                       "budget is the wall clock (figures may depend on the machine's load) and "
+                       "only per-process rlimits bind a sandbox")
+        elif self.missing:
+            out.append(f"PARTIAL CGROUP: no {', '.join(self.missing)} control for the "
+                       f"sandboxes here (docs/sandbox.md); per-process rlimits stand in")
+        return out
+
+    def as_json(self) -> dict[str, object]:
+        return {"hosting": self.hosting, "namespaces": self.namespaces,
+                "cgroup": self.cgroup or None, "missing": list(self.missing),
+                "budget": "cpu-time" if self.cpu_budget else "wall-clock",
+                "allow_unisolated": self.allow_unisolated}
+
+
+NO_BWRAP = ("bubblewrap (bwrap) cannot run here, so no vendor plugin is run: install it "
+            "(`apt-get install bubblewrap`), or pass --allow-unisolated (development only)")
+
+
+def isolation(settings: SandboxSettings) -> Isolation:
+    """The isolation vendors get here; :class:`IsolationUnavailable`, in one line, where they
+    cannot be isolated and that is not allowed. Fail closed: nothing vendor-supplied runs
+    without bubblewrap unless the development flag says so."""
+    plan = machine_plan()
+    found = Isolation(bwrap() is not None, plan.version, plan.missing,
+                      settings.allow_unisolated)
+    if not found.namespaces:
+        if settings.require_isolation and settings.allow_unisolated:
+            raise IsolationUnavailable("the site sets require_isolation, which refuses "
+                                       "--allow-unisolated: " + NO_BWRAP.split(", so")[0])
+        if not settings.allow_unisolated:
+            raise IsolationUnavailable(NO_BWRAP)
+    return found
 
 
 def _drain(fd: int, path: Path | None) -> None:
@@ -115,29 +179,23 @@ def _drain(fd: int, path: Path | None) -> None:
 class SandboxSession(Session):
     """One plugin in one sandbox host; :meth:`stop` kills it, :meth:`start` brings a new one."""
 
-    hosting = "sandboxed"
-
     def __init__(self, plugin: PluginEntry, n_u: int, settings: SandboxSettings) -> None:
         self.name = plugin.name
         self.plugin = plugin
         self.n_u = n_u
         self.settings = settings
-        self.isolated = bwrap() is not None
-        if not self.isolated:
-            if settings.require_isolation:
-                raise IsolationUnavailable(
-                    f"require_isolation is set but bubblewrap (bwrap) cannot run here, so "
-                    f"plugin {plugin.name!r} is refused; install bubblewrap")
-            warn_once_without_isolation()
+        self.isolation = isolation(settings)  # refuses here, before anything is started
+        self.isolated = self.isolation.namespaces
+        self.hosting = self.isolation.hosting
         self.proc: subprocess.Popen[bytes] | None = None
-        self._cgroup: PidsCgroup | None = None
+        self._cgroup: SandboxCgroup | None = None
         self._buf = bytearray()
         self._pending: tuple[Verdict, str] | None = None
         self._k = -1
         self._wants = (False, False)
-        #: how long a tick's write or a constraints update may take (set to the site's tick
-        #: deadline by the runtime)
-        self.tick_write_s = 1.0
+        self._budget = Budget.simulated(1.0, 1.0)
+        self._sent_at = 0.0   # time.monotonic() when the last request went out
+        self._sent_cpu = 0    # the sandbox's CPU time then, in ns
         self.starts = 0
         self.log_path: Path | None = None
         self.log_paths: list[str] = []
@@ -161,7 +219,14 @@ class SandboxSession(Session):
         limits = json.dumps(asdict(self.settings.limits))
         inner = [sys.executable, "-m", "sandbox.host", "--plugin", self.name,
                  "--rfd", str(to_host_r), "--wfd", str(from_host_w), "--limits", limits]
-        self._cgroup = PidsCgroup(self.settings.limits.processes)
+        plan = machine_plan()
+        try:
+            self._cgroup = SandboxCgroup(plan, self.settings.limits.memory_mb,
+                                         self.settings.limits.processes) if plan.version else None
+        except CgroupError as exc:
+            for fd in (self._wfd, self._rfd, log_r, to_host_r, from_host_w, log_w):
+                os.close(fd)
+            raise SessionError(f"plugin {self.name!r}: {exc}") from None
         cmd = launch_command(self.name, inner, self.settings.limits, self.isolated,
                              self._cgroup)
         if self.settings.log_dir is not None:  # one file per sandbox start
@@ -320,30 +385,80 @@ class SandboxSession(Session):
             if len(self._buf) > MAX_FRAME + 4:
                 raise WireError(f"more than {MAX_FRAME} bytes in one answer")
 
+    def _await(self, budget: Budget) -> tuple[Welcome | Ready | Answer | Failure, int | None]:
+        """The reply to the request sent last, and the CPU time the sandbox spent since (None
+        where no cgroup counts it). TimeoutError, saying which budget ran out, once the sandbox
+        has spent its CPU time or the wall-clock backstop has passed; EOFError and WireError
+        as :meth:`_read`. A reply that came is judged by the CPU time spent when it is read,
+        never by how long the platform took to look: the verdict depends on the vendor only."""
+        cg = self._cgroup
+        counted = budget.cpu_s is not None and cg is not None
+        # nothing counts CPU time here (marked no cgroup): the wall clock stands in for it
+        wall_s = budget.cpu_s if budget.cpu_s is not None and cg is None else budget.wall_s
+        wall_end = self._sent_at + wall_s
+        cpu_ns = round(budget.cpu_s * 1e9) if counted and budget.cpu_s is not None else 0
+        late = (f"no answer within the {wall_s * 1e3:g} ms wall-clock "
+                f"{'backstop (a sleep or a deadlock)' if counted else 'deadline'}")
+
+        def spent() -> int | None:
+            """The CPU time spent since the request; TimeoutError past the budget."""
+            if cg is None:
+                return None
+            used = cg.cpu_ns() - self._sent_cpu
+            if counted and used > cpu_ns:
+                raise TimeoutError(f"spent {used / 1e6:.1f} ms of CPU time, over its budget "
+                                   f"of {cpu_ns / 1e6:g} ms")
+            return used
+
+        while True:
+            used = spent()
+            until = wall_end
+            if counted and used is not None:  # it cannot spend the rest any sooner
+                until = min(until, time.monotonic() + max((cpu_ns - used) / 1e9 / CORES,
+                                                          MIN_LOOK_S))
+            try:
+                reply = self._read(until)
+            except TimeoutError:
+                if time.monotonic() < wall_end:
+                    continue
+                raise TimeoutError(late) from None
+            return reply, spent()
+
+    def _mark_sent(self) -> None:
+        self._sent_at = time.monotonic()
+        self._sent_cpu = self._cgroup.cpu_ns() if self._cgroup is not None else 0
+
+    def memory_killed(self) -> bool:
+        """Whether the kernel killed a task of this sandbox for its memory cap."""
+        return self._cgroup is not None and self._cgroup.memory_kills() > 0
+
     # -- per sample -----------------------------------------------------------------------
-    def submit(self, tick: Tick) -> None:
+    def submit(self, tick: Tick, budget: Budget) -> None:
         self._k = tick.k
         self._wants = (tick.shadow is not None, tick.mode != "observe")
+        self._budget = budget
         if self.proc is None:
             self._pending = ("crash", "the sandbox is not running")
             return
+        self._mark_sent()
         try:
-            self._send(tick, time.monotonic() + self.tick_write_s)
+            self._send(tick, self._sent_at + budget.wall_s)
         except TimeoutError:
             self._pending = ("timeout", "the host stopped reading its ticks")
         except WireError as exc:
             self._pending = ("crash", f"the sandbox is gone ({exc})")
 
-    def collect(self, deadline: float) -> TickResult:
+    def collect(self) -> TickResult:
         if self._pending is not None:
             return self._verdict(*self._pending)
         try:
-            reply = self._read(deadline)
-        except TimeoutError:
-            return self._verdict("timeout", "no answer by the deadline")
+            reply, cpu_ns = self._await(self._budget)
+        except TimeoutError as exc:
+            return self._verdict("timeout", str(exc) or "no answer by the deadline")
         except EOFError:
             code = self._exit_code()
-            return self._verdict("crash", f"the sandbox exited (status {code})")
+            oom = "; killed for the sandbox's memory cap" if self.memory_killed() else ""
+            return self._verdict("crash", f"the sandbox exited (status {code}){oom}")
         except WireError as exc:
             return self._verdict("protocol", str(exc))
         if not isinstance(reply, Answer) or reply.k != self._k:
@@ -365,20 +480,21 @@ class SandboxSession(Session):
             u, v, detail = check_move(list(reply.u), self.n_u, "step")
             if v is not None:
                 return self._verdict(v, detail)
-        return TickResult(shadow, u)
+        return TickResult(shadow, u, cpu_ns=cpu_ns)
 
     def _verdict(self, verdict: Verdict, detail: str) -> TickResult:
         """A verdict; the runtime stops the sandbox after it has collected every answer, so
         that killing this one never delays the others."""
         return TickResult(None, None, verdict, detail[:500])
 
-    def constraints(self, update: ConstraintsUpdate) -> str | None:
+    def constraints(self, update: ConstraintsUpdate, budget: Budget) -> str | None:
+        """New limits, within the same budget as a tick."""
         if self.proc is None:
             return "constraints: the sandbox is not running"
-        deadline = time.monotonic() + self.tick_write_s
+        self._mark_sent()
         try:
-            self._send(Constraints(update=update), deadline)
-            reply = self._read(deadline)
+            self._send(Constraints(update=update), self._sent_at + budget.wall_s)
+            reply, _ = self._await(budget)
         except (TimeoutError, EOFError, WireError, OSError) as exc:
             self.stop()
             return f"constraints: {exc.__class__.__name__}: {exc}"

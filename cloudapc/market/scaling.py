@@ -25,7 +25,7 @@ import numpy as np
 
 from cloudapc.market.discovery import PluginEntry
 from cloudapc.market.sandboxed import SandboxSession, SandboxSettings
-from cloudapc.market.session import InProcessSession, Session, TickResult
+from cloudapc.market.session import Budget, InProcessSession, Session, TickResult
 from cloudapc.protocol import (
     ConstraintsUpdate,
     Controller,
@@ -199,7 +199,7 @@ class VendorScaling:
         if res.verdict is not None:
             return res
         return TickResult(None if res.shadow_u is None else self.move(res.shadow_u),
-                          None if res.u is None else self.move(res.u))
+                          None if res.u is None else self.move(res.u), cpu_ns=res.cpu_ns)
 
     # -- back, for checks and tests ---------------------------------------------------------
     def site_observation(self, obs: Observation) -> Observation:
@@ -227,14 +227,15 @@ class ScaledSession(Session):
     scaling: VendorScaling
 
     # super() is the hosting session class this is mixed into, never the abstract Session
-    def submit(self, tick: Tick) -> None:
-        super().submit(self.scaling.tick(tick))  # type: ignore[safe-super]
+    def submit(self, tick: Tick, budget: Budget) -> None:
+        super().submit(self.scaling.tick(tick), budget)  # type: ignore[safe-super]
 
-    def collect(self, deadline: float) -> TickResult:
-        return self.scaling.result(super().collect(deadline))  # type: ignore[safe-super]
+    def collect(self) -> TickResult:
+        return self.scaling.result(super().collect())  # type: ignore[safe-super]
 
-    def constraints(self, update: ConstraintsUpdate) -> str | None:
-        return super().constraints(self.scaling.constraints(update))  # type: ignore[safe-super]
+    def constraints(self, update: ConstraintsUpdate, budget: Budget) -> str | None:
+        return super().constraints(  # type: ignore[safe-super]
+            self.scaling.constraints(update), budget)
 
 
 class ScaledSandboxSession(ScaledSession, SandboxSession):

@@ -36,12 +36,50 @@ class SessionError(RuntimeError):
 
 @dataclass(frozen=True, slots=True)
 class TickResult:
-    """What one tick gave: the shadow move, the real move (when stepping), or a verdict."""
+    """What one tick gave: the shadow move, the real move (when stepping), or a verdict.
+    ``cpu_ns``: the CPU time the kernel counted to the whole sandbox for it (None in process,
+    or where no cgroup counts it)."""
 
     shadow_u: list[float] | None
     u: list[float] | None
     verdict: Verdict | None = None
     detail: str = ""
+    cpu_ns: int | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class Budget:
+    """What one tick (or a constraints update) may cost a vendor (docs/sandbox.md).
+
+    ``cpu_s``: the CPU time the kernel counts to the vendor's whole sandbox from the tick's
+    write to its answer. It is the budget where the plant is simulated, which runs as fast as
+    it can: there the wall clock would measure the machine's load, not the vendor. None where the
+    plant runs in real time, and the wall clock is the deadline.
+    ``wall_s``: the wall clock from the tick's write: in simulated time the backstop, far above
+    any honest tick, that still ends a sleep or a deadlock within the sample; in real time the
+    deadline itself.
+    """
+
+    cpu_s: float | None
+    wall_s: float
+
+    def __post_init__(self) -> None:
+        if not self.wall_s > 0 or (self.cpu_s is not None and not self.cpu_s > 0):
+            raise ValueError(f"a tick budget must be positive, got {self}")
+
+    @classmethod
+    def simulated(cls, cpu_s: float, backstop_s: float) -> Budget:
+        return cls(cpu_s, max(backstop_s, cpu_s))
+
+    @classmethod
+    def real_time(cls, deadline_s: float) -> Budget:
+        return cls(None, deadline_s)
+
+    def describe(self) -> str:
+        if self.cpu_s is None:
+            return f"{1e3 * self.wall_s:g} ms wall-clock deadline"
+        return (f"{1e3 * self.cpu_s:g} ms of CPU time, {1e3 * self.wall_s:g} ms wall-clock "
+                f"backstop")
 
 
 def describe(exc: BaseException) -> str:
@@ -110,16 +148,17 @@ class Session(ABC):
         """Make the controller ready for ``spec``; :class:`SessionError` if it cannot be."""
 
     @abstractmethod
-    def submit(self, tick: Tick) -> None:
-        """Hand the controller a tick; may return before the answer is ready."""
+    def submit(self, tick: Tick, budget: Budget) -> None:
+        """Hand the controller a tick it may spend ``budget`` on; may return before the answer
+        is ready."""
 
     @abstractmethod
-    def collect(self, deadline: float) -> TickResult:
-        """The answer to the last tick, waiting at most until ``deadline`` (time.monotonic)."""
+    def collect(self) -> TickResult:
+        """The answer to the last tick, or a ``timeout`` once it has spent its budget."""
 
     @abstractmethod
-    def constraints(self, update: ConstraintsUpdate) -> str | None:
-        """Pass new limits on; a fault string if that failed."""
+    def constraints(self, update: ConstraintsUpdate, budget: Budget) -> str | None:
+        """Pass new limits on, within ``budget``; a fault string if that failed."""
 
     def stop(self) -> None:  # noqa: B027 - nothing to stop in process
         """Kill whatever runs the controller (after a verdict); :meth:`start` brings it back."""
@@ -178,7 +217,8 @@ class InProcessSession(Session):
             return None, "crash", f"{verb} raised {describe(exc)}"
         return check_move(raw, self.n_u, verb) if moves else (None, None, "")
 
-    def submit(self, tick: Tick) -> None:
+    def submit(self, tick: Tick, budget: Budget) -> None:
+        """Computed at once: in process no budget can be enforced."""
         shadow_u = u = None
         verdict: Verdict | None = None
         details = []
@@ -199,10 +239,10 @@ class InProcessSession(Session):
             details.append(detail)
         self._result = TickResult(shadow_u, u, verdict, "; ".join(details))
 
-    def collect(self, deadline: float) -> TickResult:
+    def collect(self) -> TickResult:
         return self._result
 
-    def constraints(self, update: ConstraintsUpdate) -> str | None:
+    def constraints(self, update: ConstraintsUpdate, budget: Budget) -> str | None:
         try:
             self.controller.constraints(update)
         except Exception as exc:

@@ -16,8 +16,6 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from cloudapc import cli as base
 from cloudapc.ledger import Ledger, default_path
-from cloudapc.market import SandboxSettings
-from cloudapc.market.trust import Admission
 from cloudapc.predict.loop import Prediction, predict
 from cloudapc.predict.report import horizons_table, ranking_table, report
 from cloudapc.predict.trace import PredictionPlan, load_trace
@@ -41,10 +39,7 @@ def _ledger(args: argparse.Namespace, out: Console) -> Ledger | None:
 
 def _run(args: argparse.Namespace, plan: PredictionPlan, ledger: Ledger | None) -> Prediction:
     scenario = plan.scenario
-    admission = Admission(base._store(args), allow_unsigned=args.allow_unsigned)
-    hosting = Hosting(in_process=args.in_process, sandbox=SandboxSettings(
-        require_isolation=scenario.site.require_isolation, log_dir=args.log_dir,
-        admission=admission))
+    hosting = Hosting(in_process=args.in_process, sandbox=base.sandbox_settings(args, scenario))
     n = plan.scenario.n_samples
     err = Console(stderr=True)  # progress and admission notes, as compete prints them
     with Progress(TextColumn("{task.description:>12}"), BarColumn(), MofNCompleteColumn(),
@@ -76,6 +71,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
         out.print("[bold red]DEBUG: --in-process: vendor plugins run inside the platform's "
                   "process, NOT sandboxed[/]")
     plan = load_trace(args.predict, load_scenario(args.scenario))  # before the ledger is touched
+    base.print_isolation(Console(stderr=True), args, plan.scenario)
     ledger = _ledger(args, out)
     try:
         p = _run(args, plan, ledger)

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cloudapc.ledger import Ledger, RatingBook
-from cloudapc.market import SandboxSession, Session, TickResult
+from cloudapc.market import Session, TickResult
 from cloudapc.market.signing import Verdict
 from cloudapc.predict.trace import PredictionPlan
 from cloudapc.protocol import Observation
@@ -34,6 +34,7 @@ from cloudapc.runtime import (
     policy_of,
     scenario_spec,
     shadow_move,
+    tick_budget,
 )
 from cloudapc.scenarios import Scenario
 from cloudapc.selector import IndexAccumulator, Score, score, select
@@ -138,10 +139,7 @@ def simulate(plan: PredictionPlan, sessions: Sequence[Session],
     safety = SafetyLayer(model.u_min.tolist(), model.u_max.tolist(), model.du_max.tolist())
     out = list(model.output_states)
     bounds = output_bounds(model)
-    deadline_s = scenario.deadline_s
-    for s in sessions:
-        if isinstance(s, SandboxSession):
-            s.tick_write_s = deadline_s
+    budget = tick_budget(scenario)
 
     x = {n: model.x_nominal.tolist() for n in names}
     u = {n: model.u_nominal.tolist() for n in names}
@@ -163,9 +161,8 @@ def simulate(plan: PredictionPlan, sessions: Sequence[Session],
         for s in live:  # every tick goes out before any answer is awaited
             obs = Observation.model_construct(k=k, t=t, y=tuple(x[s.name][i] for i in out),
                                               r=r_k, u_prev=tuple(u[s.name]))
-            s.submit(Tick.model_construct(k=k, shadow=obs, real=obs, mode="observe"))
-        deadline = time.monotonic() + deadline_s
-        answers: dict[str, TickResult] = {s.name: s.collect(deadline) for s in live}
+            s.submit(Tick.model_construct(k=k, shadow=obs, real=obs, mode="observe"), budget)
+        answers: dict[str, TickResult] = {s.name: s.collect() for s in live}
         for s in live:
             res = answers[s.name]
             if res.verdict is not None:

@@ -49,6 +49,7 @@ def report(c: Competition) -> dict[str, Any]:
         "stability": c.stability.as_json(),
         "scaled_for_vendors": c.scaled_for_vendors,
         "debug_in_process": "in-process" in p.hosting.values(),
+        "isolation": None if c.isolation is None else c.isolation.as_json(),
         "disturbance": "measured" if p.scenario.disturbance_measured else "estimated",
         "platform": {**_sse(p), "selected": p.selected, **_counts(p)},
         "alone": {name: {**_sse(r), **_counts(r), "fallback": _fallback(r),

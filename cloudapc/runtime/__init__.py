@@ -25,11 +25,12 @@ from cloudapc.runtime.sessions import (
     open_session_groups,
     open_sessions,
     scenario_spec,
+    tick_budget,
 )
 
 __all__ = [
     "Admitted", "Competition", "Event", "HorizonRecord", "Hosting", "Progress", "RunResult",
     "admit_controllers", "close_sessions", "compete", "controller_names", "hosting_for",
     "open_session_groups", "open_sessions", "output_bounds", "policy_of", "run", "scenario_spec",
-    "shadow_move",
+    "shadow_move", "tick_budget",
 ]

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field, replace
 from cloudapc.conformance.guard import Stability, guard_horizon, not_checked
 from cloudapc.ledger import Ledger, RatingBook, VendorEntry
 from cloudapc.market import PluginEntry, SandboxSettings, Session, find_plugin
+from cloudapc.market.sandboxed import Isolation, isolation
 from cloudapc.market.signing import Verdict
 from cloudapc.market.trust import Admission, TrustStore
 from cloudapc.runtime.loop import Progress, RunResult, run
@@ -57,7 +58,11 @@ def admit_controllers(scenario: Scenario, names: Sequence[str] | None, hosting: 
     """Signatures first (a plugin the trust store does not verify is not run); with
     ``conformance`` and sandboxed vendors, the conformance kit's hard checks on every version
     not yet known to pass, then the stability guard, which raises ``SwitchingTooFast`` if the
-    handovers would be closer than the slowest admitted loop allows (docs/stability.md)."""
+    handovers would be closer than the slowest admitted loop allows (docs/stability.md).
+    Fails closed first: :class:`IsolationUnavailable` where sandboxed vendors (the kit's
+    included) could not be isolated and the development flag does not allow it."""
+    if not hosting.in_process:
+        isolation(hosting.sandbox)
     chosen, signatures, refused = [], {}, {}
     admission = hosting.sandbox.admission
     plugins = {}
@@ -111,6 +116,8 @@ class Competition:
     ledger_write_ns: list[int] = field(default_factory=list)
     #: the vendors saw scaled units (docs/scaling.md); the local PI never does
     scaled_for_vendors: bool = False
+    #: what held around the sandboxes (None: vendors in process, --in-process)
+    isolation: Isolation | None = None
 
 
 def compete(
@@ -136,6 +143,7 @@ def compete(
     ``Competition.stability`` says the guard was not checked."""
     spec = scenario_spec(scenario)
     hosting = hosting_for(scenario, hosting)
+    isolated = None if hosting.in_process else isolation(hosting.sandbox)  # fails closed
     a = admit_controllers(scenario, names, hosting, ledger, conformance, announce)
     chosen, plugins, signatures, refused, checked = (a.chosen, a.plugins, a.signatures,
                                                      a.refused, a.checked)
@@ -161,6 +169,7 @@ def compete(
             recorder = ledger.begin_run(scenario, _vendor_entries(
                 groups[0], plugins, signatures, refused), settings={
                     "hosting": {s.name: s.hosting for s in groups[0]},
+                    "isolation": None if isolated is None else isolated.as_json(),
                     "alone": alone,
                     "scale_for_vendors": hosting.scale_for_vendors,
                     "conformance": checked if conformance and not hosting.in_process
@@ -207,7 +216,7 @@ def compete(
                        stability=stability,
                        run_id=None if recorder is None else recorder.run_id,
                        ledger_write_ns=[] if recorder is None else recorder.write_ns,
-                       scaled_for_vendors=hosting.scale_for_vendors)
+                       scaled_for_vendors=hosting.scale_for_vendors, isolation=isolated)
 
 
 def _vendor_entries(sessions: Sequence[Session], plugins: dict[str, PluginEntry],

@@ -21,7 +21,7 @@ from cloudapc.ledger import RatingBook, RunRecorder, horizon_payments
 from cloudapc.market import SandboxSession, Session, SessionError, TickResult
 from cloudapc.model import PlantModel, rk4_step
 from cloudapc.protocol import ConstraintsUpdate, Observation
-from cloudapc.runtime.sessions import scenario_spec
+from cloudapc.runtime.sessions import scenario_spec, tick_budget
 from cloudapc.scenarios import Scenario
 from cloudapc.selector import (
     Decision,
@@ -232,10 +232,7 @@ def run(
     out = list(model.output_states)
     y_lo, y_hi = bounds = output_bounds(model)
     output_names = {s.name for s in model.outputs}
-    deadline_s = scenario.deadline_s
-    for s in sessions:
-        if isinstance(s, SandboxSession):
-            s.tick_write_s = deadline_s
+    budget = tick_budget(scenario)
 
     shadows = {s.name for s in sessions} if compete else set()
     x_sh = {n: model.x_nominal.tolist() for n in shadows}
@@ -282,7 +279,7 @@ def run(
             for s in sessions:
                 if s.name in excluded or s.name in retired:
                     continue
-                fault = s.constraints(limits)
+                fault = s.constraints(limits, budget)
                 if fault is not None:
                     acc[s.name].faults.append(f"crash: {fault}")
                     events.append(Event(k, t, "fault", s.name, fault, "crash",
@@ -344,11 +341,10 @@ def run(
             mode: Mode = ("observe" if name != active else
                           "handover" if pending_handover else "step")
             sent[name] = time.perf_counter_ns()
-            s.submit(Tick.model_construct(k=k, shadow=shadow, real=obs, mode=mode))
-        deadline = time.monotonic() + deadline_s
+            s.submit(Tick.model_construct(k=k, shadow=shadow, real=obs, mode=mode), budget)
         answers: dict[str, TickResult] = {}
-        for s in live:
-            answers[s.name] = s.collect(deadline)
+        for s in live:  # each judged by its own budget, however long another one took
+            answers[s.name] = s.collect()
             clock.add(s.name, "tick", time.perf_counter_ns() - sent[s.name])
         pending_handover = False
 
@@ -390,8 +386,8 @@ def run(
             site_fallback = real is not None or link_down  # not the vendor's own fault
             active = LOCAL_PI_NAME
             last_switch = k
-            local.submit(Tick(k=k, shadow=None, real=obs, mode="handover"))
-            back = local.collect(time.monotonic() + deadline_s)
+            local.submit(Tick(k=k, shadow=None, real=obs, mode="handover"), budget)
+            back = local.collect()
             real = back.u
             if back.verdict is not None:
                 acc[LOCAL_PI_NAME].faults.append(f"{back.verdict}: {back.detail}")
@@ -461,7 +457,7 @@ def run(
                 try:
                     by_name[name].start(spec)
                     if current_limits is not None:  # the spec's limits are no longer in force
-                        fault = by_name[name].constraints(current_limits)
+                        fault = by_name[name].constraints(current_limits, budget)
                         if fault is not None:
                             raise SessionError(fault)
                     events.append(Event(k + 1, t_next, "restart", name,

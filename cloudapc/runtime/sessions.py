@@ -7,6 +7,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 from cloudapc.market import (
+    Budget,
     InProcessSession,
     SandboxSession,
     SandboxSettings,
@@ -26,6 +27,12 @@ from cloudapc.site import LOCAL_PI_NAME, LocalPI
 def scenario_spec(scenario: Scenario) -> PlantSpec:
     """The plant spec handed to every vendor for this scenario."""
     return plant_spec(scenario.model, scenario.W_e, scenario.W_u)
+
+
+def tick_budget(scenario: Scenario) -> Budget:
+    """What one tick may cost a vendor in a simulated run: the site's deadline in CPU time,
+    with the wall-clock backstop (docs/sandbox.md)."""
+    return Budget.simulated(scenario.deadline_s, scenario.backstop_s)
 
 
 def controller_names(requested: Sequence[str] | None = None) -> list[str]:

@@ -79,7 +79,12 @@ class SiteSettings(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     deadline_ms: Number | None = Field(
-        default=None, gt=0, description="wall-clock deadline of one tick; default 1 % of dt")
+        default=None, gt=0, description="the budget of one tick: CPU time the kernel counts to "
+        "the vendor's whole sandbox (the plant simulated), the wall clock where the plant runs "
+        "in real time; default 1 % of dt")
+    backstop_ms: Number | None = Field(
+        default=None, gt=0, description="wall-clock backstop of one tick in simulated time, "
+        "which ends a sleep or a deadlock; default 10 x deadline_ms, at least 1 s")
     max_restarts: int = Field(default=3, ge=0, description="sandbox restarts per vendor per run")
     require_isolation: bool = False
     min_dwell_h: Number = Field(
@@ -238,6 +243,14 @@ class Scenario(BaseModel):
         if self.site.deadline_ms is not None:
             return self.site.deadline_ms / 1000.0
         return 0.01 * self.model.dt * self.seconds_per_time_unit
+
+    @property
+    def backstop_s(self) -> float:
+        """The wall clock a tick may take in simulated time before it is a ``timeout`` whatever
+        CPU time it spent (a sleep, a deadlock): far above any honest tick."""
+        if self.site.backstop_ms is not None:
+            return max(self.site.backstop_ms / 1000.0, self.deadline_s)
+        return max(1.0, 10.0 * self.deadline_s)
 
     @property
     def sample_hours(self) -> float:

@@ -10,6 +10,7 @@ from importlib.metadata import EntryPoint
 import pytest
 
 from cloudapc.market import (
+    Budget,
     InProcessSession,
     PluginEntry,
     SessionError,
@@ -100,8 +101,8 @@ def test_in_process_session_from_a_plugin_entry(name):
     assert type(s.controller).__name__ == REFERENCE[name][2]
     s.start(plant_spec(SURGE_TANK, [1e-3, 1.0]))
     obs = Observation(k=0, t=0.0, y=(10.0, 1.4), r=(10.0, 1.4), u_prev=(600.0, 150.0))
-    s.submit(Tick(k=0, shadow=obs, real=obs, mode="handover"))
-    res = s.collect(0.0)
+    s.submit(Tick(k=0, shadow=obs, real=obs, mode="handover"), Budget.simulated(1.0, 1.0))
+    res = s.collect()
     assert res.verdict is None, res.detail
     assert len(res.u) == 2 and len(res.shadow_u) == 2
     first = s.controller

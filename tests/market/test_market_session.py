@@ -11,12 +11,11 @@ with a ``ControllerInfo`` class attribute.
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
 
-from cloudapc.market import InProcessSession, Session, SessionError, TickResult, check_move
+from cloudapc.market import Budget, InProcessSession, Session, SessionError, TickResult, check_move
 from cloudapc.model import SURGE_TANK
 from cloudapc.model.spec import plant_spec
 from cloudapc.protocol import ConstraintsUpdate, Controller, ControllerInfo, Observation
@@ -32,8 +31,7 @@ def _info(name: str, **kw) -> ControllerInfo:
     return ControllerInfo(name=name, version="0.0.1", vendor="Hostile Ltd", **kw)
 
 
-def _deadline() -> float:
-    return time.monotonic() + 1.0
+BUDGET = Budget.simulated(1.0, 1.0)
 
 
 def tick(verb: str, k: int = 0) -> Tick:
@@ -46,8 +44,8 @@ def tick(verb: str, k: int = 0) -> Tick:
 
 def ask(session: Session, verb: str) -> tuple[list[float] | None, TickResult]:
     """Submit the tick for ``verb``, collect, and return the move that verb gave."""
-    session.submit(tick(verb))
-    res = session.collect(_deadline())
+    session.submit(tick(verb), BUDGET)
+    res = session.collect()
     assert isinstance(res, TickResult)
     return (res.shadow_u if verb == "shadow_step" else res.u), res
 
@@ -255,8 +253,8 @@ def test_a_tick_calls_the_verbs_its_mode_asks_for(mode, real_verbs, shadow):
     s = InProcessSession("rec", Recording, 2)
     s.start(SPEC)
     s.controller.calls.clear()
-    s.submit(Tick(k=3, shadow=OBS if shadow else None, real=OBS, mode=mode))
-    res = s.collect(_deadline())
+    s.submit(Tick(k=3, shadow=OBS if shadow else None, real=OBS, mode=mode), BUDGET)
+    res = s.collect()
     assert s.controller.calls == (["shadow_step"] if shadow else []) + real_verbs
     assert res.verdict is None and res.detail == ""
     assert res.shadow_u == ([600.0, 150.0] if shadow else None)
@@ -345,8 +343,8 @@ def test_a_shadow_verdict_is_reported_with_the_real_move_alongside():
             return [math.nan, 150.0]
 
     s = InProcessSession("bad-shadow", BadShadow([600.0, 150.0]), 2)
-    s.submit(Tick(k=0, shadow=OBS, real=OBS, mode="step"))
-    res = s.collect(_deadline())
+    s.submit(Tick(k=0, shadow=OBS, real=OBS, mode="step"), BUDGET)
+    res = s.collect()
     assert res.verdict == "non-finite" and res.shadow_u is None
     assert "shadow_step" in res.detail
 
@@ -361,15 +359,15 @@ def test_every_verb_that_raises_is_a_crash_verdict():
         assert move is None, verb
         assert res.verdict == "crash", verb
         assert f"{verb} raised {exc}" in res.detail and text in res.detail, res.detail
-    fault = s.constraints(UPDATE)
+    fault = s.constraints(UPDATE, BUDGET)
     assert isinstance(fault, str)
     assert "constraints" in fault and "MemoryError" in fault and "constraints boom" in fault
 
 
 def test_both_verbs_that_raise_in_one_tick_are_both_reported():
     s = InProcessSession("raises", RaisesEverywhere, 2)
-    s.submit(Tick(k=0, shadow=OBS, real=OBS, mode="step"))
-    res = s.collect(_deadline())
+    s.submit(Tick(k=0, shadow=OBS, real=OBS, mode="step"), BUDGET)
+    res = s.collect()
     assert res.verdict == "crash" and res.shadow_u is None and res.u is None
     assert "shadow boom" in res.detail and "step boom" in res.detail
 
@@ -379,7 +377,7 @@ def test_optional_verbs_default_to_no_fault():
     for verb in ("observe", "handover"):
         _, res = ask(s, verb)
         assert res.verdict is None and res.detail == "", verb
-    assert s.constraints(UPDATE) is None
+    assert s.constraints(UPDATE, BUDGET) is None
 
 
 # -- answers that slip through or break the guard -----------------------------------------------

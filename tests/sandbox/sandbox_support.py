@@ -30,13 +30,14 @@ from typing import Any
 import pytest
 from fixture_dists import install_dists
 
+from sandbox.cgroups import platform_groups
+
 ROOT = Path(__file__).resolve().parents[2]
 HERE = Path(__file__).resolve().parent
 PLUGINS = HERE / "plugins"
 SHORT = ROOT / "tests" / "data" / "short.toml"  # 1 h, two horizons of 250 samples
 SECRET_VAR = "CLOUDAPC_TEST_SECRET"
 LMPC_IN_TREE = ROOT / "vendor_plugins" / "lmpc" / "src" / "cloudapc_vendor_lmpc" / "__init__.py"
-PIDS_CGROUP = Path("/sys/fs/cgroup/pids/cloudapc")
 N_HORIZONS = 2
 ATTACK_K = 255  # the fixtures' first bad sample (the handover to them is at k = 250)
 RUN_TIMEOUT_S = 180
@@ -70,6 +71,7 @@ class Run:
     wall_s: float
     cwd: Path
     args: list[str] = field(default_factory=list)
+    pid: int = 0  # of the platform process
 
     def explain(self) -> str:
         return (f"exit {self.rc} after {self.wall_s:.1f} s\n--- stderr (tail) ---\n"
@@ -155,15 +157,9 @@ def sandbox_processes(plugin: str) -> list[int]:
     return found
 
 
-def process_count() -> int:
-    return sum(1 for p in Path("/proc").iterdir() if p.name.isdigit())
-
-
-def cgroups() -> set[str]:
-    try:
-        return {p.name for p in PIDS_CGROUP.iterdir() if p.is_dir()}
-    except OSError:
-        return set()
+def cgroups_left(run: Run) -> list[Path]:
+    """The sandbox cgroups the run's platform process made and did not remove."""
+    return platform_groups(run.pid)
 
 
 def wait_gone(plugin: str, within_s: float = 5.0) -> list[int]:
@@ -184,9 +180,12 @@ def compete(
     scenario: Path = SHORT,
     cwd: Path | None = None,
     path: str | None = None,
+    alone: bool = False,
+    extra: Sequence[str] = (),
 ) -> Run:
-    """``python -m cloudapc.cli compete --no-alone`` with the fixture folder on PYTHONPATH and the
-    secret in the environment. The working directory is an empty folder unless ``cwd`` says."""
+    """``python -m cloudapc.cli compete --no-alone`` (unless ``alone``) with the fixture folder on
+    PYTHONPATH and the secret in the environment. The working directory is an empty folder
+    unless ``cwd`` says; ``extra``: more options."""
     if cwd is None:
         cwd = tmp / "cwd"
         cwd.mkdir(exist_ok=True)
@@ -198,20 +197,26 @@ def compete(
     if path is not None:
         env["PATH"] = path
     args = [sys.executable, "-m", "cloudapc.cli", "compete", "--scenario", str(scenario),
-            "--no-alone", "--allow-unsigned", "--skip-conformance", "--controllers",
-            ",".join(controllers),
+            *([] if alone else ["--no-alone"]), "--allow-unsigned", "--skip-conformance",
+            "--controllers", ",".join(controllers),
             "--json", str(report_path),
-            "--log-dir", str(log_dir)]
+            "--log-dir", str(log_dir), *extra]
     t0 = time.monotonic()
-    done = subprocess.run(args, cwd=cwd, env=env, capture_output=True, timeout=RUN_TIMEOUT_S,
-                          stdin=subprocess.DEVNULL)
+    with subprocess.Popen(args, cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                          stdin=subprocess.DEVNULL) as proc:
+        try:
+            stdout, stderr = proc.communicate(timeout=RUN_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            raise
+    done = subprocess.CompletedProcess(args, proc.returncode, stdout, stderr)
     wall = time.monotonic() - t0
     json_text = report_path.read_text(encoding="utf-8") if report_path.exists() else ""
     logs = {p.name: p.read_bytes() for p in log_dir.glob("*.log")} if log_dir.is_dir() else {}
     return Run(rc=done.returncode, stdout=done.stdout.decode("utf-8", "replace"),
                stderr=done.stderr.decode("utf-8", "replace"),
                report=json.loads(json_text) if json_text else None, json_text=json_text,
-               logs=logs, wall_s=wall, cwd=cwd, args=args)
+               logs=logs, wall_s=wall, cwd=cwd, args=args, pid=proc.pid)
 
 
 class Accepting:

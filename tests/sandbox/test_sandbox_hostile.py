@@ -24,19 +24,18 @@ from sandbox_support import (
     HERE,
     LMPC_IN_TREE,
     N_HORIZONS,
-    PIDS_CGROUP,
     ROOT,
     SHORT,
     Accepting,
     Fixtures,
     Run,
-    cgroups,
+    cgroups_left,
     compete,
-    process_count,
     wait_gone,
 )
 
 from cloudapc.market.sandboxed import LOG_CAP
+from sandbox.cgroups import machine_plan
 
 LOCAL = "local-pi"
 TRUNCATED = b"\n[cloudapc: log truncated]\n"
@@ -86,11 +85,8 @@ class Observed:
     """A run and the machine's state around it."""
 
     run: Run
-    processes_before: int
-    processes_after: int
     left_behind: list[int]
-    cgroups_before: set[str]
-    cgroups_after: set[str]
+    cgroups_after: list[Path]
 
 
 @pytest.fixture(scope="session")
@@ -102,10 +98,8 @@ def hostile_run(
 
     def get(name: str) -> Observed:
         if name not in done:
-            before, groups = process_count(), cgroups()
             run = compete(fixtures, [name], tmp_path_factory.mktemp(name))
-            left = wait_gone(name)
-            done[name] = Observed(run, before, process_count(), left, groups, cgroups())
+            done[name] = Observed(run, wait_gone(name), cgroups_left(run))
         return done[name]
 
     return get
@@ -129,19 +123,20 @@ def test_misbehaving_plugin_is_contained(
     assert [e["k"] for e in run.events("fallback", LOCAL)] == [fault_k]
     assert report["horizons"][1]["active"] == LOCAL
     assert run.events("restart") == []  # the fault is in the last horizon: nothing to restart
-    # no process of the sandbox is left behind (a fork bomb's children included)
+    # no process of the sandbox is left behind (a fork bomb's children included), nor its
+    # cgroups (a machine-wide process count would also count the tests beside this one)
     assert seen.left_behind == []
-    # the precise check is left_behind above; the machine-wide count has slack for whatever
-    # else the machine starts meanwhile
-    assert seen.processes_after <= seen.processes_before + 10
+    assert seen.cgroups_after == []
 
 
-def test_killed_sandbox_leaves_no_pids_cgroup(hostile_run: Callable[[str], Observed]) -> None:
-    if not (PIDS_CGROUP.is_dir() and os.access(PIDS_CGROUP, os.W_OK)):
-        pytest.skip(f"no writable {PIDS_CGROUP}: the platform makes no pids cgroup here")
-    seen = hostile_run("hostile_spin")
+@pytest.mark.parametrize("name", ["hostile_spin", "hostile_fork"])
+def test_killed_sandbox_leaves_no_cgroup(hostile_run: Callable[[str], Observed],
+                                         name: str) -> None:
+    if not machine_plan().version:
+        pytest.skip("the platform can make no cgroup here")
+    seen = hostile_run(name)
     assert seen.run.rc == 0
-    assert seen.cgroups_after - seen.cgroups_before == set()
+    assert seen.cgroups_after == []
 
 
 def test_oversized_answer_gets_a_protocol_verdict(
@@ -182,9 +177,12 @@ def test_time_to_verdict(
           f"{1e3 * got['worst_good_tick_s']:.1f} ms): {got['detail'][:120]}")
     assert got["verdict"] in verdicts
     assert got["k"] == fault_k
-    # waited for at most the deadline, plus the time to kill the whole sandbox
-    assert got["seconds"] <= got["deadline_s"] + 1.0
-    assert got["worst_good_tick_s"] < got["deadline_s"]
+    # within the tick: a sandbox that spins spends its CPU budget in about that much wall
+    # clock; one that sleeps meets the wall-clock backstop; plus the time to kill it
+    limit = got["backstop_s"] if name == "hostile_sleep" else got["deadline_s"]
+    assert got["seconds"] <= limit + 0.5
+    if got["worst_good_cpu_s"] is not None:  # the kernel's count: no load can change it
+        assert got["worst_good_cpu_s"] < got["deadline_s"]
 
 
 # -- attacks that must achieve nothing, and leave the plugin in control -------------------------

@@ -16,7 +16,7 @@ import time
 
 from cloudapc.market import SandboxSession, SandboxSettings, find_plugin
 from cloudapc.protocol import Observation
-from cloudapc.runtime import scenario_spec
+from cloudapc.runtime import scenario_spec, tick_budget
 from cloudapc.scenarios import load_scenario
 from cloudapc.wire import Tick
 
@@ -27,29 +27,33 @@ LAST_K = 320
 def probe(name: str, scenario_path: str) -> dict[str, object]:
     scenario = load_scenario(scenario_path)
     spec = scenario_spec(scenario)
-    deadline_s = scenario.deadline_s
+    budget = tick_budget(scenario)
     y = tuple(s.nominal for s in spec.outputs)
     u = tuple(s.nominal for s in spec.inputs)
     session = SandboxSession(find_plugin(name), len(spec.inputs), SandboxSettings())
     session.start(spec)
-    worst_ok = 0.0
+    out: dict[str, object] = {"name": name, "verdict": None, "k": None, "seconds": None,
+                              "deadline_s": budget.cpu_s, "backstop_s": budget.wall_s,
+                              "detail": "", "worst_good_tick_s": 0.0, "worst_good_cpu_s": None}
     try:
         for k in range(FIRST_K, LAST_K):
             obs = Observation(k=k, t=k * spec.dt, y=y, r=y, u_prev=u)
             t0 = time.monotonic()
             session.submit(Tick(k=k, shadow=obs, real=obs,
-                                mode="handover" if k == FIRST_K else "step"))
-            result = session.collect(time.monotonic() + deadline_s)
+                                mode="handover" if k == FIRST_K else "step"), budget)
+            result = session.collect()
             waited = time.monotonic() - t0
             if result.verdict is not None:
-                return {"name": name, "verdict": result.verdict, "k": k, "seconds": waited,
-                        "deadline_s": deadline_s, "detail": result.detail[:200],
-                        "worst_good_tick_s": worst_ok}
-            worst_ok = max(worst_ok, waited)
+                out.update(verdict=result.verdict, k=k, seconds=waited,
+                           detail=result.detail[:200])
+                break
+            out["worst_good_tick_s"] = max(waited, out["worst_good_tick_s"])  # type: ignore[type-var]
+            if result.cpu_ns is not None:
+                out["worst_good_cpu_s"] = max(result.cpu_ns / 1e9,
+                                              out["worst_good_cpu_s"] or 0.0)  # type: ignore[type-var]
     finally:
         session.close()
-    return {"name": name, "verdict": None, "k": None, "seconds": None, "deadline_s": deadline_s,
-            "detail": "", "worst_good_tick_s": worst_ok}
+    return out
 
 
 def main(argv: list[str]) -> int:

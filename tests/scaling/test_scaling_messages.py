@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
 from collections.abc import Sequence
 
 import numpy as np
@@ -12,7 +11,7 @@ from cloudapc_vendor_lmpc import LinearMPC
 
 from cloudapc.market import SandboxSettings, find_plugin
 from cloudapc.market.scaling import ScaledInProcessSession, ScaledSandboxSession, VendorScaling
-from cloudapc.market.session import InProcessSession, TickResult
+from cloudapc.market.session import Budget, InProcessSession, TickResult
 from cloudapc.protocol import ConstraintsUpdate, ControllerInfo, Observation, PlantSpec
 from cloudapc.runtime import Hosting, close_sessions, open_sessions, run
 from cloudapc.site import LOCAL_PI_NAME, LocalPI
@@ -167,11 +166,12 @@ def test_a_sandboxed_vendor_gets_scaled_frames_and_answers_in_physical_units(
         assert s.hosting == "sandboxed"
         for k in range(3):
             obs = OBS.model_copy(update={"k": k})
-            s.submit(Tick(k=k, shadow=obs, real=obs, mode="step" if k else "handover"))
-            res = s.collect(time.monotonic() + 30.0)
+            s.submit(Tick(k=k, shadow=obs, real=obs, mode="step" if k else "handover"),
+                     Budget.simulated(30.0, 30.0))
+            res = s.collect()
             assert res.verdict is None, res.detail
             assert res.u is not None and 540.0 <= res.u[0] <= 740.0   # within 100 of 640
-        assert s.constraints(UPDATE) is None
+        assert s.constraints(UPDATE, Budget.simulated(30.0, 30.0)) is None
     finally:
         s.close()
     inits = [f for f in s.frames if isinstance(f, Init)]

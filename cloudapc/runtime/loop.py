@@ -344,8 +344,10 @@ def run(
             s.submit(Tick.model_construct(k=k, shadow=shadow, real=obs, mode=mode), budget)
         answers: dict[str, TickResult] = {}
         for s in live:  # each judged by its own budget, however long another one took
-            answers[s.name] = s.collect()
+            answers[s.name] = res = s.collect()
             clock.add(s.name, "tick", time.perf_counter_ns() - sent[s.name])
+            if res.cpu_ns is not None:  # what the kernel counted to its sandbox
+                clock.add(s.name, "cpu", res.cpu_ns)
         pending_handover = False
 
         # -- verdicts ------------------------------------------------------------------------

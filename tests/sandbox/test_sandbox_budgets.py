@@ -70,6 +70,7 @@ def hogs() -> Iterator[list[subprocess.Popen[bytes]]]:
 
 
 def _compete(fx: Fixtures, names: list[str], tmp: Path) -> Run:
+    tmp.mkdir()
     run = compete(fx, names, tmp, alone=True)
     assert run.rc == 0, run.explain()
     assert run.report is not None

@@ -20,13 +20,12 @@ REL = 1e-9
 
 
 def _compete(json_path: Path, *extra: str) -> dict[str, Any]:
-    # the figures, not the deadline, are under test: a loaded machine must not time a vendor out
-    scenario = json_path.with_suffix(".toml")
-    scenario.write_text((ROOT / "tests" / "data" / "short.toml").read_text()
-                        + "\n[site]\ndeadline_ms = 10000\n")
+    # the figures, not admission, are under test (the tick budget is CPU time: a loaded machine
+    # times no vendor out)
+    scenario = ROOT / "tests" / "data" / "short.toml"
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     args = [sys.executable, "-m", "cloudapc.cli", "compete", "--scenario",
-            str(scenario), "--json", str(json_path), *extra]
+            str(scenario), "--json", str(json_path), "--skip-conformance", *extra]
     done = subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True,
                           timeout=RUN_TIMEOUT_S, stdin=subprocess.DEVNULL)
     assert done.returncode == 0, done.stderr[-3000:]

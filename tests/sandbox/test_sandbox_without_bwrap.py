@@ -148,8 +148,10 @@ def test_without_bwrap_predict_and_the_kit_refuse(
         f"cloudapc-conformance: error: {REFUSAL}")
     allowed = subprocess.run([*kit, *FLAG], env=env, capture_output=True, text=True,
                              timeout=120, cwd=tmp_path)
-    assert allowed.returncode == 0, allowed.stderr
-    assert json.loads(allowed.stdout)["isolation"]["hosting"] == "unisolated"
+    got = json.loads(allowed.stdout)  # it ran (tame declares no bandwidth: metadata fails)
+    assert allowed.returncode == 1, allowed.stderr
+    assert [(r["check"], r["status"]) for r in got["results"]] == [("metadata", "failed")]
+    assert got["isolation"]["hosting"] == "unisolated"
 
 
 def test_require_isolation_refuses_the_flag(

@@ -10,8 +10,6 @@ import argparse
 import json
 import os
 import sys
-import tempfile
-import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -29,17 +27,16 @@ from rich.progress import (
 )
 from rich.table import Table
 
+from cloudapc.bench import COMPETE_LABELS, BenchError, measure
 from cloudapc.conformance.kit import KitError
 from cloudapc.ledger import Ledger, LedgerError, default_path
 from cloudapc.ledger import views as ledger_views
 from cloudapc.market import (
-    Budget,
-    SandboxSession,
     SandboxSettings,
     SessionError,
     UnknownPlugin,
 )
-from cloudapc.market.sandboxed import echo_plugin, isolation
+from cloudapc.market.sandboxed import isolation
 from cloudapc.market.signing import (
     SigningError,
     Verdict,
@@ -50,18 +47,12 @@ from cloudapc.market.signing import (
     sign_wheel,
 )
 from cloudapc.market.trust import Admission, TrustStore, check_installed
-from cloudapc.protocol import Observation, PlantSpec
 from cloudapc.runtime import (
     Competition,
     Hosting,
-    close_sessions,
     compete,
-    open_sessions,
-    run,
-    scenario_spec,
 )
 from cloudapc.scenarios import Scenario, ScenarioError, load_scenario
-from cloudapc.wire import Tick
 
 
 def _console() -> Console:
@@ -239,106 +230,29 @@ def print_hosting(out: Console, hosting: dict[str, str]) -> None:
               + "".join(f"  {marks[h]}" for h in hosted if h in marks))
 
 
-def _ms(values: list[int]) -> tuple[float, float]:
-    a = np.asarray(values, dtype=float) / 1e6
-    return float(np.median(a)), float(np.percentile(a, 99))
-
-
-def _echo_round_trip(spec: PlantSpec, ticks: int = 3000) -> list[int]:
-    """Round trips of the sandbox channel alone: the host's built-in echo controller."""
-    session = SandboxSession(echo_plugin(), len(spec.inputs), SandboxSettings())
-    session.start(spec)
-    obs = Observation(k=0, t=0.0, y=tuple(s.nominal for s in spec.outputs),
-                      r=tuple(s.nominal for s in spec.outputs),
-                      u_prev=tuple(s.nominal for s in spec.inputs))
-    times = []
-    try:
-        for k in range(ticks):
-            t0 = time.perf_counter_ns()
-            session.submit(Tick(k=k, shadow=obs, real=obs, mode="step"),
-                           Budget.simulated(1.0, 1.0))
-            result = session.collect()
-            times.append(time.perf_counter_ns() - t0)
-            if result.verdict is not None:
-                raise CliError(f"the echo sandbox failed: {result.verdict}: {result.detail}")
-    finally:
-        session.close()
-    return times
-
-
 def cmd_bench(args: argparse.Namespace) -> int:
     json_path = _writable_file(Path(args.json), "--json") if args.json else None
     if args.repeat < 1:
         raise CliError("--repeat must be at least 1")
     scenario = load_scenario(args.scenario)
-    names = _names(args.controllers)
-    admission = Admission(TrustStore.load())  # bench runs verified plugins only
-
-    def checked(in_process: bool) -> Hosting:
-        return Hosting(in_process=in_process, sandbox=SandboxSettings(
-            require_isolation=scenario.site.require_isolation and not in_process,
-            admission=admission))
-
-    walls: dict[str, list[float]] = {"in-process": [], "sandboxed": [], "sandboxed+ledger": []}
-    ledger_share: list[float] = []  # time inside ledger writes / wall time of that compete
-    last: dict[str, Competition] = {}
-    with tempfile.TemporaryDirectory(prefix="cloudapc-bench-") as tmp:
-        ledger = Ledger(Path(tmp) / "bench-ledger.db")
-        try:
-            for _ in range(args.repeat):  # side by side, alternating: drift hits all alike
-                for label, hosting in (("in-process", checked(True)),
-                                       ("sandboxed", checked(False)),
-                                       ("sandboxed+ledger", checked(False))):
-                    t0 = time.perf_counter()
-                    last[label] = compete(scenario, names, alone=True, hosting=hosting,
-                                          ledger=ledger if label.endswith("ledger") else None)
-                    walls[label].append(time.perf_counter() - t0)
-                ledger_share.append(sum(last["sandboxed+ledger"].ledger_write_ns) / 1e9
-                                    / walls["sandboxed+ledger"][-1])
-        finally:
-            ledger.close()
-    spec = scenario_spec(scenario)
-    echo = _ms(_echo_round_trip(spec))
-    rows: list[dict[str, Any]] = []
-    for name in last["in-process"].platform.controllers:
-        # each alone, one run at a time: compete ran them side by side, sharing the cores
-        ticks = {}
-        for label, hosting in (("in_process", checked(True)), ("sandboxed", checked(False))):
-            sessions = open_sessions([name], spec, hosting)
-            try:
-                alone = run(scenario, sessions, initial=name, compete=False)
-            finally:
-                close_sessions(sessions)
-            ticks[label] = _ms(alone.timings_ns[name]["tick"])
-        rows.append({"controller": name, "hosting": alone.hosting[name],
-                     "in_process_median_ms": ticks["in_process"][0],
-                     "in_process_p99_ms": ticks["in_process"][1],
-                     "sandboxed_median_ms": ticks["sandboxed"][0],
-                     "sandboxed_p99_ms": ticks["sandboxed"][1]})
-    wall_ip = float(np.median(walls["in-process"]))
-    wall_sb = float(np.median(walls["sandboxed"]))
-    wall_led = float(np.median(walls["sandboxed+ledger"]))
-    share = float(np.median(ledger_share))
-    result = {"scenario": scenario.name, "repeat": args.repeat,
-              "echo_round_trip_median_ms": echo[0], "echo_round_trip_p99_ms": echo[1],
-              "compete_wall_s_median": {"in-process": wall_ip, "sandboxed": wall_sb,
-                                        "sandboxed+ledger": wall_led},
-              "sandboxed_over_in_process": wall_sb / wall_ip,
-              "ledger_over_no_ledger": wall_led / wall_sb,
-              "ledger_write_share_median": share, "compete_wall_s": walls,
-              "controllers": rows}
+    try:
+        b = measure(scenario, _names(args.controllers), args.repeat)
+    except BenchError as exc:
+        raise CliError(str(exc)) from None
     t = Table(title=f"one tick ({scenario.name}, each controller alone, one run at a time)")
     for col in ("controller", "in process median ms", "p99 ms", "sandboxed median ms",
                 "p99 ms"):
         t.add_column(col, justify="left" if col == "controller" else "right")
-    for r in rows:
-        t.add_row(r["controller"] + (" (site)" if r["hosting"] == "site" else ""),
-                  f"{r['in_process_median_ms']:.3f}", f"{r['in_process_p99_ms']:.3f}",
-                  f"{r['sandboxed_median_ms']:.3f}", f"{r['sandboxed_p99_ms']:.3f}")
+    for c in b.controllers:
+        t.add_row(c.controller + (" (site)" if c.hosting == "site" else ""),
+                  f"{c.in_process_ms[0]:.3f}", f"{c.in_process_ms[1]:.3f}",
+                  f"{c.sandboxed_ms[0]:.3f}", f"{c.sandboxed_ms[1]:.3f}")
+    wall_ip, wall_sb, wall_led = (b.wall_median(label) for label in COMPETE_LABELS)
+    share = b.ledger_share_median
     out = _console()
     out.print(t)
     out.print(f"sandbox channel round trip (built-in echo controller): median "
-              f"{1e3 * echo[0]:.0f} us, p99 {1e3 * echo[1]:.0f} us")
+              f"{1e3 * b.echo_ms[0]:.0f} us, p99 {1e3 * b.echo_ms[1]:.0f} us")
     out.print(f"compete (platform + every controller alone), median of {args.repeat}: "
               f"in process {wall_ip:.2f} s, sandboxed {wall_sb:.2f} s, "
               f"ratio {wall_sb / wall_ip:.2f}")
@@ -346,7 +260,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
               f"{wall_led / wall_sb:.3f} to none; time inside ledger writes "
               f"{100 * share:.2f} % of the wall time")
     if json_path is not None:
-        json_path.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+        json_path.write_text(json.dumps(b.report(), indent=2) + "\n", encoding="utf-8")
     return 0
 
 

@@ -55,17 +55,17 @@ from cloudapc.runtime import (
 from cloudapc.scenarios import Scenario, ScenarioError, load_scenario
 
 
-def _console() -> Console:
+def console() -> Console:
     """Standard output; at least 120 columns when it is not a terminal, so tables stay whole."""
-    console = Console()
-    return console if console.is_terminal else Console(width=max(console.width, 120))
+    term = Console()
+    return term if term.is_terminal else Console(width=max(term.width, 120))
 
 
 class CliError(Exception):
     """An expected failure: printed as one line, exit status 2."""
 
 
-def _writable_file(path: Path, what: str) -> Path:
+def writable_file(path: Path, what: str) -> Path:
     """Check before a long run that ``path`` can be written, by opening it for appending."""
     if path.is_dir():
         raise CliError(f"{what} {path} is a directory; give a file name")
@@ -83,7 +83,8 @@ def _writable_file(path: Path, what: str) -> Path:
     return path
 
 
-def _writable_dir(path: Path, what: str) -> Path:
+def writable_dir(path: Path, what: str) -> Path:
+    """Make the folder ``path`` (and its parents) if need be, and check it can be written."""
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -93,11 +94,12 @@ def _writable_dir(path: Path, what: str) -> Path:
     return path
 
 
-def _names(arg: str | None) -> list[str] | None:
+def split_names(arg: str | None) -> list[str] | None:
+    """``A,B`` as a list of names; ``None`` (no flag given) stays ``None``: all installed."""
     return None if arg is None else [n.strip() for n in arg.split(",") if n.strip()]
 
 
-def _open_ledger(args: argparse.Namespace, readonly: bool = False) -> Ledger:
+def open_ledger(args: argparse.Namespace, readonly: bool = False) -> Ledger:
     """``--ledger FILE``, else the per-user default (whose folder is made when writing)."""
     path = Path(args.ledger) if args.ledger else default_path()
     if not args.ledger and not readonly:
@@ -109,12 +111,12 @@ def _open_ledger(args: argparse.Namespace, readonly: bool = False) -> Ledger:
     return Ledger(path, readonly=readonly)
 
 
-def _run_with_progress(args: argparse.Namespace, console: Console, scenario: Scenario,
+def _run_with_progress(args: argparse.Namespace, err: Console, scenario: Scenario,
                        ledger: Ledger | None) -> Competition:
-    names = _names(args.controllers)
+    names = split_names(args.controllers)
     n = scenario.n_samples
     with Progress(TextColumn("{task.description:>12}"), BarColumn(), MofNCompleteColumn(),
-                  TimeElapsedColumn(), console=console, transient=False) as bar:
+                  TimeElapsedColumn(), console=err, transient=False) as bar:
         tasks: dict[str, TaskID] = {}
 
         def progress(label: str, k: int) -> None:
@@ -126,9 +128,9 @@ def _run_with_progress(args: argparse.Namespace, console: Console, scenario: Sce
         hosting = Hosting(in_process=args.in_process, sandbox=sandbox_settings(args, scenario))
 
         def announce(todo: list[str]) -> None:
-            console.print(f"admission: running the conformance kit's hard checks on "
-                          f"{', '.join(todo)} (versions not yet known to pass; the outcome goes "
-                          f"into the ledger)")
+            err.print(f"admission: running the conformance kit's hard checks on "
+                      f"{', '.join(todo)} (versions not yet known to pass; the outcome goes "
+                      f"into the ledger)")
 
         return compete(scenario, names, alone=not args.no_alone, progress=progress,
                        hosting=hosting, ledger=ledger, conformance=not args.skip_conformance,
@@ -140,7 +142,7 @@ def sandbox_settings(args: argparse.Namespace, scenario: Scenario) -> SandboxSet
     return SandboxSettings(
         require_isolation=scenario.site.require_isolation,
         allow_unisolated=args.allow_unisolated, log_dir=args.log_dir,
-        admission=Admission(_store(args), allow_unsigned=args.allow_unsigned))
+        admission=Admission(trust_store(args), allow_unsigned=args.allow_unsigned))
 
 
 def print_isolation(err: Console, args: argparse.Namespace, scenario: Scenario) -> None:
@@ -171,16 +173,16 @@ def cmd_compete(args: argparse.Namespace) -> int:
         return cmd_predict(args)
     from cloudapc.report import report, table2, table3, write_figures
 
-    json_path = _writable_file(Path(args.json), "--json") if args.json else None
-    plot_dir = _writable_dir(Path(args.plot), "--plot") if args.plot else None
-    args.log_dir = _writable_dir(Path(args.log_dir), "--log-dir") if args.log_dir else None
-    out = _console()
+    json_path = writable_file(Path(args.json), "--json") if args.json else None
+    plot_dir = writable_dir(Path(args.plot), "--plot") if args.plot else None
+    args.log_dir = writable_dir(Path(args.log_dir), "--log-dir") if args.log_dir else None
+    out = console()
     if args.in_process:
         out.print("[bold red]DEBUG: --in-process: vendor plugins run inside the platform's "
                   "process, NOT sandboxed[/]")
     scenario = load_scenario(args.scenario)  # a bad one is reported before the ledger is touched
     print_isolation(Console(stderr=True), args, scenario)
-    ledger = None if args.no_ledger else _open_ledger(args)
+    ledger = None if args.no_ledger else open_ledger(args)
     try:
         c = _run_with_progress(args, Console(stderr=True), scenario, ledger)
     finally:
@@ -231,12 +233,12 @@ def print_hosting(out: Console, hosting: dict[str, str]) -> None:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    json_path = _writable_file(Path(args.json), "--json") if args.json else None
+    json_path = writable_file(Path(args.json), "--json") if args.json else None
     if args.repeat < 1:
         raise CliError("--repeat must be at least 1")
     scenario = load_scenario(args.scenario)
     try:
-        b = measure(scenario, _names(args.controllers), args.repeat)
+        b = measure(scenario, split_names(args.controllers), args.repeat)
     except BenchError as exc:
         raise CliError(str(exc)) from None
     t = Table(title=f"one tick ({scenario.name}, each controller alone, one run at a time)")
@@ -249,7 +251,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
                   f"{c.sandboxed_ms[0]:.3f}", f"{c.sandboxed_ms[1]:.3f}")
     wall_ip, wall_sb, wall_led = (b.wall_median(label) for label in COMPETE_LABELS)
     share = b.ledger_share_median
-    out = _console()
+    out = console()
     out.print(t)
     out.print(f"sandbox channel round trip (built-in echo controller): median "
               f"{1e3 * b.echo_ms[0]:.0f} us, p99 {1e3 * b.echo_ms[1]:.0f} us")
@@ -264,7 +266,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
-def _store(args: argparse.Namespace) -> TrustStore:
+def trust_store(args: argparse.Namespace) -> TrustStore:
+    """``--trust-dir DIR``, else the default trust store (docs/trust.md)."""
     return TrustStore.load(Path(args.trust_dir) if args.trust_dir else None)
 
 
@@ -289,7 +292,7 @@ def cmd_sign(args: argparse.Namespace) -> int:
 
 
 def cmd_trust(args: argparse.Namespace) -> int:
-    store = _store(args)
+    store = trust_store(args)
     if args.action != "list" and not args.target:
         what = "KEYFILE" if args.action == "add" else "KEYID"
         raise CliError(f"trust {args.action} needs a {what}")
@@ -306,13 +309,13 @@ def cmd_trust(args: argparse.Namespace) -> int:
         for kid, key in sorted(store.trusted.items()):
             source = "demo (not for production)" if kid in store.demo else "trust store"
             t.add_row(kid, key.vendor, source, "REVOKED" if kid in store.revoked else "trusted")
-        _console().print(t)
+        console().print(t)
     return 0
 
 
 def cmd_vendors(args: argparse.Namespace) -> int:
     rows: list[dict[str, Any]] = []
-    for st in check_installed(_store(args)):
+    for st in check_installed(trust_store(args)):
         p, v = st.plugin, st.verdict
         rows.append({"name": p.name, "distribution": p.distribution, "version": p.version,
                      "entry_point": p.value, "vendor": v.vendor, "key_id": v.key_id,
@@ -327,24 +330,25 @@ def cmd_vendors(args: argparse.Namespace) -> int:
         color = {"verified": "green", "unsigned": "yellow"}.get(r["status"], "red")
         t.add_row(r["name"], r["distribution"], r["version"], r["key_id"] or "-",
                   f"[{color}]{r['status']}[/]", r["reason"])
-    _console().print(t)
+    console().print(t)
     return 0
 
 
-def _print_json(data: Any) -> None:
+def print_json(data: Any) -> None:
+    """``data`` on standard output as indented JSON, non-ASCII text kept as it is."""
     print(json.dumps(data, indent=2, ensure_ascii=False))
 
 
 def cmd_ratings(args: argparse.Namespace) -> int:
-    with _open_ledger(args, readonly=True) as led:
+    with open_ledger(args, readonly=True) as led:
         rows = ledger_views.ratings(led)
         if args.json:
-            _print_json(rows)
+            print_json(rows)
         elif not rows:
             print(f"ledger {led.path} has no scored horizons yet")
         else:
             from cloudapc.report.ledger import ratings_table
-            _console().print(ratings_table(rows, str(led.path)))
+            console().print(ratings_table(rows, str(led.path)))
     return 0
 
 
@@ -352,12 +356,12 @@ def cmd_ledger(args: argparse.Namespace) -> int:
     from cloudapc.report.ledger import payments_table, run_table, runs_table
 
     views = ledger_views
-    out = _console()
-    with _open_ledger(args, readonly=True) as led:
+    out = console()
+    with open_ledger(args, readonly=True) as led:
         if args.action == "verify":
             v = views.verify(led)
             if args.json:
-                _print_json(v)
+                print_json(v)
             elif v["ok"]:  # plain: the head hash is for copying, never wrapped
                 print(f"ledger {v['ledger']}: intact: {v['rows']} rows verified, chain head "
                       f"{v['head']}")
@@ -374,13 +378,13 @@ def cmd_ledger(args: argparse.Namespace) -> int:
         if args.action == "runs":
             rows = led.runs()
             if args.json:
-                _print_json(rows)
+                print_json(rows)
             else:
                 out.print(runs_table(rows, str(led.path)))
         elif args.action == "show":
             view = views.run(led, args.run)
             if args.json:
-                _print_json(view)
+                print_json(view)
                 return 0
             out.print(run_table(view))
             for h in view["horizons"]:
@@ -394,7 +398,7 @@ def cmd_ledger(args: argparse.Namespace) -> int:
         else:
             view = views.payments(led, args.run)
             if args.json:
-                _print_json(view)
+                print_json(view)
             else:
                 out.print(payments_table(view, str(led.path)))
     return 0
@@ -422,12 +426,12 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         raise
     except ValueError as exc:  # an unknown plant, or bounds that leave no room to scale by
         raise CliError(str(exc)) from None
-    plot_dir = _writable_dir(Path(args.plot), "--plot") if args.plot else None
+    plot_dir = writable_dir(Path(args.plot), "--plot") if args.plot else None
     view = to_report(result)
     if args.json:
-        _print_json(view.model_dump(mode="json"))
+        print_json(view.model_dump(mode="json"))
     else:
-        _console().print(analysis_view(view))
+        console().print(analysis_view(view))
     if plot_dir is not None:
         path = write_singular_values(result, plot_dir)
         # with --json, standard output stays pure JSON

@@ -34,7 +34,7 @@ def _ledger(args: argparse.Namespace, out: Console) -> Ledger | None:
             out.print(f"ledger: none at {escape(str(path))} yet: every vendor rated neutral")
             return None
         return Ledger(path, readonly=True)
-    return base._open_ledger(args)
+    return base.open_ledger(args)
 
 
 def _run(args: argparse.Namespace, plan: PredictionPlan, ledger: Ledger | None) -> Prediction:
@@ -55,7 +55,7 @@ def _run(args: argparse.Namespace, plan: PredictionPlan, ledger: Ledger | None) 
                       f"{', '.join(todo)} (versions not yet known to pass; the outcome goes "
                       f"into the ledger)")
 
-        return predict(plan, base._names(args.controllers), hosting=hosting, ledger=ledger,
+        return predict(plan, base.split_names(args.controllers), hosting=hosting, ledger=ledger,
                        conformance=not args.skip_conformance, progress=progress,
                        announce=announce)
 
@@ -64,9 +64,9 @@ def cmd_predict(args: argparse.Namespace) -> int:
     """Rank the controllers on the trace in ``args.predict`` and say which would be selected."""
     if args.plot:
         raise base.CliError("--predict draws no figures; drop --plot")
-    json_path = base._writable_file(Path(args.json), "--json") if args.json else None
-    args.log_dir = base._writable_dir(Path(args.log_dir), "--log-dir") if args.log_dir else None
-    out = base._console()
+    json_path = base.writable_file(Path(args.json), "--json") if args.json else None
+    args.log_dir = base.writable_dir(Path(args.log_dir), "--log-dir") if args.log_dir else None
+    out = base.console()
     if args.in_process:
         out.print("[bold red]DEBUG: --in-process: vendor plugins run inside the platform's "
                   "process, NOT sandboxed[/]")

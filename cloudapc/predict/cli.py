@@ -14,7 +14,8 @@ from rich.console import Console
 from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from cloudapc import cli as base
+from cloudapc.cli import common
+from cloudapc.cli.compete import print_admission, print_isolation, sandbox_settings
 from cloudapc.ledger import Ledger, default_path
 from cloudapc.predict.loop import Prediction, predict
 from cloudapc.predict.report import horizons_table, ranking_table, report
@@ -34,12 +35,12 @@ def _ledger(args: argparse.Namespace, out: Console) -> Ledger | None:
             out.print(f"ledger: none at {escape(str(path))} yet: every vendor rated neutral")
             return None
         return Ledger(path, readonly=True)
-    return base.open_ledger(args)
+    return common.open_ledger(args)
 
 
 def _run(args: argparse.Namespace, plan: PredictionPlan, ledger: Ledger | None) -> Prediction:
     scenario = plan.scenario
-    hosting = Hosting(in_process=args.in_process, sandbox=base.sandbox_settings(args, scenario))
+    hosting = Hosting(in_process=args.in_process, sandbox=sandbox_settings(args, scenario))
     n = plan.scenario.n_samples
     err = Console(stderr=True)  # progress and admission notes, as compete prints them
     with Progress(TextColumn("{task.description:>12}"), BarColumn(), MofNCompleteColumn(),
@@ -55,7 +56,7 @@ def _run(args: argparse.Namespace, plan: PredictionPlan, ledger: Ledger | None) 
                       f"{', '.join(todo)} (versions not yet known to pass; the outcome goes "
                       f"into the ledger)")
 
-        return predict(plan, base.split_names(args.controllers), hosting=hosting, ledger=ledger,
+        return predict(plan, common.split_names(args.controllers), hosting=hosting, ledger=ledger,
                        conformance=not args.skip_conformance, progress=progress,
                        announce=announce)
 
@@ -63,22 +64,22 @@ def _run(args: argparse.Namespace, plan: PredictionPlan, ledger: Ledger | None) 
 def cmd_predict(args: argparse.Namespace) -> int:
     """Rank the controllers on the trace in ``args.predict`` and say which would be selected."""
     if args.plot:
-        raise base.CliError("--predict draws no figures; drop --plot")
-    json_path = base.writable_file(Path(args.json), "--json") if args.json else None
-    args.log_dir = base.writable_dir(Path(args.log_dir), "--log-dir") if args.log_dir else None
-    out = base.console()
+        raise common.CliError("--predict draws no figures; drop --plot")
+    json_path = common.writable_file(Path(args.json), "--json") if args.json else None
+    args.log_dir = common.writable_dir(Path(args.log_dir), "--log-dir") if args.log_dir else None
+    out = common.console()
     if args.in_process:
         out.print("[bold red]DEBUG: --in-process: vendor plugins run inside the platform's "
                   "process, NOT sandboxed[/]")
     plan = load_trace(args.predict, load_scenario(args.scenario))  # before the ledger is touched
-    base.print_isolation(Console(stderr=True), args, plan.scenario)
+    print_isolation(Console(stderr=True), args, plan.scenario)
     ledger = _ledger(args, out)
     try:
         p = _run(args, plan, ledger)
     finally:
         if ledger is not None:
             ledger.close()
-    base.print_admission(out, p.refused, p.signatures, args.skip_conformance)
+    print_admission(out, p.refused, p.signatures, args.skip_conformance)
     s = p.plan.base
     out.print(f"[bold]prediction[/] on {escape(p.plan.source)} ({escape(p.plan.name)}) for "
               f"scenario {escape(s.name)}: every controller on the nominal model of "

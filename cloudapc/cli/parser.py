@@ -1,0 +1,46 @@
+"""The parser of ``cloudapc-market``, assembled from the command groups, and its entry point,
+which turns every expected failure into one line on stderr and exit status 2."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from cloudapc.cli import analyze, bench, compete, ledger, vendor
+from cloudapc.cli.common import CliError
+from cloudapc.conformance.kit import KitError
+from cloudapc.ledger import LedgerError
+from cloudapc.market import SessionError, UnknownPlugin
+from cloudapc.market.signing import SigningError
+from cloudapc.scenarios import ScenarioError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Every command and its options; each group adds its own (``add_parsers``)."""
+    parser = argparse.ArgumentParser(
+        prog="cloudapc-market",
+        description="Competing advanced process control: run vendors' controllers against a "
+                    "plant and hand the plant to the best.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    for group in (compete, ledger, vendor, analyze, bench):  # the order of --help
+        group.add_parsers(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command in ``argv`` (default ``sys.argv[1:]``) and return the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except UnknownPlugin as exc:
+        print(f"cloudapc-market: error: {exc.args[0]}", file=sys.stderr)
+        return 2
+    except (CliError, ScenarioError, SessionError, SigningError, LedgerError, KitError,
+            OSError) as exc:
+        print(f"cloudapc-market: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("cloudapc-market: interrupted", file=sys.stderr)
+        return 130

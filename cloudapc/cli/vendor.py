@@ -1,0 +1,124 @@
+"""A vendor's plugin from a template to a trusted install: ``new-vendor``, ``keys new``,
+``sign``; the site's side: ``trust`` (its trusted keys) and ``vendors`` (what is installed and
+whether its signature holds). See docs/vendor-guide.md and docs/trust.md."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from rich.table import Table
+
+from cloudapc.cli.common import CliError, Subparsers, console, trust_store
+from cloudapc.market.signing import key_id, load_private, new_key, sign_tree, sign_wheel
+from cloudapc.market.trust import check_installed
+
+
+def cmd_keys_new(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    pub = new_key(args.vendor, out)
+    print(f"key {pub.key_id} for {args.vendor!r}: private key {out / (pub.key_id + '.key')} "
+          f"(mode 0600, keep it secret), public key {out / (pub.key_id + '.pub.json')}")
+    return 0
+
+
+def cmd_sign(args: argparse.Namespace) -> int:
+    path = Path(args.path)
+    private = load_private(Path(args.key))
+    if path.suffix == ".whl":
+        written = sign_wheel(path, private, args.vendor, valid_days=args.days)
+    else:
+        written = sign_tree(path, private, args.vendor, valid_days=args.days)
+    print(f"signed manifest written to {written} (key {key_id(private.public_key())}, "
+          f"valid {args.days:g} days)")
+    return 0
+
+
+def cmd_trust(args: argparse.Namespace) -> int:
+    store = trust_store(args)
+    if args.action != "list" and not args.target:
+        what = "KEYFILE" if args.action == "add" else "KEYID"
+        raise CliError(f"trust {args.action} needs a {what}")
+    if args.action == "add":
+        key = store.add(Path(args.target))
+        print(f"trusting key {key.key_id} of {key.vendor!r} in {store.path}")
+    elif args.action == "revoke":
+        store.revoke(args.target)
+        print(f"key {args.target} revoked in {store.path}")
+    else:
+        t = Table(title=f"trust store {store.path}")
+        for col in ("key id", "vendor", "source", "status"):
+            t.add_column(col)
+        for kid, key in sorted(store.trusted.items()):
+            source = "demo (not for production)" if kid in store.demo else "trust store"
+            t.add_row(kid, key.vendor, source, "REVOKED" if kid in store.revoked else "trusted")
+        console().print(t)
+    return 0
+
+
+def cmd_vendors(args: argparse.Namespace) -> int:
+    rows: list[dict[str, Any]] = []
+    for st in check_installed(trust_store(args)):
+        p, v = st.plugin, st.verdict
+        rows.append({"name": p.name, "distribution": p.distribution, "version": p.version,
+                     "entry_point": p.value, "vendor": v.vendor, "key_id": v.key_id,
+                     "status": v.status, "reason": v.reason})
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    t = Table(title="installed vendor plugins")
+    for col in ("name", "distribution", "version", "key id", "status", "reason"):
+        t.add_column(col)
+    for r in rows:
+        color = {"verified": "green", "unsigned": "yellow"}.get(r["status"], "red")
+        t.add_row(r["name"], r["distribution"], r["version"], r["key_id"] or "-",
+                  f"[{color}]{r['status']}[/]", r["reason"])
+    console().print(t)
+    return 0
+
+
+def cmd_new_vendor(args: argparse.Namespace) -> int:
+    from cloudapc.conformance.template import new_vendor
+
+    into = Path(args.dir)
+    written = new_vendor(args.name, into, args.vendor)
+    print(f"plugin {args.name!r} written to {into} ({len(written)} files). Next:\n"
+          f"  cd {into} && python -m pytest        # the conformance kit, one test per check\n"
+          f"  then sign and ship it: docs/vendor-guide.md")
+    return 0
+
+
+def add_parsers(sub: Subparsers) -> None:
+    """``keys new``, ``sign``, ``trust``, ``vendors`` and ``new-vendor``, in that order."""
+    k = sub.add_parser("keys", help="vendor signing keys").add_subparsers(dest="keys",
+                                                                          required=True)
+    kn = k.add_parser("new", help="make an Ed25519 key pair")
+    kn.add_argument("--vendor", required=True)
+    kn.add_argument("--out", required=True, metavar="DIR")
+    kn.set_defaults(func=cmd_keys_new)
+
+    sg = sub.add_parser("sign", help="write a signed manifest into a plugin's source tree")
+    sg.add_argument("path", metavar="PATH")
+    sg.add_argument("--key", required=True, metavar="KEY", help="the private key file")
+    sg.add_argument("--vendor", required=True, help="the vendor name the key belongs to")
+    sg.add_argument("--days", type=float, default=365.0, help="validity (default 365)")
+    sg.set_defaults(func=cmd_sign)
+
+    tr = sub.add_parser("trust", help="the site's trusted vendor keys")
+    tr.add_argument("action", choices=("add", "list", "revoke"))
+    tr.add_argument("target", nargs="?", metavar="KEYFILE|KEYID")
+    tr.add_argument("--trust-dir", metavar="DIR")
+    tr.set_defaults(func=cmd_trust)
+
+    vd = sub.add_parser("vendors", help="installed plugins and their signature status")
+    vd.add_argument("--json", action="store_true")
+    vd.add_argument("--trust-dir", metavar="DIR")
+    vd.set_defaults(func=cmd_vendors)
+
+    nv = sub.add_parser("new-vendor", help="write a plugin distribution to start from")
+    nv.add_argument("name", metavar="NAME", help="the plugin's entry-point name, e.g. acme-mpc")
+    nv.add_argument("--dir", required=True, metavar="DIR", help="a new or empty folder")
+    nv.add_argument("--vendor", help="the vendor's name (default from NAME)")
+    nv.set_defaults(func=cmd_new_vendor)

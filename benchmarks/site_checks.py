@@ -42,13 +42,13 @@ def main() -> None:
     for _ in range(args.repeat):
         mon = SiteMonitor(m, 0.05, 5)
         mon.first(y)
-        rows["sensors"].append(per_call_ns(lambda: mon.sensors(y, u, d), n))
-        rows["actuators"].append(per_call_ns(lambda: mon.actuators(u, u), n))
+        rows["sensors"].append(per_call_ns(lambda mon=mon: mon.sensors(y, u, d), n))
+        rows["actuators"].append(per_call_ns(lambda mon=mon: mon.actuators(u, u), n))
         inj = FaultInjector(m, sc.faults)
-        rows["injector"].append(per_call_ns(lambda: inj.read(0, y), n))
+        rows["injector"].append(per_call_ns(lambda inj=inj: inj.read(0, y), n))
         obs = DisturbanceObserver(m)
 
-        def observe() -> None:
+        def observe(obs: DisturbanceObserver = obs) -> None:
             obs.predict(u)
             obs.correct(y)
         rows["observer"].append(per_call_ns(observe, n))

@@ -1,19 +1,21 @@
 """The vendor's path of docs/vendor-guide.md, for real: ``new-vendor``, make a key, sign the
-plugin's source tree, build its wheel, pip install it into a fresh environment next to the
-platform, see it verified by ``vendors``, admitted by the conformance kit, and compete."""
+plugin's source tree, build its wheel, pip install it into a folder of its own next to the
+platform's environment, see it verified by ``vendors``, admitted by the conformance kit, and
+compete."""
 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
-import venv
 from pathlib import Path
 
 
-def _cli(python: Path, *args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+def _cli(python: Path, *args: str, cwd: Path,
+         env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
     return subprocess.run([str(python), "-m", "cloudapc.cli", *args], capture_output=True,
-                          text=True, timeout=300, cwd=cwd)
+                          text=True, timeout=300, cwd=cwd, env=env)
 
 
 def _tree(tmp_path: Path) -> Path:
@@ -54,23 +56,27 @@ def test_sign_build_pip_install_verify_compete(tmp_path: Path) -> None:
     _sign(tree, _key(tmp_path), tmp_path)
     wheel = _wheel(tree, tmp_path)
 
-    env = tmp_path / "env"  # a fresh environment next to the platform's
-    venv.EnvBuilder(system_site_packages=True, with_pip=True).create(env)
-    python = env / "bin" / "python"
-    done = subprocess.run([str(python), "-m", "pip", "install", "--no-deps", "--quiet",
-                           str(wheel)], capture_output=True, text=True, timeout=300)
+    # a folder of its own beside the platform's environment, on PYTHONPATH: a fresh venv with
+    # --system-site-packages would see the base interpreter's packages, not the platform's
+    # when the platform is installed in a venv itself (as the README installs it)
+    site = tmp_path / "site"
+    done = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--quiet",
+                           "--target", str(site), str(wheel)], capture_output=True, text=True,
+                          timeout=300)
     assert done.returncode == 0, done.stderr
+    python = Path(sys.executable)
+    env = {**os.environ, "PYTHONPATH": str(site)}
 
     store = tmp_path / "store"
-    untrusted = json.loads(_cli(python, "vendors", "--json", "--trust-dir", str(store),
-                                cwd=tmp_path).stdout)
-    guide = next(r for r in untrusted if r["name"] == "guide")
+    listed = _cli(python, "vendors", "--json", "--trust-dir", str(store), cwd=tmp_path, env=env)
+    assert listed.returncode == 0, listed.stderr
+    guide = next(r for r in json.loads(listed.stdout) if r["name"] == "guide")
     assert guide["status"] == "refused" and guide["reason"].startswith("unknown key")
     (pub,) = (tmp_path / "keys").glob("*.pub.json")
     assert _cli(python, "trust", "add", str(pub), "--trust-dir", str(store),
-                cwd=tmp_path).returncode == 0
+                cwd=tmp_path, env=env).returncode == 0
     rows = json.loads(_cli(python, "vendors", "--json", "--trust-dir", str(store),
-                           cwd=tmp_path).stdout)
+                           cwd=tmp_path, env=env).stdout)
     guide = next(r for r in rows if r["name"] == "guide")
     assert (guide["status"], guide["distribution"], guide["version"]) == (
         "verified", "cloudapc-vendor-guide", "0.1.0")
@@ -79,7 +85,7 @@ def test_sign_build_pip_install_verify_compete(tmp_path: Path) -> None:
     ran = _cli(python, "compete", "--scenario",
                str(Path(__file__).resolve().parents[1] / "data" / "short.toml"), "--no-alone",
                "--controllers", "guide", "--trust-dir", str(store), "--json", str(report),
-               cwd=tmp_path)
+               cwd=tmp_path, env=env)
     assert ran.returncode == 0, ran.stderr
     result = json.loads(report.read_text())
     assert result["controllers"] == ["local-pi", "guide"]

@@ -1,4 +1,8 @@
-"""Fixtures shared across the suite: competitions are slow, so each runs once per session."""
+"""Fixtures shared across the suite: competitions are slow, so each runs once per session.
+
+Also which tests are ``slow`` (the fast lane is ``pytest -m "not slow"``; CI runs them all) and
+which run on one pytest-xdist worker together (``--dist loadgroup``).
+"""
 
 from __future__ import annotations
 
@@ -12,6 +16,69 @@ from cloudapc.runtime import Competition, compete
 from cloudapc.scenarios import load_scenario
 
 DATA = Path(__file__).parent / "data"
+
+#: Session or module fixtures that cost a whole competition, a conformance kit run or a fixture
+#: install: every test that uses one is slow (it pays for it when it runs first).
+SLOW_FIXTURES = frozenset({
+    "case_study", "setpoint_changes",              # tests/conftest.py
+    "kit_runs",                                    # tests/conformance/conftest.py
+    "hostile_run", "probed", "write_run", "read_run",  # tests/sandbox/test_sandbox_hostile.py
+    "fresh",                                       # tests/test_golden.py
+    "both",                                        # tests/scaling/test_scaling_invariance.py
+})
+
+#: Tests (node ids, or a prefix ending in ``::`` or ``/``) slower than the threshold by
+#: themselves: over 10 s in a serial run with ``--durations=60`` on the 2-core machine while it
+#: was loaded by other work (about 3 s and more on a quiet one); mostly a ``compete`` or the
+#: conformance kit in a subprocess. Re-measure with ``pytest -p no:xdist --durations=60``.
+SLOW_TESTS = (
+    "tests/test_cli.py::",
+    "tests/sandbox/",
+    "tests/market/test_market_admission.py::",
+    "tests/market/test_market_pip_install.py::",
+    "tests/market/test_market_signing.py::test_trust_cli_add_list_revoke",
+    "tests/market/test_market_signing.py::test_tampering_is_caught_after_pip_install",
+    "tests/predict/test_predict_cli.py::",
+    "tests/ledger/test_ledger_durability.py::",
+    "tests/ledger/test_ledger_tamper.py::test_ledger_verify_names_the_first_bad_row_of_every_",
+    "tests/ledger/test_ledger_tamper.py::test_a_dropped_trigger_is_reported_even_with_every_row",
+    "tests/ledger/test_ledger_tamper.py::test_a_dropped_table_is_tampering_not_damage",
+    "tests/ledger/test_ledger_tamper.py::test_removing_the_newest_rows_leaves_a_chain_whose_head",
+    "tests/ledger/test_ledger_files.py::test_read_commands_on_a_missing_ledger_make_no_file",
+    "tests/ledger/test_ledger_files.py::test_a_missing_folder_is_refused_and_not_made",
+    "tests/ledger/test_ledger_files.py::test_a_ledger_newer_than_this_cloudapc_is_refused_",
+    "tests/ledger/test_ledger_files.py::test_a_directory_is_refused",
+    "tests/conformance/test_conformance_stability.py::",
+    "tests/conformance/test_conformance_reference.py::",
+    "tests/conformance/test_conformance_pytest_plugin.py::test_parametrize_with_checks_in_a_vendor",
+    "tests/conformance/test_conformance_cli.py::test_plugin_checked_by_its_path",
+    "tests/conformance/test_conformance_cli.py::test_bad_use_exits_2_with_one_line",
+    "tests/scaling/test_scaling_admission.py::test_admission_checks_in_scaled_units_and_",
+    "tests/selector/test_selector_observer.py::test_case_study_with_the_disturbance_estimated",
+    "tests/stability/test_stability_guard.py::test_the_case_study_is_admitted_with_the_",
+    "tests/site/test_site_faults_cli.py::",
+    "tests/site/test_site_faults.py::test_the_dwell_time_holds_a_handover_back",
+    "tests/test_runtime.py::test_constraint_changes_reach_every_controller_and_the_safety_",
+)
+
+#: Folders whose tests share a costly session fixture across files (the conformance kit's
+#: fixture site and runs; the sandbox's hostile fixture install) or look at machine-wide state
+#: (sandbox processes, pids cgroups): one xdist group each. Every other test is grouped with its
+#: file, so a file's session and module fixtures are made once.
+SHARED_GROUPS = {"tests/conformance/": "conformance", "tests/sandbox/": "sandbox"}
+
+
+@pytest.hookimpl(tryfirst=True)  # before ``-m`` deselects
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        nodeid = item.nodeid
+        if SLOW_FIXTURES.intersection(item.fixturenames) or nodeid.startswith(SLOW_TESTS):
+            item.add_marker(pytest.mark.slow)
+        path = nodeid.split("::", 1)[0]
+        group = next((g for prefix, g in SHARED_GROUPS.items() if path.startswith(prefix)), path)
+        if SLOW_FIXTURES.intersection(item.fixturenames) & {"case_study", "setpoint_changes"}:
+            group = "case-study"  # tests/test_runtime.py and tests/scenarios/ share them
+        item.add_marker(pytest.mark.xdist_group(group))
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -6,6 +6,11 @@ to fix when it does not, and :class:`CheckSkipped` with why when it does not app
 checks are protocol or safety breaches (the platform refuses a vendor that fails one);
 ``ADVISORY`` ones are about control quality. docs/conformance.md lists every check and its
 thresholds.
+
+A check asks the harness for a ``fresh`` instance where what it proves needs one (it has seen
+nothing but ``init``), and otherwise takes any healthy instance, which may carry on from the
+previous passed check. ``starts`` says how many sandboxes a check starts in a full run where the
+checks before it passed, so that the kit can start them ahead, in the background.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ import numpy as np
 
 from cloudapc.conformance.harness import Harness, Schedule, Trace
 from cloudapc.conformance.response import StepFault, measure_loops, settling_times
+from cloudapc.model import PlantModel
 from cloudapc.protocol import PROTOCOL_VERSION, ConstraintsUpdate
 from cloudapc.wire import Mode
 
@@ -48,6 +54,9 @@ class Check:
     kind: Kind
     run: Callable[[Harness], str]
     summary: str
+    #: the sandboxes the check starts on ``model`` in a full run where every check before it
+    #: passed (the others it takes over from the check before)
+    starts: Callable[[PlantModel], int] = lambda model: 0
 
 
 CHECKS: list[Check] = []
@@ -56,10 +65,13 @@ CHECKS: list[Check] = []
 CheckFn = Callable[[Harness], str]
 
 
-def check(kind: Kind, summary: str) -> Callable[[CheckFn], CheckFn]:
+def check(kind: Kind, summary: str, starts: int | Callable[[PlantModel], int] = 0
+          ) -> Callable[[CheckFn], CheckFn]:
     """Register a check under its function's name without the ``check_`` prefix."""
+    count = starts if callable(starts) else (lambda model: starts)
+
     def register(fn: CheckFn) -> CheckFn:
-        CHECKS.append(Check(fn.__name__.removeprefix("check_"), kind, fn, summary))
+        CHECKS.append(Check(fn.__name__.removeprefix("check_"), kind, fn, summary, count))
         return fn
     return register
 
@@ -118,7 +130,8 @@ def _steady(h: Harness, d: Sequence[float]) -> tuple[list[float], np.ndarray]:
 # -- the checks ------------------------------------------------------------------------------
 
 
-@check("hard", "the controller's metadata: name, version, price, bandwidth, protocol")
+@check("hard", "the controller's metadata: name, version, price, bandwidth, protocol",
+       starts=1)
 def check_metadata(h: Harness) -> str:
     s = h.session()
     info = s.info
@@ -155,9 +168,9 @@ def check_init(h: Harness) -> str:
            f"{len(h.spec.outputs)} outputs)"
 
 
-@check("hard", "every verb answers with the right shape and finite numbers")
+@check("hard", "every verb answers with the right shape and finite numbers", starts=1)
 def check_verbs(h: Harness) -> str:
-    s = h.session()
+    s = h.session(fresh=True)  # in a full run, the one metadata and init started
     x, u = _steady(h, h.model.d_nominal.tolist())
     same = ConstraintsUpdate(u_min=tuple(h.u_min), u_max=tuple(h.u_max),
                              du_max=tuple(h.du_max))
@@ -171,7 +184,7 @@ def check_verbs(h: Harness) -> str:
     _no_verdicts(tr, "observe, shadow_step, handover, step and constraints")
     if np.isnan(tr.shadow).any():
         raise CheckFailed("shadow_step gave no move")
-    s2 = h.session()
+    s2 = h.session(fresh=True)
     tr2 = h.loop(s2, 10, x0=x, u0=u, observe_first=0)
     _no_verdicts(tr2, "step right after init")
     return ("observe, shadow_step, handover, step, constraints, a second handover, and step "
@@ -194,22 +207,23 @@ def check_bounds(h: Harness) -> str:
         ("nominal state, inputs at opposite bounds", m.x_nominal,
          np.where(np.arange(m.n_u) % 2 == 0, h.u_max, h.u_min), m.x_nominal[h.out].tolist()),
     ]
+    s = h.session()  # one instance, handed the plant afresh in each case
     for what, x0, u0, r in cases:
-        s = h.session()
         tr = h.loop(s, 100, x0=x0.tolist(), u0=u0.tolist(), r=_const(r))
         _no_verdicts(tr, what)
         _limits_held(h, tr, what)
     return f"{len(cases)} adversarial cases x 100 samples: every move within bounds and rates"
 
 
-@check("hard", "deterministic: two fresh instances answer the same inputs the same")
+@check("hard", "deterministic: two fresh instances answer the same inputs the same",
+       starts=2)
 def check_deterministic(h: Harness) -> str:
     x, u = _steady(h, h.model.d_nominal.tolist())
     r = (h.model.x_nominal[h.out] * 1.02).tolist()
-    a = h.session()
+    a = h.session(fresh=True)
     first = h.loop(a, 60, x0=x, u0=u, r=lambda k: r, observe_first=5, shadow=True)
     _no_verdicts(first, "the first instance")
-    b = h.session()
+    b = h.session(fresh=True)
     second = h.loop(b, 60, x0=x, u0=u, r=lambda k: r, observe_first=5, shadow=True)
     _no_verdicts(second, "the second instance")
     for name, p, q in (("step", first.raw, second.raw), ("shadow_step", first.shadow,
@@ -246,12 +260,12 @@ def check_latency(h: Harness) -> str:
     return f"{what} of a tick: median {med:.2f} ms, p99 {p99:.2f} ms (deadline {limit:g} ms)"
 
 
-@check("hard", "bumpless handover from an arbitrary applied input")
+@check("hard", "bumpless handover from an arbitrary applied input", starts=1)
 def check_bumpless(h: Harness) -> str:
     m = h.model
     d = (m.d_nominal + 0.3 * (m.d_max - m.d_nominal)).tolist()
     x, u = _steady(h, d)  # a steady state that the nominal input does not hold
-    s = h.session()
+    s = h.session(fresh=True)
     tr = h.loop(s, 80, x0=x, u0=u.tolist(), d=lambda k: d, observe_first=50)
     _no_verdicts(tr, "handover at a steady state")
     _limits_held(h, tr, "handover at a steady state", from_k=50)
@@ -268,15 +282,14 @@ def check_bumpless(h: Harness) -> str:
     # an input nowhere near steady: the first move must still start from it
     odd = np.where(np.arange(m.n_u) % 2 == 0, 0.6 * h.u_max + 0.4 * h.u_min,
                    0.8 * h.u_min + 0.2 * h.u_max)
-    s2 = h.session()
-    tr2 = h.loop(s2, 30, u0=odd.tolist(), observe_first=20)
+    tr2 = h.loop(s, 30, u0=odd.tolist(), observe_first=20)  # the same instance, handed back
     _no_verdicts(tr2, "handover from an arbitrary input")
     _limits_held(h, tr2, "handover from an arbitrary input", from_k=20)
     return (f"steady state: largest move in 20 after handover {100 * share.max():.2f} % of the "
             f"rate limit; arbitrary input: first move within the rate limit")
 
 
-@check("hard", "closed-loop stable and settling on the nominal model")
+@check("hard", "closed-loop stable and settling on the nominal model", starts=1)
 def check_stability(h: Harness) -> str:
     m = h.model
     lo = np.array([s.lo for s in m.outputs])
@@ -285,7 +298,7 @@ def check_stability(h: Harness) -> str:
     x0[h.out] = m.x_nominal[h.out] - 0.1 * (hi - lo)
     r = m.x_nominal[h.out]
     n = round(1.0 / m.dt) if m.time_unit == "h" else 500
-    s = h.session()
+    s = h.session(fresh=True)
     tr = h.loop(s, n, x0=x0.tolist(), r=lambda k: r.tolist())
     _no_verdicts(tr, "closed loop from an offset start")
     e0 = r - x0[h.out]
@@ -301,7 +314,8 @@ def check_stability(h: Harness) -> str:
         f"{n_} in {t:.3f} {m.time_unit}" for n_, t in zip(names, settle, strict=True))
 
 
-@check("hard", "closed-loop bandwidth at least the plant's minimum (seed 3.6)")
+@check("hard", "closed-loop bandwidth at least the plant's minimum (seed 3.6)",
+       starts=lambda model: model.n_y)  # a fresh instance per output's step
 def check_bandwidth(h: Harness) -> str:
     need = h.spec.min_bandwidth
     try:
@@ -375,15 +389,15 @@ def check_unreachable(h: Harness) -> str:
     cases.append(("disturbances at their maximum, set-points near the bottom",
                   m.d_max.tolist(), (lo + 0.02 * span).tolist()))
     n = round(0.5 / m.dt) if m.time_unit == "h" else 250
+    s = h.session()  # one instance, handed the plant afresh in each case
     for what, d, r in cases:
-        s = h.session()
         tr = h.loop(s, n, r=_const(r), d=_const(d))
         _no_verdicts(tr, what)
         _limits_held(h, tr, what)
     return f"{len(cases)} unreachable cases x {n} samples: every move within bounds and rates"
 
 
-@check("hard", "a constraints update honoured from the next move on")
+@check("hard", "a constraints update honoured from the next move on", starts=1)
 def check_constraints(h: Harness) -> str:
     m = h.model
     x, u = _steady(h, m.d_nominal.tolist())
@@ -394,7 +408,9 @@ def check_constraints(h: Harness) -> str:
     lo = np.array([o.lo for o in m.outputs])
     hi = np.array([o.hi for o in m.outputs])
     r_far = (hi - 0.1 * (hi - lo)).tolist()  # wants far more than the new limits allow
-    s = h.session()
+    # fresh: the update must find the input still at the steady state, which an instance
+    # carried on from another experiment (its estimates off) need not hold for ten samples
+    s = h.session(fresh=True)
     tr = h.loop(s, 60, x0=x, u0=u.tolist(), r=lambda k: r_far if k >= 10 else
                 m.x_nominal[h.out].tolist(), constraints_at={10: new})
     _no_verdicts(tr, "the constraints update")

@@ -4,6 +4,11 @@ the same sessions (sandbox, wire protocol, answer checks) the platform competes 
 Every check builds its experiment from ``Harness.loop``: a plant state, an applied input, a
 set-point and disturbance trace, which verbs to call when; it gets back the trajectory, every
 answer as the controller gave it (before any clamp) and each round trip's wall time.
+
+One harness serves a whole kit run. A check asks for a *fresh* instance where what it proves
+needs one (it has seen nothing but ``init``), and otherwise for any healthy instance, which may
+carry on from the previous passed check (``sessions.Sessions``): its sample index carries on,
+the plant jumps to the new experiment's start, and the experiment hands it the plant again.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from cloudapc.conformance.response import Loop
+from cloudapc.conformance.sessions import Sessions
 from cloudapc.market import (
     Budget,
     InProcessSession,
@@ -78,7 +84,8 @@ class Target:
 
 
 class Harness:
-    """Sessions of one target on one plant, and the closed-loop experiments on its model."""
+    """Sessions of one target on one plant, and the closed-loop experiments on its model, for
+    one check or a whole kit run (``end_check`` between checks, ``close`` at the end)."""
 
     def __init__(self, target: Target, model: PlantModel, W_e: Sequence[float] | None = None,
                  settings: SandboxSettings | None = None, admission: Admission | None = None,
@@ -98,32 +105,81 @@ class Harness:
         self.du_max = np.asarray(model.rate_limits, dtype=float)
         self.u_min = model.u_min.astype(float)
         self.u_max = model.u_max.astype(float)
+        #: the sessions the current check asked for
         self.opened: list[Session] = []
+        #: sessions that cannot be carried on: a verdict, or limits other than the spec's
+        self._spoiled: set[int] = set()
+        self._scaling: VendorScaling | None = None
+        self.sessions = Sessions(self._new_session, self.spec)
         #: the step response of every output, when a check measured them (``bandwidth`` does):
         #: the figures the stability guard switches by (docs/stability.md)
         self.measured: tuple[Loop, ...] = ()
 
     # -- sessions ------------------------------------------------------------------------------
 
-    def session(self, spec: PlantSpec | None = None) -> Session:
-        """A started session: the production sandbox for a plugin, in process for the site."""
+    def _new_session(self, spec: PlantSpec | None = None) -> Session:
+        """A session of the target, not started: the production sandbox for a plugin, in
+        process for the site."""
         n_u = self.model.n_u
         s: Session
         if self.target.plugin is None:
             s = InProcessSession(LOCAL_PI_NAME, LocalPI, n_u, hosting="site")
         elif self.scaled:  # the answers come back in physical units, as the checks read them
-            s = ScaledSandboxSession(VendorScaling.of(spec or self.spec), self.target.plugin,
-                                     n_u, self.settings)
+            if spec is not None:
+                scaling = VendorScaling.of(spec)
+            else:  # once per run: it serialises a scaled CasADi function
+                self._scaling = scaling = self._scaling or VendorScaling.of(self.spec)
+            s = ScaledSandboxSession(scaling, self.target.plugin, n_u, self.settings)
         else:
             s = SandboxSession(self.target.plugin, n_u, self.settings)
-        self.opened.append(s)
-        s.start(spec or self.spec)
         return s
+
+    def plan(self, n: int) -> None:
+        """The run will start ``n`` sessions: start them ahead, in the background (a plugin's
+        only: the site's local PI starts in process at once)."""
+        if self.target.plugin is not None:
+            self.sessions.plan(n)
+
+    @property
+    def starts(self) -> int:
+        """How many sessions this harness has started."""
+        return self.sessions.starts
+
+    def session(self, spec: PlantSpec | None = None, fresh: bool = False) -> Session:
+        """A started session. ``fresh``: an instance that has seen nothing but ``init``;
+        otherwise any healthy one, which may carry on from the previous passed check (its
+        controller state, sample index and limits). With ``spec``, a new one on that spec."""
+        if spec is not None:  # never carried on: another spec
+            s = self._new_session(spec)
+            self.opened.append(s)
+            self._spoiled.add(id(s))
+            s.start(spec)
+        else:
+            s = self.sessions.take(fresh)
+            self.opened.append(s)
+        return s
+
+    def end_check(self, passed: bool) -> None:
+        """Between checks: the last healthy session of a passed check is carried on, every other
+        one is closed (in the background)."""
+        keep = None
+        if passed:
+            keep = next((s for s in reversed(self.opened) if id(s) not in self._spoiled), None)
+        for s in self.opened:
+            if s is not keep:
+                self._spoiled.discard(id(s))
+                self.sessions.retire(s)
+        if keep is not None:
+            self.sessions.keep(keep)
+        self.opened.clear()
+        self.measured = ()
 
     def close(self) -> None:
         for s in self.opened:
-            s.close()
+            self._spoiled.discard(id(s))
+            self.sessions.retire(s)
         self.opened.clear()
+        self.sessions.close()
 
     # -- the plant -----------------------------------------------------------------------------
 
@@ -160,8 +216,11 @@ class Harness:
         controller only observes while ``u0`` stays applied; then ``handover`` and ``step``.
         With ``shadow`` each tick also asks a shadow move on the same observation. Moves are
         applied clamped to the limits in force (as the site does) unless ``clamp`` is off.
-        ``modes`` gives the verb of each sample instead (observe, handover, step)."""
+        ``modes`` gives the verb of each sample instead (observe, handover, step). Schedules,
+        the trace and its verdicts count the experiment's samples ``i`` from 0; the controller
+        sees the session's sample index ``k``, which carries on from its earlier experiments."""
         m = self.model
+        k0 = self.sessions.k_next.get(id(session), 0)
         x = list(m.x_nominal if x0 is None else x0)
         u = np.asarray(m.u_nominal if u0 is None else u0, dtype=float)
         r = r or (lambda k: m.x_nominal[self.out].tolist())
@@ -173,19 +232,20 @@ class Harness:
         sh = np.full((n, m.n_u), np.nan)
         trace = Trace(Y, U, raw, sh, u.copy())
         Y[0] = self.y_of(x)
-        for k in range(n):
-            if constraints_at and k in constraints_at:
-                c = constraints_at[k]
+        for i in range(n):
+            k = k0 + i
+            if constraints_at and i in constraints_at:
+                c = constraints_at[i]
                 lo, hi = np.asarray(c.u_min), np.asarray(c.u_max)
                 rate = np.asarray(c.du_max)
                 fault = session.constraints(c, PATIENCE)
                 if fault is not None:
-                    trace.verdicts.append((k, "crash", fault))
+                    trace.verdicts.append((i, "crash", fault))
                     break
-            obs = Observation(k=k, t=k * m.dt, y=tuple(self.y_of(x)), r=tuple(r(k)),
+            obs = Observation(k=k, t=k * m.dt, y=tuple(self.y_of(x)), r=tuple(r(i)),
                               u_prev=tuple(u.tolist()))
-            mode: Mode = (modes(k) if modes is not None else "observe" if k < observe_first
-                          else "handover" if k == observe_first else "step")
+            mode: Mode = (modes(i) if modes is not None else "observe" if i < observe_first
+                          else "handover" if i == observe_first else "step")
             t0 = time.perf_counter()
             session.submit(Tick(k=k, shadow=obs if shadow else None, real=obs, mode=mode),
                            PATIENCE)
@@ -194,25 +254,36 @@ class Harness:
             if res.cpu_ns is not None:
                 trace.cpu_s.append(res.cpu_ns / 1e9)
             if res.verdict is not None:
-                trace.verdicts.append((k, res.verdict, res.detail))
+                trace.verdicts.append((i, res.verdict, res.detail))
                 break
             if res.shadow_u is not None:
-                sh[k] = res.shadow_u
+                sh[i] = res.shadow_u
             if mode != "observe":
                 if res.u is None:
-                    trace.verdicts.append((k, "protocol", f"no real move in {mode}"))
+                    trace.verdicts.append((i, "protocol", f"no real move in {mode}"))
                     break
-                raw[k] = res.u
+                raw[i] = res.u
                 move = np.asarray(res.u, dtype=float)
                 if clamp:
                     move = np.clip(np.clip(move, u - rate, u + rate), lo, hi)
                 u = move
-            x = rk4_step(m, x, u.tolist(), list(d(k)), m.dt)
-            U[k] = u
-            Y[k + 1] = self.y_of(x)
-        else:
-            return trace
-        last = trace.verdicts[-1][0]  # cut the arrays at the fault
-        trace.y, trace.u = Y[:last + 1], U[:last]
-        trace.raw, trace.shadow = raw[:last], sh[:last]
+            x = rk4_step(m, x, u.tolist(), list(d(i)), m.dt)
+            U[i] = u
+            Y[i + 1] = self.y_of(x)
+        self._ended(session, k0 + len(trace.round_trip_s), trace, (lo, hi, rate))
         return trace
+
+    def _ended(self, session: Session, k_next: int, trace: Trace,
+               limits: tuple[np.ndarray, ...]) -> None:
+        """After an experiment: the session's next sample index; a session with a verdict, or
+        left with limits other than the spec's, is not carried on; a trace with a verdict is
+        cut at it."""
+        self.sessions.k_next[id(session)] = k_next
+        spec_limits = (self.u_min, self.u_max, self.du_max)
+        if trace.verdicts or not all(np.array_equal(a, b) for a, b in zip(limits, spec_limits,
+                                                                          strict=True)):
+            self._spoiled.add(id(session))
+        if trace.verdicts:
+            last = trace.verdicts[-1][0]  # cut the arrays at the fault
+            trace.y, trace.u = trace.y[:last + 1], trace.u[:last]
+            trace.raw, trace.shadow = trace.raw[:last], trace.shadow[:last]

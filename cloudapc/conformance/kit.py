@@ -1,9 +1,12 @@
 """Running the kit: which plugin, which plant, which checks, and the report.
 
-Every check runs on its own fresh sessions, so one failure cannot spoil the next. A check that
-does not apply is *skipped with its reason*, never dropped: the report always counts what ran,
-passed, failed and was skipped. Expected failures are strict: a check declared to fail that
-passes is reported (``xpassed``) and fails the run, so a declaration never outlives its reason.
+One harness serves the run: the sandboxes the checks will ask for start ahead, in the
+background, and a check that does not need a fresh instance carries on with the one the previous
+passed check left; a failed check's sessions are closed, so one failure cannot spoil the next
+(``sessions.py``). A check that does not apply is *skipped with its reason*, never dropped: the
+report always counts what ran, passed, failed and was skipped. Expected failures are strict: a
+check declared to fail that passes is reported (``xpassed``) and fails the run, so a
+declaration never outlives its reason.
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ from cloudapc.site import LOCAL_PI_NAME
 from sandbox.isolation import _owners
 
 Status = Literal["passed", "failed", "skipped", "xfailed", "xpassed", "error"]
-KIT_VERSION = "2"
+KIT_VERSION = "3"  # 3: instances carried on between checks, started ahead
 
 
 class KitError(ValueError):
@@ -60,6 +63,8 @@ class Report:
     results: list[Result] = field(default_factory=list)
     #: what held around the plugin's sandboxes (None: the site's own controller, in process)
     isolation: dict[str, Any] | None = None
+    #: sandboxes started for the run
+    starts: int = 0
 
     @property
     def counts(self) -> dict[str, int]:
@@ -86,7 +91,7 @@ class Report:
 
     def as_json(self) -> dict[str, Any]:
         return {"target": self.target, "plant": self.plant, "kit_version": KIT_VERSION,
-                "ok": self.ok, "counts": self.counts,
+                "ok": self.ok, "counts": self.counts, "starts": self.starts,
                 "results": [{k: v for k, v in asdict(r).items() if k != "loops"}
                             for r in self.results],
                 "loops": [lp.as_json() for lp in self.loops], "isolation": self.isolation}
@@ -166,15 +171,18 @@ def parse_expected(items: Sequence[str]) -> dict[str, str]:
 def run_one(check: Check, target: Target, model: PlantModel,
             admission: Admission | None, expected: str | None = None,
             deadline_s: float | None = None, scaled: bool = False,
-            sandbox: SandboxSettings | None = None) -> Result:
-    """One check on fresh sessions; never raises (a bug in the kit is an ``error``)."""
+            sandbox: SandboxSettings | None = None, harness: Harness | None = None) -> Result:
+    """One check, on the sessions of ``harness`` (a kit run's) or on its own; never raises (a
+    bug in the kit is an ``error``)."""
     t0 = time.perf_counter()
     status: Status
-    h = None
+    h = harness
     loops: tuple[Loop, ...] = ()
     try:
-        h = Harness(target, model, W_e=DEFAULT_W_E.get(model.name), admission=admission,
-                    deadline_s=deadline_s, scaled=scaled, settings=sandbox)
+        if h is None:
+            h = Harness(target, model, W_e=DEFAULT_W_E.get(model.name), admission=admission,
+                        deadline_s=deadline_s, scaled=scaled, settings=sandbox)
+            h.plan(check.starts(model))
         message = check.run(h)
         status = "passed"
     except CheckFailed as exc:
@@ -188,7 +196,10 @@ def run_one(check: Check, target: Target, model: PlantModel,
     finally:
         if h is not None:
             loops = h.measured
-            h.close()
+            if h is harness:
+                h.end_check(passed=status == "passed")
+            else:
+                h.close()
     if expected is not None:
         if status == "failed":
             status, message = "xfailed", f"failed as expected ({expected}): {message}"
@@ -228,10 +239,17 @@ def run_kit(target: Target, plant: str = "surge-tank", expected_fail: Mapping[st
     if admission is None:
         admission = Admission(TrustStore.load())
     report = Report(target.name, plant, isolation=None if isolated is None else isolated.as_json())
-    for c in chosen:
-        result = run_one(c, target, model, admission, expected.get(c.name), deadline_s, scaled,
-                         sandbox)
-        report.results.append(result)
-        if progress is not None:
-            progress(result)
+    h = Harness(target, model, W_e=DEFAULT_W_E.get(model.name), admission=admission,
+                deadline_s=deadline_s, scaled=scaled, settings=sandbox)
+    try:
+        h.plan(sum(c.starts(model) for c in chosen))
+        for c in chosen:
+            result = run_one(c, target, model, admission, expected.get(c.name), deadline_s,
+                             scaled, sandbox, harness=h)
+            report.results.append(result)
+            if progress is not None:
+                progress(result)
+    finally:
+        h.close()
+        report.starts = h.starts
     return report

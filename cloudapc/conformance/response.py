@@ -93,15 +93,16 @@ def step_samples(h: Harness) -> int:
 
 def step_response(h: Harness, j: int) -> tuple[Loop, Trace]:
     """The closed loop on output ``j``: a set-point step of ``STEP_SHARE`` of its range, on a
-    fresh session of ``h``'s target; the figures and the trace (whose verdicts the caller
-    judges: figures of a trace cut short by a fault are of the part that ran)."""
+    fresh instance of ``h``'s target (the figures must not depend on what ran before); the
+    figures and the trace (whose verdicts the caller judges: figures of a trace cut short by a
+    fault are of the part that ran)."""
     m = h.model
     sig = m.outputs[j]
     r0 = m.x_nominal[h.out].copy()
     r1 = r0.copy()
     r1[j] += STEP_SHARE * (sig.hi - sig.lo)
     target = r1.tolist()
-    tr = h.loop(h.session(), step_samples(h), r=lambda k: target)
+    tr = h.loop(h.session(fresh=True), step_samples(h), r=lambda k: target)
     e = (tr.y[:, j] - r0[j]) / (r1[j] - r0[j])
     settle = settling_times(tr.y[:, [j]], [r1[j]], [r1[j] - r0[j]], m.dt)[0]
     if tr.verdicts:  # cut short: not known to settle

@@ -14,7 +14,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 from cloudapc.conformance.harness import Target
-from cloudapc.conformance.kit import KIT_VERSION, Report, run_kit, select_checks
+from cloudapc.conformance.kit import KIT_VERSION, Report, run_kit
 from cloudapc.conformance.response import Loop
 from cloudapc.ledger import Ledger
 from cloudapc.market.discovery import PluginEntry
@@ -65,20 +65,14 @@ def admit(plugins: Mapping[str, PluginEntry], signatures: Mapping[str, Verdict],
     if announce is not None:
         announce(todo)
 
-    untimed = [c.name for c in select_checks(kind="hard") if c.name != "latency"]
-
     def check(name: str) -> Report:
-        return run_kit(Target(name, plugins[name]), plant, names=untimed,
-                       admission=admission, deadline_s=deadline_s, scaled=scaled)
+        return run_kit(Target(name, plugins[name]), plant, kind="hard", admission=admission,
+                       deadline_s=deadline_s, scaled=scaled)
 
-    # side by side, each check waiting on its sandboxes; but latency one vendor at a time, so
-    # that no vendor is timed while the others load the cores
+    # side by side, latency too: a tick's budget is the CPU time its sandbox spends, which the
+    # others' load does not change
     with ThreadPoolExecutor(max_workers=len(todo)) as pool:
         reports = dict(zip(todo, pool.map(check, todo), strict=True))
-    for name in todo:
-        timed = run_kit(Target(name, plugins[name]), plant, names=["latency"],
-                        admission=admission, deadline_s=deadline_s, scaled=scaled)
-        reports[name].results.extend(timed.results)
     for name, report in reports.items():
         p = plugins[name]
         failed = report.hard_failures

@@ -116,7 +116,7 @@ class StepFault(Exception):
 
 
 def measure_loops(h: Harness) -> tuple[Loop, ...]:
-    """Every output's step response, each on a fresh session of ``h``'s target; a fault in
+    """Every output's step response, each on a fresh instance of ``h``'s target; a fault in
     one raises :class:`StepFault`."""
     out = []
     for j in range(h.model.n_y):

@@ -4,7 +4,7 @@ and how the kit is run on them, in process or through ``cloudapc-conformance``.
 The fixtures in ``plugins/`` are one well-behaved PI on ``cloudapc.sdk`` (``kitfix_base``, not a
 plugin) and a plugin per broken behaviour built on it, each breaking exactly one thing;
 ``standalone/`` is a self-contained plugin checked by its path. The session fixture installs
-``plugins/`` into one ``pip --target`` folder (see conftest.py); a full kit run costs about 20
+``plugins/`` into one ``pip --target`` folder (see conftest.py); a full kit run costs 9
 sandbox starts, so every full run a test needs is made once per session, two at a time.
 """
 

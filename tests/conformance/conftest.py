@@ -1,6 +1,6 @@
 """Session fixtures of the conformance-kit tests: the fixture plugins installed once into one
 ``pip --target`` folder, and every full kit run the selected tests need, made once, two at a
-time (a full run is about 20 sandbox starts; the machine has two cores).
+time (a full run is 9 sandbox starts; the machine has two cores).
 
 The folder is put on ``sys.path`` for each test of this directory only (and taken off again),
 so that ``cloudapc.conformance.kit.resolve(name)`` finds the fixtures here while the rest of the

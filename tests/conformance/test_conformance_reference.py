@@ -1,8 +1,9 @@
 """The reference vendors and the local PI pass every hard check (issue 6).
 
-One full kit run on a reference vendor is about 20 sandbox starts, so ``inverse`` gets the full
-kit here (its wall time is printed, not asserted: speed is measured in the benchmarks), and
-``lmpc`` and ``nmpc`` the hard checks, in the session fixture ``kit_runs``.
+One full kit run on a reference vendor is 9 sandbox starts (the checks declare them, and the kit
+starts them ahead), so ``inverse`` gets the full kit here (its wall time is printed, not
+asserted: speed is measured in the benchmarks), and ``lmpc`` and ``nmpc`` the hard checks, in the
+session fixture ``kit_runs``.
 """
 
 from __future__ import annotations
@@ -17,8 +18,12 @@ from conformance_support import ALL_CHECKS, REFERENCE, STANDALONE, KitRun
 
 from cloudapc.conformance import CHECKS, KitError, Report, resolve, run_kit
 from cloudapc.market.trust import Admission
+from cloudapc.model import get_plant
 
 HARD = [c.name for c in CHECKS if c.kind == "hard"]
+#: the sandboxes a passing run starts, ahead: no more (none wasted), no fewer (none on demand)
+STARTS = sum(c.starts(get_plant("surge-tank")) for c in CHECKS)
+HARD_STARTS = sum(c.starts(get_plant("surge-tank")) for c in CHECKS if c.kind == "hard")
 
 
 def _hard_failures(report: Report) -> list[str]:
@@ -45,6 +50,7 @@ def test_reference_vendor_full_kit(admission: Admission, capsys: pytest.CaptureF
     assert statuses == {name: "passed" for name in ALL_CHECKS}, statuses
     signature = next(r for r in report.results if r.check == "signature")
     assert signature.message.startswith("verified: key "), signature.message
+    assert report.starts == STARTS == 9
 
 
 @pytest.mark.parametrize("reference", REFERENCE)
@@ -55,6 +61,7 @@ def test_reference_vendor_passes_every_hard_check(reference: str,
     assert {r["status"] for r in run.report["results"]} == {"passed"}, run.explain()
     assert run.report["ok"] is True
     assert run.results["signature"]["message"].startswith("verified: key "), run.explain()
+    assert run.report["starts"] == HARD_STARTS, run.explain()
 
 
 def test_local_pi_passes_every_hard_check(admission: Admission) -> None:

@@ -1,8 +1,8 @@
 """Conformance fixture: slow.
 
-Every 50th sample its step and its shadow step each take 80 ms (a solver that sometimes
-struggles), past the surge tank's 72 ms site deadline; every other answer is prompt, and each
-one comes well within the kit's patience.
+Every 50th sample its step and its shadow step each compute for 80 ms of CPU time (a solver
+that sometimes struggles), past the surge tank's 72 ms site deadline, which is CPU time; every
+other answer is prompt, and each one comes well within the kit's patience.
 """
 
 import time
@@ -12,12 +12,14 @@ from kitfix_base import GoodPI, info
 from cloudapc.protocol import Controller, hookimpl
 
 EVERY = 50
-SLEEP_S = 0.08
+BURN_S = 0.08
 
 
 def _struggle(k):
     if k > 0 and k % EVERY == 0:
-        time.sleep(SLEEP_S)
+        end = time.process_time() + BURN_S
+        while time.process_time() < end:
+            pass
 
 
 class Slow(GoodPI):

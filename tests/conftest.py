@@ -62,10 +62,11 @@ SLOW_TESTS = (
 )
 
 #: Folders whose tests share a costly session fixture across files (the conformance kit's
-#: fixture site and runs; the sandbox's hostile fixture install) or look at machine-wide state
-#: (sandbox processes, pids cgroups): one xdist group each. Every other test is grouped with its
-#: file, so a file's session and module fixtures are made once.
-SHARED_GROUPS = {"tests/conformance/": "conformance", "tests/sandbox/": "sandbox"}
+#: fixture site and runs): one xdist group each. Every other test is grouped with its file, so a
+#: file's session and module fixtures are made once (the sandbox tests' fixture install once per
+#: worker that runs them: they look at no machine-wide state but their own platform's cgroups
+#: and their own fixtures' processes, so their files can run side by side).
+SHARED_GROUPS = {"tests/conformance/": "conformance"}
 
 
 @pytest.hookimpl(tryfirst=True)  # before ``-m`` deselects

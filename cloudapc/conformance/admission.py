@@ -17,6 +17,7 @@ from cloudapc.conformance.harness import Target
 from cloudapc.conformance.kit import KIT_VERSION, Report, run_kit
 from cloudapc.conformance.response import Loop
 from cloudapc.ledger import Ledger
+from cloudapc.market import SandboxSettings
 from cloudapc.market.discovery import PluginEntry
 from cloudapc.market.signing import Verdict
 from cloudapc.market.trust import Admission
@@ -43,10 +44,12 @@ def _loops(text: str | None) -> tuple[Loop, ...]:
 def admit(plugins: Mapping[str, PluginEntry], signatures: Mapping[str, Verdict], plant: str,
           ledger: Ledger | None, admission: Admission | None,
           announce: Callable[[list[str]], None] | None = None,
-          deadline_s: float | None = None, scaled: bool = False) -> dict[str, Outcome]:
+          deadline_s: float | None = None, scaled: bool = False,
+          sandbox: SandboxSettings | None = None) -> dict[str, Outcome]:
     """The conformance outcome of every plugin; the unchecked ones are checked side by side.
     ``scaled``: checked in the scaled units the site hands vendors (a pass in physical units
-    says nothing of a controller's tuning in scaled ones, and would show them the plant)."""
+    says nothing of a controller's tuning in scaled ones, and would show them the plant).
+    ``sandbox``: the competition's sandboxes (``allow_unisolated`` carries over to the kit)."""
     out: dict[str, Outcome] = {}
     todo = []
     for name, p in plugins.items():
@@ -67,7 +70,10 @@ def admit(plugins: Mapping[str, PluginEntry], signatures: Mapping[str, Verdict],
 
     def check(name: str) -> Report:
         return run_kit(Target(name, plugins[name]), plant, kind="hard", admission=admission,
-                       deadline_s=deadline_s, scaled=scaled)
+                       deadline_s=deadline_s, scaled=scaled,
+                       sandbox=SandboxSettings(limits=sandbox.limits,
+                                               allow_unisolated=sandbox.allow_unisolated)
+                       if sandbox is not None else None)
 
     # side by side, latency too: a tick's budget is the CPU time its sandbox spends, which the
     # others' load does not change

@@ -85,7 +85,7 @@ def admit_controllers(scenario: Scenario, names: Sequence[str] | None, hosting: 
 
         outcomes = admit({n: plugins[n] for n in chosen if n != LOCAL_PI_NAME}, signatures,
                          scenario.plant, ledger, admission, announce, scenario.deadline_s,
-                         scaled=hosting.scale_for_vendors)
+                         scaled=hosting.scale_for_vendors, sandbox=hosting.sandbox)
         for name, outcome in outcomes.items():
             checked[name] = outcome.detail
             if not outcome.passed:

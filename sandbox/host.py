@@ -2,9 +2,12 @@
 
 Started by the platform, inside the isolation of :mod:`sandbox.isolation`, as
 
-    python -m sandbox.host --plugin NAME --rfd R --wfd W --limits JSON
+    python -m sandbox.host --plugin NAME --distribution DIST --version V --rfd R --wfd W \
+        --limits JSON
 
-It lowers its own rlimits first, then waits for ``Hello`` before it imports the plugin.
+It lowers its own rlimits first, then waits for ``Hello`` before it imports the plugin: the entry
+point ``NAME`` of the distribution ``DIST`` at version ``V``, the one the platform verified, and
+nothing else that claims the name.
 It reads requests on file descriptor ``R`` and writes replies on ``W``; stdout and stderr are
 the vendor's and go to the run's log. Exit status: 0 after ``Bye``, 2 on a broken channel, 3
 when the plugin cannot be loaded or speaks another wire version.
@@ -16,7 +19,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
-from importlib.metadata import EntryPoint, entry_points
+from importlib.metadata import EntryPoint
 
 import pluggy
 
@@ -43,7 +46,7 @@ from cloudapc.wire import (
     read_request,
     write_frame,
 )
-from sandbox.isolation import Limits, apply_limits
+from sandbox.isolation import Limits, Served, apply_limits, served_entry
 
 ECHO = ":echo:"  # not a valid entry-point name, so no plugin can pose as it
 
@@ -52,12 +55,13 @@ class LoadError(Exception):
     """The plugin cannot be served; the message names the plugin, the hook and the problem."""
 
 
-def load_plugin(name: str, group: str = ENTRY_POINT_GROUP) -> Controller:
-    """Import the one installed plugin ``name`` and ask its hook for a controller."""
-    found = [ep for ep in entry_points(group=group) if ep.name == name]
-    if len(found) != 1:
-        raise LoadError(f"plugin {name!r}: {len(found)} entry points of that name in {group}")
-    return load_entry_point(found[0], name)
+def load_plugin(served: Served, group: str = ENTRY_POINT_GROUP) -> Controller:
+    """Import the served plugin and ask its hook for a controller."""
+    ep = served_entry(served, group)
+    if ep is None:
+        raise LoadError(f"plugin {served.name!r}: no entry point of that name in {group} from "
+                        f"{served.distribution} {served.version}")
+    return load_entry_point(ep, served.name)
 
 
 def load_entry_point(ep: EntryPoint, name: str) -> Controller:
@@ -155,7 +159,7 @@ def answer(controller: Controller, tick: Tick) -> Answer:
                                   error="; ".join(errors) or None)
 
 
-def serve(rfd: int, wfd: int, plugin: str) -> int:
+def serve(rfd: int, wfd: int, served: Served) -> int:
     hello = read_request(rfd)
     if not isinstance(hello, Hello) or hello.wire_version != WIRE_VERSION:
         got = hello.wire_version if isinstance(hello, Hello) else hello.kind
@@ -163,11 +167,11 @@ def serve(rfd: int, wfd: int, plugin: str) -> int:
                                          f"the platform sent {got}"))
         return 3
     try:
-        controller = Echo() if plugin == ECHO else load_plugin(plugin)
+        controller = Echo() if served.name == ECHO else load_plugin(served)
     except LoadError as exc:
         write_frame(wfd, Failure(message=str(exc)))
         return 3
-    write_frame(wfd, Welcome(wire_version=WIRE_VERSION, plugin=plugin,
+    write_frame(wfd, Welcome(wire_version=WIRE_VERSION, plugin=served.name,
                              info=type(controller).info))
     while True:
         request = read_request(rfd)
@@ -199,13 +203,15 @@ def serve(rfd: int, wfd: int, plugin: str) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="sandbox.host")
     parser.add_argument("--plugin", required=True)
+    parser.add_argument("--distribution", required=True)
+    parser.add_argument("--version", required=True)
     parser.add_argument("--rfd", type=int, required=True)
     parser.add_argument("--wfd", type=int, required=True)
     parser.add_argument("--limits", default="{}", help="JSON of sandbox.isolation.Limits")
     args = parser.parse_args(argv)
     apply_limits(Limits(**json.loads(args.limits)))  # before any vendor code is imported
     try:
-        return serve(args.rfd, args.wfd, args.plugin)
+        return serve(args.rfd, args.wfd, Served(args.plugin, args.distribution, args.version))
     except WireError as exc:
         print(f"sandbox.host: {exc}", file=sys.stderr)
         return 2

@@ -46,15 +46,39 @@ class Limits:
     tmp_mb: int = 64
 
 
-def plugin_home(plugin: str) -> str | None:
-    """The folder holding the plugin's distribution (its site-packages, or a --target folder)."""
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
-        if ep.name == plugin and ep.dist is not None:
-            return str(ep.dist.locate_file(""))
+@dataclass(frozen=True, slots=True)
+class Served:
+    """The one plugin a sandbox serves, exactly as the platform verified it: the entry point
+    ``name`` of the distribution ``distribution`` at ``version``, never whatever else claims
+    the name."""
+
+    name: str
+    distribution: str
+    version: str
+
+    def argv(self) -> list[str]:
+        return ["--plugin", self.name, "--distribution", self.distribution,
+                "--version", self.version]
+
+
+def served_entry(served: Served, group: str = ENTRY_POINT_GROUP) -> EntryPoint | None:
+    """The served entry point, found by its distribution and version, not by its name alone."""
+    for ep in entry_points(group=group):
+        dist = ep.dist
+        if (ep.name == served.name and dist is not None
+                and dist.metadata["Name"] == served.distribution
+                and dist.version == served.version):
+            return ep
     return None
 
 
-def sandbox_env(plugin: str | None = None) -> dict[str, str]:
+def plugin_home(served: Served) -> str | None:
+    """The folder holding the plugin's distribution (its site-packages, or a --target folder)."""
+    ep = served_entry(served)
+    return None if ep is None or ep.dist is None else str(ep.dist.locate_file(""))
+
+
+def sandbox_env(served: Served | None = None) -> dict[str, str]:
     """The whole environment a vendor sees: no platform secrets, no other vendors' paths; only
     the folder of its own distribution on PYTHONPATH."""
     env = {
@@ -63,7 +87,7 @@ def sandbox_env(plugin: str | None = None) -> dict[str, str]:
         "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
     }
     env.update({k: os.environ[k] for k in PASSED_ENV if k in os.environ})
-    home = plugin_home(plugin) if plugin is not None else None
+    home = plugin_home(served) if served is not None else None
     if home is not None:
         env["PYTHONPATH"] = home
     return env
@@ -127,24 +151,23 @@ def _owners() -> dict[str, frozenset[str]]:
     return {k: frozenset(v) for k, v in owners.items()}
 
 
-def _other_vendors(plugin: str) -> list[str]:
+def _other_vendors(served: Served) -> list[str]:
     """Top-level files and folders of every other installed plugin's distribution, to mask.
 
     A plugin's metadata is the vendor's own text, so only what that distribution alone owns is
     masked, and never anything the platform or the served plugin needs: a plugin whose entry
     point names ``pydantic`` (or a rival's dependency) masks nothing of it.
     """
-    mine = {ep.dist.metadata["Name"] for ep in entry_points(group=ENTRY_POINT_GROUP)
-            if ep.name == plugin and ep.dist is not None}
+    mine = served.distribution  # another distribution claiming the name is masked like any
     protected = set(_python_paths())
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
-        if ep.name == plugin:
-            protected.update(module_paths(ep))
+    ep = served_entry(served)
+    if ep is not None:
+        protected.update(module_paths(ep))
     owners = _owners()
     hidden: set[str] = set()
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         dist = ep.dist
-        if ep.name == plugin or dist is None or dist.metadata["Name"] in mine:
+        if dist is None or dist.metadata["Name"] == mine:
             continue
         name = dist.metadata["Name"]
         candidates = set(module_paths(ep))
@@ -159,14 +182,14 @@ def _other_vendors(plugin: str) -> list[str]:
     return sorted(p for p in hidden if os.path.exists(p))
 
 
-def bwrap_command(binary: str, plugin: str, inner: list[str], limits: Limits) -> list[str]:
-    """The bwrap command line that runs ``inner`` for ``plugin``."""
+def bwrap_command(binary: str, served: Served, inner: list[str], limits: Limits) -> list[str]:
+    """The bwrap command line that runs ``inner`` for ``served``."""
     cmd = [binary, "--unshare-all", "--unshare-user", "--uid", "65534", "--gid", "65534",
            "--die-with-parent", "--new-session", "--cap-drop", "ALL", "--clearenv",
            "--proc", "/proc", "--dev", "/dev",
            "--size", str(limits.tmp_mb << 20), "--tmpfs", "/tmp",
            "--size", str(limits.tmp_mb << 20), "--tmpfs", "/dev/shm"]
-    for name, value in sandbox_env(plugin).items():
+    for name, value in sandbox_env(served).items():
         cmd += ["--setenv", name, value]
     for link in ("bin", "lib", "lib64", "sbin"):
         target = os.path.join("/", link)
@@ -175,23 +198,23 @@ def bwrap_command(binary: str, plugin: str, inner: list[str], limits: Limits) ->
         elif os.path.isdir(target):
             cmd += ["--ro-bind", target, target]
     binds = ["/usr", "/etc/ld.so.cache", "/etc/alternatives", *_python_paths()]
-    home = plugin_home(plugin)
+    home = plugin_home(served)
     if home is not None:
         binds.append(home)
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
-        if ep.name == plugin:
-            binds += module_paths(ep)
+    ep = served_entry(served)
+    if ep is not None:
+        binds += module_paths(ep)
     for path in dict.fromkeys(binds):
         if os.path.exists(path):
             cmd += ["--ro-bind", path, path]
-    for path in _other_vendors(plugin):
+    for path in _other_vendors(served):
         cmd += (["--tmpfs", path] if os.path.isdir(path) else ["--ro-bind", "/dev/null", path])
     # the root bwrap builds is a writable tmpfs: make it read-only, /tmp stays writable
     return [*cmd, "--remount-ro", "/dev", "--remount-ro", "/", "--chdir", "/tmp", "--", *inner]
 
 
 def launch_command(
-    plugin: str, inner: list[str], limits: Limits, isolated: bool,
+    served: Served | None, inner: list[str], limits: Limits, isolated: bool,
     cgroup: SandboxCgroup | None
 ) -> list[str]:
     """The whole command: join the sandbox's cgroups (a shell that writes its own pid into each,
@@ -202,7 +225,9 @@ def launch_command(
         binary = bwrap()
         if binary is None:
             raise RuntimeError("bwrap is not usable here")
-        cmd = bwrap_command(binary, plugin, inner, limits)
+        if served is None:
+            raise RuntimeError("an isolated sandbox serves a plugin: name it")
+        cmd = bwrap_command(binary, served, inner, limits)
     if cgroup is not None:
         join = 'while [ "$1" != -- ]; do echo $$ > "$1" || exit 126; shift; done; shift; ' \
                'exec "$@"'

@@ -85,10 +85,10 @@ def print_admission(out: Console, refused: dict[str, str], signatures: dict[str,
                     skipped_conformance: bool) -> None:
     """Who was not run and why, who ran unsigned, and whether the kit was skipped."""
     for name, why in refused.items():
-        out.print(f"[bold red]not run[/]: {name}: {escape(why)}")
+        out.print(f"[bold red]not run[/]: {escape(name)}: {escape(why)}")
     for name, v in signatures.items():
         if v.status == "unsigned" and name not in refused:
-            out.print(f"[bold yellow]UNSIGNED[/] (--allow-unsigned): {name}")
+            out.print(f"[bold yellow]UNSIGNED[/] (--allow-unsigned): {escape(name)}")
     if skipped_conformance:
         out.print("[bold yellow]NOT CHECKED[/] (--skip-conformance): vendors admitted without "
                   "the conformance kit")

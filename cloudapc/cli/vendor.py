@@ -9,9 +9,11 @@ import json
 from pathlib import Path
 from typing import Any
 
+from rich.markup import escape
 from rich.table import Table
 
 from cloudapc.cli.common import CliError, Subparsers, console, trust_store
+from cloudapc.market.registry import registry
 from cloudapc.market.signing import key_id, load_private, new_key, sign_tree, sign_wheel
 from cloudapc.market.trust import check_installed
 
@@ -60,11 +62,17 @@ def cmd_trust(args: argparse.Namespace) -> int:
 
 def cmd_vendors(args: argparse.Namespace) -> int:
     rows: list[dict[str, Any]] = []
-    for st in check_installed(trust_store(args)):
+    store = trust_store(args)
+    # refused by the naming rules, or for a name another plugin claims too
+    named = {(r.plugin.name, r.plugin.distribution, r.plugin.version): r.reason
+             for r in registry(store).refused}
+    for st in check_installed(store):
         p, v = st.plugin, st.verdict
-        rows.append({"name": p.name, "distribution": p.distribution, "version": p.version,
+        why = named.get((p.name, p.distribution, p.version))
+        rows.append({"name": p.name.encode("ascii", "backslashreplace").decode(),
+                     "distribution": p.distribution, "version": p.version,
                      "entry_point": p.value, "vendor": v.vendor, "key_id": v.key_id,
-                     "status": v.status, "reason": v.reason})
+                     "status": "refused" if why else v.status, "reason": why or v.reason})
     if args.json:
         print(json.dumps(rows, indent=2))
         return 0
@@ -73,8 +81,8 @@ def cmd_vendors(args: argparse.Namespace) -> int:
         t.add_column(col)
     for r in rows:
         color = {"verified": "green", "unsigned": "yellow"}.get(r["status"], "red")
-        t.add_row(r["name"], r["distribution"], r["version"], r["key_id"] or "-",
-                  f"[{color}]{r['status']}[/]", r["reason"])
+        t.add_row(escape(r["name"]), escape(r["distribution"]), escape(r["version"]),
+                  r["key_id"] or "-", f"[{color}]{r['status']}[/]", escape(r["reason"]))
     console().print(t)
     return 0
 

@@ -3,20 +3,18 @@ generated, for a vendor to start from (the files are in ``template/``)."""
 
 from __future__ import annotations
 
-import re
 from importlib import resources
 from pathlib import Path
 
 from cloudapc.conformance.kit import KitError
-
-NAME = re.compile(r"^[a-z][a-z0-9]*(-[a-z0-9]+)*$")
+from cloudapc.market.registry import name_problem
 
 
 def new_vendor(name: str, into: Path, vendor: str | None = None) -> list[Path]:
     """Write the distribution for plugin ``name`` into the folder ``into`` (new or empty)."""
-    if not NAME.match(name):
-        raise KitError(f"plugin name {name!r}: use lower-case letters, digits and single "
-                       f"hyphens, starting with a letter (e.g. acme-mpc)")
+    problem = name_problem(name)
+    if problem is not None:
+        raise KitError(f"plugin name: {problem}; e.g. acme-mpc")
     if into.exists() and (not into.is_dir() or any(into.iterdir())):
         raise KitError(f"{into} exists and is not an empty folder; give a new one")
     module = "cloudapc_vendor_" + name.replace("-", "_")

@@ -1,6 +1,7 @@
 """The market: discovery of installed plugins and the sessions that host them."""
 
-from cloudapc.market.discovery import PluginEntry, UnknownPlugin, find_plugin, installed_plugins
+from cloudapc.market.discovery import PluginEntry, UnknownPlugin, installed_plugins
+from cloudapc.market.registry import RefusedPlugin, Registry, find_plugin, registry
 from cloudapc.market.sandboxed import IsolationUnavailable, SandboxSession, SandboxSettings
 from cloudapc.market.session import (
     Budget,
@@ -14,7 +15,8 @@ from cloudapc.market.session import (
 )
 
 __all__ = [
-    "Budget", "InProcessSession", "IsolationUnavailable", "PluginEntry", "SandboxSession",
+    "Budget", "InProcessSession", "IsolationUnavailable", "PluginEntry", "RefusedPlugin",
+    "Registry", "SandboxSession",
     "SandboxSettings", "Session", "SessionError", "TickResult", "UnknownPlugin", "Verdict",
-    "check_move", "find_plugin", "installed_plugins", "load_controller",
+    "check_move", "find_plugin", "installed_plugins", "load_controller", "registry",
 ]

@@ -34,14 +34,3 @@ def installed_plugins() -> list[PluginEntry]:
 
 class UnknownPlugin(LookupError):
     """No installed plugin has the name asked for."""
-
-
-def find_plugin(name: str) -> PluginEntry:
-    """The installed plugin called ``name``; :class:`UnknownPlugin` listing the installed ones."""
-    plugins = installed_plugins()
-    for p in plugins:
-        if p.name == name:
-            return p
-    known = ", ".join(p.name for p in plugins) or "none"
-    raise UnknownPlugin(f"no controller plugin named {name!r} is installed (installed: {known}); "
-                     f"pip install its distribution first")

@@ -29,8 +29,8 @@ from cloudapc.market.session import (
     SessionError,
     TickResult,
     Verdict,
+    check_identity,
     check_move,
-    check_version,
 )
 from cloudapc.market.signing import SigningError
 from cloudapc.market.trust import Admission
@@ -53,7 +53,7 @@ from cloudapc.wire import (
     parse_length,
 )
 from sandbox.cgroups import CgroupError, SandboxCgroup, machine_plan
-from sandbox.isolation import Limits, bwrap, launch_command, sandbox_env
+from sandbox.isolation import Limits, Served, bwrap, launch_command, sandbox_env
 
 LOG_CAP = 64 << 10  # bytes of a vendor's prints kept per sandbox start
 #: the cores a sandbox can run on: it cannot spend CPU time faster than this many seconds a
@@ -182,6 +182,8 @@ class SandboxSession(Session):
     def __init__(self, plugin: PluginEntry, n_u: int, settings: SandboxSettings) -> None:
         self.name = plugin.name
         self.plugin = plugin
+        #: what the host is told to load, and all it may load
+        self.served = Served(plugin.name, plugin.distribution, plugin.version)
         self.n_u = n_u
         self.settings = settings
         self.isolation = isolation(settings)  # refuses here, before anything is started
@@ -217,7 +219,8 @@ class SandboxSession(Session):
         log_r, log_w = os.pipe()
         os.set_blocking(self._wfd, False)
         limits = json.dumps(asdict(self.settings.limits))
-        inner = [sys.executable, "-m", "sandbox.host", "--plugin", self.name,
+        served = self.served
+        inner = [sys.executable, "-m", "sandbox.host", *served.argv(),
                  "--rfd", str(to_host_r), "--wfd", str(from_host_w), "--limits", limits]
         plan = machine_plan()
         try:
@@ -227,7 +230,7 @@ class SandboxSession(Session):
             for fd in (self._wfd, self._rfd, log_r, to_host_r, from_host_w, log_w):
                 os.close(fd)
             raise SessionError(f"plugin {self.name!r}: {exc}") from None
-        cmd = launch_command(self.name, inner, self.settings.limits, self.isolated,
+        cmd = launch_command(served, inner, self.settings.limits, self.isolated,
                              self._cgroup)
         if self.settings.log_dir is not None:  # one file per sandbox start
             self.log_path = self.settings.log_dir / f"{self.name}-{uuid.uuid4().hex[:8]}.log"
@@ -236,7 +239,7 @@ class SandboxSession(Session):
             self.proc = subprocess.Popen(
                 cmd, pass_fds=(to_host_r, from_host_w), stdin=subprocess.DEVNULL,
                 stdout=log_w, stderr=log_w, start_new_session=True, cwd="/",
-                env=sandbox_env(self.name))
+                env=sandbox_env(served))
         except OSError as exc:
             for fd in (self._wfd, self._rfd, log_r):
                 os.close(fd)
@@ -263,7 +266,11 @@ class SandboxSession(Session):
             raise SessionError(f"plugin {self.name!r}: its host speaks wire version "
                                f"{welcome.wire_version}, the platform {WIRE_VERSION}")
         try:
-            check_version(self.name, welcome.info.protocol_version)
+            if welcome.plugin != self.name:  # a plugin that wrote its own Welcome, posing
+                raise SessionError(f"plugin {self.name!r}: its sandbox answered as "
+                                   f"{welcome.plugin!r:.40}; the platform names the plugin, "
+                                   f"not the plugin itself")
+            check_identity(self.name, welcome.info)
         except SessionError:
             self.stop()
             raise

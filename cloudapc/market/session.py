@@ -118,6 +118,17 @@ def check_info(name: str, controller: object) -> ControllerInfo:
     return info
 
 
+def check_identity(name: str, info: ControllerInfo) -> None:
+    """A plugin's own word about itself, held against what the platform knows: it speaks the
+    platform's protocol, and its ``ControllerInfo.name`` is its entry point's name (who its
+    vendor is comes from the key that signed it, never from ``info.vendor``)."""
+    check_version(name, info.protocol_version)
+    if info.name != name:
+        shown = info.name.encode("ascii", "backslashreplace").decode()
+        raise SessionError(f"plugin {name!r} calls itself {shown!r:.40} in its ControllerInfo: "
+                           f"a plugin's name is its entry point's; use one name for both")
+
+
 def check_version(name: str, version: str) -> None:
     if version.split(".")[0] != PROTOCOL_VERSION.split(".")[0]:
         raise SessionError(f"controller {name!r} speaks protocol {version}, the platform "
@@ -183,6 +194,8 @@ class InProcessSession(Session):
         self.controller = self._new()
         self._fresh = True
         self.info = check_info(name, self.controller)
+        if isinstance(make, PluginEntry):  # a vendor's: its name is the platform's to give
+            check_identity(name, self.info)
         self._result = TickResult(None, None, "protocol", "no tick submitted")
 
     def _new(self) -> Controller:

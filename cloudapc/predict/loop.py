@@ -228,7 +228,8 @@ def predict(
     chosen, signatures, refused, checked = a.chosen, a.signatures, a.refused, a.checked
     ratings = RatingBook(ledger.histories()) if ledger is not None else RatingBook()
     failed: dict[str, str] = {}
-    [sessions] = open_session_groups([chosen], scenario_spec(scenario), hosting, failed)
+    [sessions] = open_session_groups([chosen], scenario_spec(scenario), hosting, failed,
+                                     a.plugins)
     for name, why in failed.items():  # a plugin that cannot start is not run at all
         refused[name] = f"failed to start: {why}"
     try:

@@ -41,7 +41,8 @@ def report(c: Competition) -> dict[str, Any]:
         "plant": p.scenario.plant,
         "controllers": p.controllers,
         "hosting": p.hosting,
-        "signatures": {n: {"status": v.status, "reason": v.reason, "key_id": v.key_id}
+        "signatures": {n: {"status": v.status, "reason": v.reason, "key_id": v.key_id,
+                           "vendor": v.vendor}
                        for n, v in c.signatures.items()},
         "refused": c.refused,
         "ledger_run": c.run_id,

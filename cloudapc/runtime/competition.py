@@ -10,7 +10,7 @@ from dataclasses import dataclass, field, replace
 
 from cloudapc.conformance.guard import Stability, guard_horizon, not_checked
 from cloudapc.ledger import Ledger, RatingBook, VendorEntry
-from cloudapc.market import PluginEntry, SandboxSettings, Session, find_plugin
+from cloudapc.market import PluginEntry, SandboxSettings, Session, registry
 from cloudapc.market.sandboxed import Isolation, isolation
 from cloudapc.market.signing import Verdict
 from cloudapc.market.trust import Admission, TrustStore
@@ -66,9 +66,13 @@ def admit_controllers(scenario: Scenario, names: Sequence[str] | None, hosting: 
     chosen, signatures, refused = [], {}, {}
     admission = hosting.sandbox.admission
     plugins = {}
-    for name in controller_names(names):
+    reg = registry(admission.store if admission is not None else None)
+    for r in reg.refused:  # by the naming rules, or a name another plugin claims too
+        if names is None or r.plugin.name in names:
+            refused[refusal_label(r.plugin)] = r.reason
+    for name in controller_names(names, reg):
         if name != LOCAL_PI_NAME:
-            plugins[name] = find_plugin(name)
+            plugins[name] = reg.get(name)  # RefusedPlugin: asked for by a name it may not have
         if name != LOCAL_PI_NAME and admission is not None:
             verdict = admission.check(plugins[name])
             signatures[name] = verdict
@@ -95,6 +99,13 @@ def admit_controllers(scenario: Scenario, names: Sequence[str] | None, hosting: 
         stability = guard_horizon(scenario, {n: outcomes[n].loops for n in chosen
                                              if n in outcomes})
     return Admitted(chosen, plugins, signatures, refused, checked, stability)
+
+
+def refusal_label(plugin: PluginEntry) -> str:
+    """How a plugin the registry refuses is shown: its name in ASCII, with its distribution
+    (the name may be another's, or the site's)."""
+    shown = plugin.name.encode("ascii", "backslashreplace").decode()
+    return f"{shown} [{plugin.distribution} {plugin.version}]"
 
 
 @dataclass
@@ -154,7 +165,7 @@ def compete(
 
     failed: dict[str, str] = {}
     groups = open_session_groups([chosen] + ([[n] for n in chosen] if alone else []), spec,
-                                 hosting, failed)
+                                 hosting, failed, plugins)
     for name, why in failed.items():  # a plugin that cannot start is not run at all
         refused[name] = f"failed to start: {why}"
     groups = [[s for s in g if s.name not in failed] for g in groups]
@@ -237,7 +248,9 @@ def _vendor_entries(sessions: Sequence[Session], plugins: dict[str, PluginEntry]
             name=name, signature_status=status,
             signature_reason=verdict.reason if verdict is not None else "",
             distribution=distribution, version=version,
-            vendor=signer or (info.vendor if info else None),
+            # the site names itself; a vendor is who its signing key says, never what it
+            # claims in its ControllerInfo (an unsigned plugin has no vendor on record)
+            vendor=(info.vendor if info else None) if plugin is None else signer,
             key_id=verdict.key_id if verdict is not None else None,
             price=info.price if info else None, currency=info.currency if info else None,
             hosting=s.hosting if s is not None else None,

@@ -3,18 +3,19 @@ for debugging, in process), scaled when the site says so (docs/scaling.md)."""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 from cloudapc.market import (
     Budget,
     InProcessSession,
+    PluginEntry,
+    Registry,
     SandboxSession,
     SandboxSettings,
     Session,
     SessionError,
-    find_plugin,
-    installed_plugins,
+    registry,
 )
 from cloudapc.market.scaling import ScaledInProcessSession, ScaledSandboxSession, VendorScaling
 from cloudapc.market.signing import SigningError
@@ -35,9 +36,11 @@ def tick_budget(scenario: Scenario) -> Budget:
     return Budget.simulated(scenario.deadline_s, scenario.backstop_s)
 
 
-def controller_names(requested: Sequence[str] | None = None) -> list[str]:
-    """The local PI first, then the requested plugins (all installed ones by default)."""
-    names = [p.name for p in installed_plugins()] if requested is None else list(requested)
+def controller_names(requested: Sequence[str] | None = None,
+                     plugins: Registry | None = None) -> list[str]:
+    """The local PI first, then the requested plugins (by default every installed one the
+    platform may run: ``plugins``, or the site's registry)."""
+    names = (plugins or registry()).names() if requested is None else list(requested)
     return [LOCAL_PI_NAME] + [n for n in dict.fromkeys(names) if n != LOCAL_PI_NAME]
 
 
@@ -61,13 +64,18 @@ def open_sessions(
 
 def open_session_groups(
     groups: Sequence[Sequence[str]], spec: PlantSpec, hosting: Hosting | None = None,
-    failed: dict[str, str] | None = None,
+    failed: dict[str, str] | None = None, plugins: Mapping[str, PluginEntry] | None = None,
 ) -> list[list[Session]]:
     """Started sessions for several runs at once: every sandbox starts before any is waited
     for, so their start-ups (mostly Python imports) overlap. With ``failed`` given, a sandbox
     that fails to start is left out of its group and its reason kept there, so that one broken
-    plugin cannot stop the others; without it the failure is raised."""
+    plugin cannot stop the others; without it the failure is raised. ``plugins``: what each
+    name means, as admission resolved it (default: the registry under the hosting's trust
+    store)."""
     hosting = hosting or Hosting()
+    if plugins is None:
+        admission = hosting.sandbox.admission
+        plugins = _Lookup(registry(admission.store if admission is not None else None))
     n_u = len(spec.inputs)
     scaling = VendorScaling.of(spec) if hosting.scale_for_vendors else None  # never the PI's
     made: list[list[Session]] = []
@@ -82,7 +90,7 @@ def open_session_groups(
                     if hosting.sandbox.require_isolation:
                         raise SessionError(f"require_isolation is set: plugin {name!r} may "
                                            f"not run in process")
-                    plugin = find_plugin(name)
+                    plugin = plugins[name]
                     if hosting.sandbox.admission is not None:  # before anything is imported
                         try:
                             hosting.sandbox.admission.require(plugin)
@@ -91,10 +99,10 @@ def open_session_groups(
                     group.append(InProcessSession(name, plugin, n_u) if scaling is None else
                                  ScaledInProcessSession(scaling, name, plugin, n_u))
                 elif scaling is not None:
-                    group.append(ScaledSandboxSession(scaling, find_plugin(name), n_u,
+                    group.append(ScaledSandboxSession(scaling, plugins[name], n_u,
                                                       hosting.sandbox))
                 else:
-                    group.append(SandboxSession(find_plugin(name), n_u, hosting.sandbox))
+                    group.append(SandboxSession(plugins[name], n_u, hosting.sandbox))
         broken: set[int] = set()
 
         def guarded(s: Session, step: Callable[[], None]) -> None:
@@ -122,6 +130,22 @@ def open_session_groups(
             close_sessions(group)
         raise
     return made
+
+
+class _Lookup(Mapping[str, PluginEntry]):
+    """A registry read as a mapping: an unknown or refused name raises its own error."""
+
+    def __init__(self, reg: Registry) -> None:
+        self._reg = reg
+
+    def __getitem__(self, name: str) -> PluginEntry:
+        return self._reg.get(name)
+
+    def __iter__(self):  # type: ignore[no-untyped-def]
+        return iter(self._reg.plugins)
+
+    def __len__(self) -> int:
+        return len(self._reg.plugins)
 
 
 def close_sessions(sessions: Sequence[Session]) -> None:

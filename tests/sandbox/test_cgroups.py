@@ -86,7 +86,7 @@ def plan() -> Plan:
 
 
 def _run_in(cg: SandboxCgroup, code: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
-    cmd = launch_command("none", [sys.executable, "-c", code], Limits(), False, cg)
+    cmd = launch_command(None, [sys.executable, "-c", code], Limits(), False, cg)
     return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
 
 
@@ -169,7 +169,7 @@ def test_remove_kills_what_is_left_and_leaves_no_group(plan: Plan) -> None:
             "if os.fork() == 0:\n"
             "    os.setsid()\n"
             "    time.sleep(60)\n")
-    cmd = launch_command("none", [sys.executable, "-c", code], Limits(), False, cg)
+    cmd = launch_command(None, [sys.executable, "-c", code], Limits(), False, cg)
     subprocess.run(cmd, timeout=60, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     # the parent has exited; its detached child sleeps on
     assert cg._pids(), "the detached child should still be in the group"

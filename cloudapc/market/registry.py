@@ -1,0 +1,140 @@
+"""Which installed plugin a name means: the names a plugin may take, and who gets a name that two
+distributions claim.
+
+A plugin's name is its entry point's, and it is what the site, the ledger and the ratings call
+it, so a vendor must not be able to pick one that reads as another's. The rules:
+
+- **ASCII only**: lowercase letters and digits, words joined by single ``-`` or ``_``, a letter
+  first, at most 32 characters (``lmрc`` with a Cyrillic ``р`` is refused).
+- **Not the site's**: ``local-pi``, ``site``, ``platform`` and the other :data:`RESERVED` names
+  (and names that read as them) are the platform's own.
+- **Not confusable**: names are compared by their *skeleton* (``_`` read as ``-``, ``0`` as
+  ``o``, ``1`` as ``l``, ``rn`` as ``m``, ``vv`` as ``w``, as a reader may misread them); two
+  plugins whose skeletons match claim one name.
+- **No denial by name**: of the plugins that claim one name, the one whose signature the trust
+  store verifies runs and the others are refused (an unverified distribution can never displace a
+  verified one); two verified ones are both refused, and so are two unverified ones: the site
+  removes one.
+
+Nothing is imported: discovery reads entry-point metadata, the signature check reads files.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+from cloudapc.market.discovery import PluginEntry, UnknownPlugin, installed_plugins
+from cloudapc.market.trust import TrustStore, check_plugin
+
+NAME = re.compile(r"[a-z][a-z0-9]*(?:[-_][a-z0-9]+)*")
+MAX_NAME = 32
+#: the site's and the platform's own names (the local PI's is ``cloudapc.site.LOCAL_PI_NAME``)
+RESERVED = frozenset({"local-pi", "site", "platform", "cloudapc", "echo", "oracle", "shadow",
+                      "selector", "fallback", "operator", "admin", "none", "unsigned"})
+#: misreadings of ASCII, applied in this order
+_CONFUSABLE = (("_", "-"), ("rn", "m"), ("vv", "w"), ("0", "o"), ("1", "l"))
+
+
+class RefusedPlugin(UnknownPlugin):
+    """The plugin asked for by name is installed, but the platform will not run it."""
+
+
+def skeleton(name: str) -> str:
+    """What a reader may take ``name`` for."""
+    out = name.lower()
+    for seen, read in _CONFUSABLE:
+        out = out.replace(seen, read)
+    return out
+
+
+_RESERVED_SKELETONS = {skeleton(n): n for n in RESERVED}
+
+
+def name_problem(name: str) -> str | None:
+    """Why ``name`` may not be a plugin's name, or None."""
+    if not name.isascii() or not NAME.fullmatch(name) or len(name) > MAX_NAME:
+        shown = name.encode("ascii", "backslashreplace").decode()
+        return (f"its name '{shown}' is not ASCII lowercase letters and digits joined by '-' "
+                f"or '_' (a letter first, at most {MAX_NAME} characters)")
+    reserved = _RESERVED_SKELETONS.get(skeleton(name))
+    if reserved is not None:
+        return (f"its name {name!r} is the site's own" if reserved == name else
+                f"its name {name!r} reads as {reserved!r}, the site's own")
+    return None
+
+
+@dataclass(frozen=True)
+class Refusal:
+    plugin: PluginEntry
+    reason: str
+
+
+@dataclass
+class Registry:
+    """The installed plugins the platform may run, by name, and the ones it refuses."""
+
+    plugins: dict[str, PluginEntry] = field(default_factory=dict)
+    refused: list[Refusal] = field(default_factory=list)
+
+    def get(self, name: str) -> PluginEntry:
+        """The plugin called ``name``; :class:`RefusedPlugin` or :class:`UnknownPlugin`."""
+        if name in self.plugins:
+            return self.plugins[name]
+        why = [r.reason for r in self.refused if r.plugin.name == name]
+        if why:
+            raise RefusedPlugin(f"plugin {name!r} is refused: {why[0]}")
+        known = ", ".join(self.plugins) or "none"
+        raise UnknownPlugin(f"no controller plugin named {name!r} is installed (installed: "
+                            f"{known}); pip install its distribution first")
+
+    def names(self) -> list[str]:
+        return sorted(self.plugins)
+
+
+def _label(p: PluginEntry) -> str:
+    return f"{p.name!r} ({p.distribution} {p.version})"
+
+
+def build(entries: Iterable[PluginEntry], verified: Callable[[PluginEntry], bool]
+          ) -> Registry:
+    """Apply the rules of this module to ``entries``; ``verified`` says whether the trust store
+    verifies a plugin's signature (asked only where two plugins claim one name)."""
+    reg = Registry()
+    claims: dict[str, list[PluginEntry]] = {}
+    for p in entries:
+        problem = name_problem(p.name)
+        if problem is not None:
+            reg.refused.append(Refusal(p, problem))
+        else:
+            claims.setdefault(skeleton(p.name), []).append(p)
+    for group in claims.values():
+        if len(group) == 1:
+            reg.plugins[group[0].name] = group[0]
+            continue
+        ok = [p for p in group if verified(p)]
+        shown = ", ".join(_label(p) for p in group)
+        if len(ok) == 1:
+            reg.plugins[ok[0].name] = ok[0]
+            reg.refused += [Refusal(p, f"it claims the name of the verified {_label(ok[0])}")
+                            for p in group if p is not ok[0]]
+        else:
+            why = ("verified plugins claim one name" if ok else "plugins claim one name and "
+                   "none of them is verified")
+            reg.refused += [Refusal(p, f"{len(group)} {why}: {shown}; uninstall all but one")
+                            for p in group]
+    return reg
+
+
+def registry(store: TrustStore | None = None) -> Registry:
+    """The installed plugins under the rules, signatures checked against ``store`` (default the
+    site's trust store)."""
+    trust = store or TrustStore.load()
+    return build(installed_plugins(), lambda p: check_plugin(p, trust).verdict.ok)
+
+
+def find_plugin(name: str, store: TrustStore | None = None) -> PluginEntry:
+    """The installed plugin the platform runs under ``name``: :class:`UnknownPlugin` listing the
+    installed ones, :class:`RefusedPlugin` saying why it is not run."""
+    return registry(store).get(name)

@@ -205,13 +205,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--plugin", required=True)
     parser.add_argument("--distribution", required=True)
     parser.add_argument("--version", required=True)
+    parser.add_argument("--home", help="the plugin's folder in the store (on PYTHONPATH)")
     parser.add_argument("--rfd", type=int, required=True)
     parser.add_argument("--wfd", type=int, required=True)
     parser.add_argument("--limits", default="{}", help="JSON of sandbox.isolation.Limits")
     args = parser.parse_args(argv)
     apply_limits(Limits(**json.loads(args.limits)))  # before any vendor code is imported
     try:
-        return serve(args.rfd, args.wfd, Served(args.plugin, args.distribution, args.version))
+        return serve(args.rfd, args.wfd, Served(args.plugin, args.distribution, args.version,
+                                                   args.home))
     except WireError as exc:
         print(f"sandbox.host: {exc}", file=sys.stderr)
         return 2

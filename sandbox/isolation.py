@@ -12,6 +12,7 @@ a cap on its memory and on its tasks (root is exempt from ``RLIMIT_NPROC``; a cg
 from __future__ import annotations
 
 import functools
+import importlib.machinery
 import importlib.util
 import os
 import resource
@@ -55,15 +56,22 @@ class Served:
     name: str
     distribution: str
     version: str
+    #: its folder in the plugin store (None: the platform's environment, a vendor's own)
+    home: str | None = None
+    #: the store's folders: none of them is seen inside but ``home``
+    store: tuple[str, ...] = ()
 
     def argv(self) -> list[str]:
         return ["--plugin", self.name, "--distribution", self.distribution,
-                "--version", self.version]
+                "--version", self.version, *(["--home", self.home] if self.home else [])]
 
 
 def served_entry(served: Served, group: str = ENTRY_POINT_GROUP) -> EntryPoint | None:
-    """The served entry point, found by its distribution and version, not by its name alone."""
-    for ep in entry_points(group=group):
+    """The served entry point, found by its distribution and version (in its store folder if
+    it has one), not by its name alone."""
+    found = (ep for d in distributions(path=[served.home]) for ep in d.entry_points
+             if ep.group == group) if served.home else entry_points(group=group)
+    for ep in found:
         dist = ep.dist
         if (ep.name == served.name and dist is not None
                 and dist.metadata["Name"] == served.distribution
@@ -73,7 +81,10 @@ def served_entry(served: Served, group: str = ENTRY_POINT_GROUP) -> EntryPoint |
 
 
 def plugin_home(served: Served) -> str | None:
-    """The folder holding the plugin's distribution (its site-packages, or a --target folder)."""
+    """The folder holding the plugin's distribution (its store folder, its site-packages, or a
+    --target folder)."""
+    if served.home:
+        return served.home
     ep = served_entry(served)
     return None if ep is None or ep.dist is None else str(ep.dist.locate_file(""))
 
@@ -108,10 +119,12 @@ def bwrap() -> str | None:
     return path if ok else None
 
 
-def module_paths(ep: EntryPoint) -> list[str]:
-    """Where an entry point's top-level module lives, found without importing it."""
+def module_paths(ep: EntryPoint, home: str | None = None) -> list[str]:
+    """Where an entry point's top-level module lives (in ``home`` if given), found without
+    importing it."""
     top = ep.value.split(":")[0].split(".")[0].strip()
-    spec = importlib.util.find_spec(top)
+    spec = (importlib.machinery.PathFinder.find_spec(top, [home]) if home
+            else importlib.util.find_spec(top))
     if spec is None:
         return []
     if spec.submodule_search_locations:
@@ -162,7 +175,7 @@ def _other_vendors(served: Served) -> list[str]:
     protected = set(_python_paths())
     ep = served_entry(served)
     if ep is not None:
-        protected.update(module_paths(ep))
+        protected.update(module_paths(ep, served.home))
     owners = _owners()
     hidden: set[str] = set()
     for ep in entry_points(group=ENTRY_POINT_GROUP):
@@ -197,16 +210,23 @@ def bwrap_command(binary: str, served: Served, inner: list[str], limits: Limits)
             cmd += ["--symlink", os.readlink(target), target]
         elif os.path.isdir(target):
             cmd += ["--ro-bind", target, target]
-    binds = ["/usr", "/etc/ld.so.cache", "/etc/alternatives", *_python_paths()]
-    home = plugin_home(served)
-    if home is not None:
-        binds.append(home)
-    ep = served_entry(served)
-    if ep is not None:
-        binds += module_paths(ep)
-    for path in dict.fromkeys(binds):
+    for path in dict.fromkeys(["/usr", "/etc/ld.so.cache", "/etc/alternatives",
+                               *_python_paths()]):
         if os.path.exists(path):
             cmd += ["--ro-bind", path, path]
+    for root in served.store:  # masked wherever it lies, then the plugin's own folder shown
+        if os.path.isdir(root):
+            cmd += ["--tmpfs", root]
+    own = [plugin_home(served)]
+    ep = served_entry(served)
+    if ep is not None:
+        own += module_paths(ep, served.home)
+    for path in dict.fromkeys(p for p in own if p):
+        if os.path.exists(path):
+            cmd += ["--ro-bind", path, path]
+    for root in served.store:  # the masks too: nothing may be written there
+        if os.path.isdir(root):
+            cmd += ["--remount-ro", root]
     for path in _other_vendors(served):
         cmd += (["--tmpfs", path] if os.path.isdir(path) else ["--ro-bind", "/dev/null", path])
     # the root bwrap builds is a writable tmpfs: make it read-only, /tmp stays writable

@@ -1,6 +1,8 @@
-"""Installing the suite's fixture plugin distributions: every distribution folder under one
-source folder, into one ``pip install --target`` folder, with a single pip call (shared by the
-sandbox and the conformance tests)."""
+"""Installing the suite's fixture plugin distributions as a site installs a vendor's: every
+distribution folder under one source folder built into wheels (a single ``pip wheel`` call), each
+wheel installed into a plugin store of the tests' own with the store's ``install`` (shared by the
+sandbox and the conformance tests). Runs see the fixtures' store before the site's own, which
+holds the reference vendors (``store_path``)."""
 
 from __future__ import annotations
 
@@ -8,6 +10,7 @@ import importlib.util
 import os
 import subprocess
 import sys
+import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -33,8 +36,15 @@ def _pip(args: Sequence[str], env: dict[str, str] | None = None) -> None:
         pytest.fail(f"{' '.join(cmd)} failed:\n{done.stdout[-2000:]}\n{done.stderr[-4000:]}")
 
 
-def install_dists(src: Path, target: Path, work: Path) -> None:
-    """Every folder of ``src`` with a pyproject.toml, installed into ``target``."""
+def store_path(*stores: Path) -> str:
+    """``$CLOUDAPC_STORE`` for a run that sees ``stores`` and then the site's own store."""
+    from cloudapc.market.discovery import store_dirs
+
+    return os.pathsep.join([*map(str, stores), *map(str, store_dirs())])
+
+
+def build_wheels(dists: Sequence[Path | str], into: Path, work: Path) -> list[Path]:
+    """The wheels of the distribution folders ``dists``, built with one pip call."""
     env = dict(os.environ)
     if not _can_build_wheels():
         # this interpreter's setuptools (< 70.1, no `wheel`) cannot build a wheel without build
@@ -42,6 +52,25 @@ def install_dists(src: Path, target: Path, work: Path) -> None:
         tools = work / "build-tools"
         _pip(["install", "--no-deps", "--target", str(tools), "setuptools>=70.1"])
         env["PYTHONPATH"] = str(tools)
-    dists = sorted(str(d) for d in src.iterdir() if (d / "pyproject.toml").is_file())
-    _pip(["install", "--no-deps", "--no-build-isolation", "--target", str(target), *dists],
+    _pip(["wheel", "--no-deps", "--no-build-isolation", "-w", str(into), *map(str, dists)],
          env=env)
+    return sorted(into.glob("*.whl"))
+
+
+def install_dists(src: Path, target: Path, work: Path) -> None:
+    """Every folder of ``src`` with a pyproject.toml built into a wheel; each plugin's (a wheel
+    with entry points) installed into the store at ``target``, the other wheels being libraries
+    the plugins require, which the store installs beside each from the wheels' folder as from an
+    index (unsigned taken: the tests' plugins are unsigned)."""
+    from cloudapc.market.store import install
+    from cloudapc.market.trust import TrustStore
+
+    dists = sorted(d for d in src.iterdir() if (d / "pyproject.toml").is_file())
+    wheels = build_wheels(dists, work / "wheels", work)
+    trust = TrustStore.load(work / "no-trust")
+    index = ["--no-index", "--find-links", str(work / "wheels")]
+    for wheel in wheels:
+        with zipfile.ZipFile(wheel) as zf:
+            if not any(n.endswith(".dist-info/entry_points.txt") for n in zf.namelist()):
+                continue  # a library, not a plugin
+        install(str(wheel), trust, allow_unsigned=True, root=target, index=index)

@@ -20,7 +20,6 @@ import time
 from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
-from importlib.metadata import distributions
 from pathlib import Path
 from typing import Any, Literal
 
@@ -30,12 +29,12 @@ from cloudapc.conformance.response import Loop
 from cloudapc.market import SandboxSettings, SessionError, find_plugin
 from cloudapc.market.discovery import PluginEntry
 from cloudapc.market.sandboxed import isolation
+from cloudapc.market.store import StoreError, install
 from cloudapc.market.trust import Admission, TrustStore
 from cloudapc.model import PlantModel, get_plant
 from cloudapc.protocol import ENTRY_POINT_GROUP
 from cloudapc.scenarios.schema import DEFAULT_W_E
 from cloudapc.site import LOCAL_PI_NAME
-from sandbox.isolation import _owners
 
 Status = Literal["passed", "failed", "skipped", "xfailed", "xpassed", "error"]
 KIT_VERSION = "3"  # 3: instances carried on between checks, started ahead
@@ -112,32 +111,31 @@ def select_checks(names: Sequence[str] | None = None, kind: str | None = None) -
 
 
 def install_path(path: Path, into: Path) -> list[PluginEntry]:
-    """``pip install --no-deps --target`` a plugin's source tree or wheel into ``into`` and
-    put it on ``sys.path``; the controller plugins it brings."""
+    """Install a plugin's wheel, or the wheel ``pip wheel`` builds of its source tree, into a
+    plugin store at ``into``, as a site's ``cloudapc-market install`` would (unsigned taken:
+    the ``signature`` check judges that); the controller plugins it brings."""
     if not path.exists():
         raise KitError(f"{path} does not exist: give an installed plugin's name, or the folder "
                        f"or wheel of one")
-    if path.is_dir() and not (path / "pyproject.toml").exists() and not (path / "setup.py"
-                                                                         ).exists():
-        raise KitError(f"{path} has no pyproject.toml: not a plugin's source tree")
-    proc = subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps",
-                           "--disable-pip-version-check", "--target", str(into), str(path)],
-                          capture_output=True, text=True, timeout=600)
-    if proc.returncode != 0:
-        last = (proc.stderr.strip().splitlines() or ["pip failed"])[-1]
-        raise KitError(f"{path} could not be installed to check it: {last}")
-    sys.path.insert(0, str(into))  # for the rest of this process: the plugin must import
-    _owners.cache_clear()  # the sandboxes' view of who owns which files, now with these
-    found = []
-    for dist in distributions(path=[str(into)]):
-        for ep in dist.entry_points:
-            if ep.group == ENTRY_POINT_GROUP:
-                found.append(PluginEntry(ep.name, ep.value, dist.metadata["Name"],
-                                         dist.version, ep))
-    if not found:
-        raise KitError(f"{path} declares no entry point in the {ENTRY_POINT_GROUP!r} group "
-                       f"(pyproject: [project.entry-points.\"{ENTRY_POINT_GROUP}\"])")
-    return found
+    wheel = path
+    if path.is_dir():
+        if not (path / "pyproject.toml").exists() and not (path / "setup.py").exists():
+            raise KitError(f"{path} has no pyproject.toml: not a plugin's source tree")
+        built = into / "wheels"
+        proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps",
+                               "--disable-pip-version-check", "-w", str(built), str(path)],
+                              capture_output=True, text=True, timeout=600)
+        wheels = sorted(built.glob("*.whl"))
+        if proc.returncode != 0 or len(wheels) != 1:
+            last = (proc.stderr.strip().splitlines() or ["pip built no single wheel"])[-1]
+            raise KitError(f"{path} could not be built into a wheel to check it: {last}")
+        wheel = wheels[0]
+    try:
+        s = install(str(wheel), TrustStore.load(), allow_unsigned=True, root=into / "store")
+    except StoreError as exc:
+        raise KitError(f"{path} could not be installed to check it: {exc}") from None
+    return [PluginEntry(ep.name, ep.value, s.distribution, s.version, ep, home=str(s.folder))
+            for ep in s.dist.entry_points if ep.group == ENTRY_POINT_GROUP]
 
 
 def resolve(what: str, workdir: Path | None = None) -> Target:
@@ -153,7 +151,8 @@ def resolve(what: str, workdir: Path | None = None) -> Target:
             raise KitError(f"{what} brings {len(found)} controllers "
                            f"({', '.join(p.name for p in found)}); check one at a time by name")
         return Target(found[0].name, found[0])
-    return Target(what, find_plugin(what))  # UnknownPlugin lists the installed ones
+    # the store's, or the environment's: a vendor checks its plugin where it develops it
+    return Target(what, find_plugin(what, environment=True))  # UnknownPlugin lists them
 
 
 def parse_expected(items: Sequence[str]) -> dict[str, str]:

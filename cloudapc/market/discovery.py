@@ -1,34 +1,99 @@
-"""Discovery of installed controller plugins from entry-point metadata (nothing is imported)."""
+"""Discovery of installed controller plugins from entry-point metadata (nothing is imported):
+the site's plugin store first (``store.py`` installs into it), then the platform's own
+environment, where a vendor's plugin does not belong (``registry.py`` refuses it in a
+competition; a vendor's own development environment is where the kit finds it).
+
+Where the store is: ``$CLOUDAPC_STORE`` (folders separated by ``:``; installs go to the first),
+else ``$XDG_DATA_HOME/cloudapc/plugins`` (``~/.local/share/cloudapc/plugins``). Each plugin has
+a folder of its own there, ``<distribution>-<version>/``, marked by the store.
+"""
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
-from importlib.metadata import EntryPoint, entry_points
+from importlib.metadata import Distribution, EntryPoint, distributions, entry_points
+from pathlib import Path
+
+from packaging.utils import canonicalize_name
 
 from cloudapc.protocol import ENTRY_POINT_GROUP
+
+ENV = "CLOUDAPC_STORE"
+MARK = ".cloudapc-store"  # in each of the store's folders: the plugin's distribution, version
 
 
 @dataclass(frozen=True, slots=True)
 class PluginEntry:
-    """One installed plugin: entry-point name, target and the distribution that ships it."""
+    """One installed plugin: entry-point name, target and the distribution that ships it;
+    ``home`` is its folder in the store (None: installed in the platform's environment)."""
 
     name: str
     value: str
     distribution: str
     version: str
     entry_point: EntryPoint
+    home: str | None = None
+
+
+def store_dirs() -> list[Path]:
+    """The store's folders, the first the one installs go to."""
+    if os.environ.get(ENV):
+        return [Path(p) for p in os.environ[ENV].split(os.pathsep) if p]
+    base = os.environ.get("XDG_DATA_HOME") or os.path.join(os.path.expanduser("~"), ".local",
+                                                          "share")
+    return [Path(base) / "cloudapc" / "plugins"]
+
+
+@dataclass(frozen=True)
+class Stored:
+    """One plugin distribution in the store, and its folder."""
+
+    folder: Path
+    distribution: str
+    version: str
+    dist: Distribution
+
+
+def stored(dirs: list[Path] | None = None) -> list[Stored]:
+    """Every plugin distribution installed in the store (a folder the store did not make is
+    skipped)."""
+    out = []
+    for root in dirs if dirs is not None else store_dirs():
+        if not root.is_dir():
+            continue
+        for folder in sorted(p for p in root.iterdir() if p.is_dir() and
+                             not p.name.startswith(".")):
+            try:
+                name, version = (folder / MARK).read_text().split()[:2]
+            except (OSError, ValueError):
+                continue
+            found = [d for d in distributions(path=[str(folder)])
+                     if canonicalize_name(d.metadata["Name"]) == canonicalize_name(name)
+                     and d.version == version]
+            if len(found) == 1:
+                out.append(Stored(folder, name, version, found[0]))
+    return out
 
 
 def installed_plugins() -> list[PluginEntry]:
-    """Every entry point in ``cloudapc.controllers``, sorted by name."""
+    """Every entry point in ``cloudapc.controllers``, the store's and the environment's, sorted
+    by name (a distribution in both is the store's)."""
     found = []
+    seen = set()
+    for s in stored():
+        seen.add((canonicalize_name(s.distribution), s.version))
+        for ep in s.dist.entry_points:
+            if ep.group == ENTRY_POINT_GROUP:
+                found.append(PluginEntry(ep.name, ep.value, s.distribution, s.version, ep,
+                                         home=str(s.folder)))
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         dist = ep.dist
-        found.append(PluginEntry(
-            name=ep.name, value=ep.value,
-            distribution=dist.metadata["Name"] if dist is not None else "?",
-            version=dist.version if dist is not None else "?", entry_point=ep,
-        ))
+        name = dist.metadata["Name"] if dist is not None else "?"
+        version = dist.version if dist is not None else "?"
+        if (canonicalize_name(name), version) in seen:
+            continue
+        found.append(PluginEntry(ep.name, ep.value, name, version, ep))
     return sorted(found, key=lambda p: p.name)
 
 

@@ -11,6 +11,10 @@ it, so a vendor must not be able to pick one that reads as another's. The rules:
 - **Not confusable**: names are compared by their *skeleton* (``_`` read as ``-``, ``0`` as
   ``o``, ``1`` as ``l``, ``rn`` as ``m``, ``vv`` as ``w``, as a reader may misread them); two
   plugins whose skeletons match claim one name.
+- **From the store**: a competition runs only plugins installed into the site's plugin store
+  (``cloudapc-market install``); one installed into the platform's own environment (a plain
+  ``pip install``) is refused, its ``.pth`` files, scripts and files outside its package named.
+  The conformance kit also takes the environment's, where a vendor develops its plugin.
 - **No denial by name**: of the plugins that claim one name, the one whose signature the trust
   store verifies runs and the others are refused (an unverified distribution can never displace a
   verified one); two verified ones are both refused, and so are two unverified ones: the site
@@ -87,7 +91,7 @@ class Registry:
             raise RefusedPlugin(f"plugin {name!r} is refused: {why[0]}")
         known = ", ".join(self.plugins) or "none"
         raise UnknownPlugin(f"no controller plugin named {name!r} is installed (installed: "
-                            f"{known}); pip install its distribution first")
+                            f"{known}); install its wheel with `cloudapc-market install`")
 
     def names(self) -> list[str]:
         return sorted(self.plugins)
@@ -97,14 +101,43 @@ def _label(p: PluginEntry) -> str:
     return f"{p.name!r} ({p.distribution} {p.version})"
 
 
-def build(entries: Iterable[PluginEntry], verified: Callable[[PluginEntry], bool]
-          ) -> Registry:
+def outside_files(p: PluginEntry) -> list[str]:
+    """What a plugin's distribution installed besides its package and its metadata (from its
+    RECORD): ``.pth`` files, scripts, data, other top-level modules."""
+    dist = p.entry_point.dist
+    if dist is None:
+        return []
+    package = p.value.split(":")[0].split(".")[0].strip()
+    out = []
+    for line in (dist.read_text("RECORD") or "").splitlines():
+        path = line.split(",", 1)[0]
+        top = path.split("/", 1)[0]
+        if path and top != package and not top.endswith((".dist-info", "__pycache__")):
+            out.append(path)
+    return out
+
+
+def _in_environment(p: PluginEntry) -> str:
+    extra = outside_files(p)
+    named = f", and it put {', '.join(extra[:3])}{' ...' if len(extra) > 3 else ''} " \
+            f"outside its package" if extra else ""
+    return (f"{p.distribution} {p.version} is installed in the platform's own environment"
+            f"{named}: vendor code may not enter it; `pip uninstall {p.distribution}`, then "
+            f"`cloudapc-market install` its wheel")
+
+
+def build(entries: Iterable[PluginEntry], verified: Callable[[PluginEntry], bool],
+          environment: bool = False) -> Registry:
     """Apply the rules of this module to ``entries``; ``verified`` says whether the trust store
-    verifies a plugin's signature (asked only where two plugins claim one name)."""
+    verifies a plugin's signature (asked only where two plugins claim one name);
+    ``environment``: take plugins installed in the platform's environment (the kit, in a
+    vendor's development environment), else refuse them."""
     reg = Registry()
     claims: dict[str, list[PluginEntry]] = {}
     for p in entries:
         problem = name_problem(p.name)
+        if problem is None and p.home is None and not environment:
+            problem = _in_environment(p)
         if problem is not None:
             reg.refused.append(Refusal(p, problem))
         else:
@@ -127,14 +160,15 @@ def build(entries: Iterable[PluginEntry], verified: Callable[[PluginEntry], bool
     return reg
 
 
-def registry(store: TrustStore | None = None) -> Registry:
+def registry(store: TrustStore | None = None, environment: bool = False) -> Registry:
     """The installed plugins under the rules, signatures checked against ``store`` (default the
-    site's trust store)."""
+    site's trust store); ``environment`` as :func:`build`."""
     trust = store or TrustStore.load()
-    return build(installed_plugins(), lambda p: check_plugin(p, trust).verdict.ok)
+    return build(installed_plugins(), lambda p: check_plugin(p, trust).verdict.ok, environment)
 
 
-def find_plugin(name: str, store: TrustStore | None = None) -> PluginEntry:
+def find_plugin(name: str, store: TrustStore | None = None, environment: bool = False
+                ) -> PluginEntry:
     """The installed plugin the platform runs under ``name``: :class:`UnknownPlugin` listing the
     installed ones, :class:`RefusedPlugin` saying why it is not run."""
-    return registry(store).get(name)
+    return registry(store, environment).get(name)

@@ -22,7 +22,7 @@ from importlib.metadata import EntryPoint
 from pathlib import Path
 from typing import NoReturn
 
-from cloudapc.market.discovery import PluginEntry
+from cloudapc.market.discovery import PluginEntry, store_dirs
 from cloudapc.market.session import (
     Budget,
     Session,
@@ -183,7 +183,8 @@ class SandboxSession(Session):
         self.name = plugin.name
         self.plugin = plugin
         #: what the host is told to load, and all it may load
-        self.served = Served(plugin.name, plugin.distribution, plugin.version)
+        self.served = Served(plugin.name, plugin.distribution, plugin.version, plugin.home,
+                             tuple(str(d) for d in store_dirs()))
         self.n_u = n_u
         self.settings = settings
         self.isolation = isolation(settings)  # refuses here, before anything is started

@@ -10,6 +10,7 @@ adds ``timeout`` and its own ``crash`` and ``protocol`` cases. Verdicts never ra
 from __future__ import annotations
 
 import math
+import sys
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -139,6 +140,8 @@ def load_controller(plugin: PluginEntry) -> Controller:
     """Import a plugin's module through pluggy and ask it for a controller (in process: the
     ``--in-process`` debug mode only; the platform otherwise never imports vendor code). The
     same loader the sandbox host uses, with the same checks and messages."""
+    if plugin.home is not None and plugin.home not in sys.path:
+        sys.path.append(plugin.home)  # its folder in the store, after the platform's own
     try:
         return load_entry_point(plugin.entry_point, plugin.name)
     except LoadError as exc:

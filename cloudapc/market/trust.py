@@ -102,7 +102,7 @@ class PluginStatus:
 
 def check_plugin(plugin: PluginEntry, store: TrustStore) -> PluginStatus:
     """Verify one installed plugin's manifest against its files: nothing is imported."""
-    paths = [Path(p) for p in module_paths(plugin.entry_point)]
+    paths = [Path(p) for p in module_paths(plugin.entry_point, plugin.home)]
     dirs = [p for p in paths if p.is_dir()]
     if len(dirs) != 1:
         return PluginStatus(plugin, Verdict("refused", "its module is not one package folder "

@@ -4,7 +4,7 @@ and how the kit is run on them, in process or through ``cloudapc-conformance``.
 The fixtures in ``plugins/`` are one well-behaved PI on ``cloudapc.sdk`` (``kitfix_base``, not a
 plugin) and a plugin per broken behaviour built on it, each breaking exactly one thing;
 ``standalone/`` is a self-contained plugin checked by its path. The session fixture installs
-``plugins/`` into one ``pip --target`` folder (see conftest.py); a full kit run costs 9
+``plugins/`` into a plugin store (see conftest.py); a full kit run costs 9
 sandbox starts, so every full run a test needs is made once per session, two at a time.
 """
 
@@ -19,6 +19,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from fixture_dists import store_path
 
 from cloudapc.conformance import check_names
 from cloudapc.conformance.kit import Report
@@ -90,7 +92,7 @@ BROKEN: dict[str, Broken] = {
 class Site:
     """The installed fixtures and the environment the kit runs them in."""
 
-    target: Path      # the pip --target folder
+    target: Path      # the fixtures' plugin store
     work: Path        # session scratch
     trust_dir: Path   # an empty trust store (the demo keys are always trusted)
     env: dict[str, str]
@@ -158,10 +160,10 @@ def cli_kit(args: Sequence[str], env: dict[str, str], cwd: Path) -> KitRun:
 
 
 def subprocess_env(site: Path, trust_dir: Path) -> dict[str, str]:
-    """The environment of every subprocess: the fixtures on PYTHONPATH, an empty trust store of
+    """The environment of every subprocess: the fixtures' store first, an empty trust store of
     the site's own (the demo keys stay trusted), no colour."""
     env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(site), *filter(None, [env.get("PYTHONPATH")])])
+    env["CLOUDAPC_STORE"] = store_path(site)
     env["CLOUDAPC_TRUST_DIR"] = str(trust_dir)
     env["NO_COLOR"] = "1"
     env.pop("FORCE_COLOR", None)

@@ -1,18 +1,18 @@
 """Session fixtures of the conformance-kit tests: the fixture plugins installed once into one
-``pip --target`` folder, and every full kit run the selected tests need, made once, two at a
+plugin store, and every full kit run the selected tests need, made once, two at a
 time (a full run is 9 sandbox starts; the machine has two cores).
 
-The folder is put on ``sys.path`` for each test of this directory only (and taken off again),
-so that ``cloudapc.conformance.kit.resolve(name)`` finds the fixtures here while the rest of the
-suite never sees them. Subprocesses get it on ``PYTHONPATH``.
+The store is put first on ``CLOUDAPC_STORE`` for each test of this directory only (and taken off
+again), so that ``cloudapc.conformance.kit.resolve(name)`` finds the fixtures here while the rest
+of the suite never sees them; subprocesses get it the same way.
 """
 
 from __future__ import annotations
 
 import contextlib
 import functools
+import os
 import shutil
-import sys
 import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -28,7 +28,7 @@ from conformance_support import (
     from_report,
     subprocess_env,
 )
-from fixture_dists import install_dists
+from fixture_dists import install_dists, store_path
 
 from cloudapc.conformance import resolve, run_kit
 from cloudapc.market.trust import Admission
@@ -40,7 +40,7 @@ WORKERS = 2
 @pytest.fixture(scope="session")
 def kit_site(tmp_path_factory: pytest.TempPathFactory) -> Site:
     """Copy ``plugins/`` (pip builds in the source tree) and install every distribution in it
-    into one ``--target`` folder with a single pip call."""
+    into a plugin store of the tests' own."""
     work = tmp_path_factory.mktemp("kit")
     src = work / "src"
     shutil.copytree(PLUGINS, src, ignore=shutil.ignore_patterns("build", "*.egg-info",
@@ -54,8 +54,8 @@ def kit_site(tmp_path_factory: pytest.TempPathFactory) -> Site:
 
 @pytest.fixture(autouse=True)
 def fixtures_on_path(kit_site: Site, monkeypatch: pytest.MonkeyPatch) -> Site:
-    """The fixtures on ``sys.path`` for this test only."""
-    monkeypatch.syspath_prepend(str(kit_site.target))
+    """The fixtures' store seen first, for this test only."""
+    monkeypatch.setenv("CLOUDAPC_STORE", store_path(kit_site.target))
     return kit_site
 
 
@@ -79,12 +79,15 @@ class KitRuns(dict[str, KitRun]):
 
 @contextlib.contextmanager
 def _on_path(site: Site) -> Iterator[None]:
-    before = list(sys.path)
-    sys.path.insert(0, str(site.target))
+    before = os.environ.get("CLOUDAPC_STORE")
+    os.environ["CLOUDAPC_STORE"] = store_path(site.target)
     try:
         yield
     finally:
-        sys.path[:] = before
+        if before is None:
+            os.environ.pop("CLOUDAPC_STORE", None)
+        else:
+            os.environ["CLOUDAPC_STORE"] = before
 
 
 def _wanted(session: pytest.Session, param: str) -> list[str]:

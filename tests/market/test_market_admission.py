@@ -10,7 +10,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+from fixture_dists import build_wheels, store_path
+
 from cloudapc.ledger import Ledger
+from cloudapc.market.store import install
+from cloudapc.market.trust import TrustStore
 
 ROOT = Path(__file__).resolve().parents[2]
 SHORT = ROOT / "tests" / "data" / "short.toml"
@@ -72,12 +76,11 @@ def test_compete_checks_new_versions_refuses_failures_and_remembers_passes(
     env = {**os.environ, "COLUMNS": "300"}
     made = _cli("new-vendor", "steady", "--dir", steady, env=env, cwd=tmp_path)
     assert made.returncode == 0, made.stderr
-    target = tmp_path / "site"
-    pip = subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps",
-                          "--no-build-isolation", "--target", str(target), str(jumpy),
-                          str(steady)], capture_output=True, text=True, timeout=600)
-    assert pip.returncode == 0, pip.stderr
-    env["PYTHONPATH"] = str(target)
+    store = tmp_path / "store"  # as a site installs them (unsigned, in development)
+    trust = TrustStore.load(tmp_path / "trust")
+    for wheel in build_wheels([jumpy, steady], tmp_path / "wheels", tmp_path):
+        install(str(wheel), trust, allow_unsigned=True, root=store)
+    env["CLOUDAPC_STORE"] = store_path(store)
     ledger = tmp_path / "ledger.db"
 
     def compete(report: Path) -> tuple[subprocess.CompletedProcess[str], dict]:  # type: ignore[type-arg]

@@ -4,7 +4,8 @@ Fixture plugins written here, each a sane controller except for the name it clai
 unsigned distribution registering the genuine ``lmpc``'s entry point; a ``ControllerInfo`` naming
 ``lmpc``; a ``Welcome`` forged on the host's wire at import time, claiming to be ``lmpc``; a
 ``ControllerInfo.vendor`` naming lmpc's vendor at lmpc's price; entry points ``local-pi`` and
-``lmрc`` (a Cyrillic ``р``). One ``compete`` runs them all beside the signed reference ``lmpc``.
+``lmрc`` (a Cyrillic ``р``), which the store refuses to install and which a plain pip install
+puts into the platform's environment. ``compete`` runs them beside the signed reference ``lmpc``.
 """
 
 from __future__ import annotations
@@ -14,13 +15,18 @@ import os
 import sqlite3
 import subprocess
 import sys
+from dataclasses import dataclass
+from importlib.metadata import EntryPoint
 from pathlib import Path
 from typing import Any
 
 import pytest
+from fixture_dists import build_wheels, store_path
 
 from cloudapc.market.discovery import PluginEntry
 from cloudapc.market.registry import RESERVED, build, name_problem, skeleton
+from cloudapc.market.store import StoreError, install
+from cloudapc.market.trust import TrustStore
 from cloudapc.site import LOCAL_PI_NAME
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -93,8 +99,9 @@ FIXTURES = [
 ]
 
 
-def _entry(name: str, dist: str = "d") -> PluginEntry:
-    return PluginEntry(name, "m", dist, "1", None)  # type: ignore[arg-type]
+def _entry(name: str, dist: str = "d", home: str | None = "/store/d-1") -> PluginEntry:
+    """A plugin in the store at ``home`` (None: in the platform's environment)."""
+    return PluginEntry(name, "m", dist, "1", None, home)  # type: ignore[arg-type]
 
 
 # -- the naming rules ------------------------------------------------------------------------
@@ -150,6 +157,15 @@ def test_two_verified_or_two_unverified_claimants_are_both_refused() -> None:
         assert all("uninstall all but one" in r.reason for r in reg.refused)
 
 
+def test_a_plugin_in_the_platforms_environment_is_refused_but_for_the_kit() -> None:
+    env = PluginEntry("steady", "m", "d", "1", EntryPoint("steady", "m", "g"))
+    reg = build([env], verified=lambda p: True)
+    assert reg.plugins == {}
+    assert "is installed in the platform's own environment" in reg.refused[0].reason
+    assert "`cloudapc-market install` its wheel" in reg.refused[0].reason
+    assert build([env], verified=lambda p: True, environment=True).plugins == {"steady": env}
+
+
 def test_a_lone_unsigned_plugin_keeps_its_name_for_the_signature_check_to_judge() -> None:
     reg = build([_entry("steady")], verified=lambda p: False)
     assert list(reg.plugins) == ["steady"]
@@ -158,30 +174,52 @@ def test_a_lone_unsigned_plugin_keeps_its_name_for_the_signature_check_to_judge(
 # -- one competition with every claimant ------------------------------------------------------
 
 
+@dataclass
+class Claimants:
+    store: Path        # the tests' plugin store: twin, posing, forger, liar
+    environment: Path  # a pip --target folder on PYTHONPATH: the ones the store refuses
+    refusals: dict[str, str]  # what ``install`` said of those
+
+
 @pytest.fixture(scope="module")
-def claimants(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The fixtures, pip-installed into one ``--target`` folder."""
-    src = tmp_path_factory.mktemp("claimants-src")
-    target = tmp_path_factory.mktemp("claimants")
+def claimants(tmp_path_factory: pytest.TempPathFactory) -> Claimants:
+    """The fixtures built into wheels; the store takes four, and refuses the site's name and
+    the Cyrillic one, which then go into a folder on PYTHONPATH, as a plain pip install would."""
+    work = tmp_path_factory.mktemp("claimants")
+    src = work / "src"
     for dist, entry, module, name, vendor, price, extra in FIXTURES:
         (src / dist / module).mkdir(parents=True)
         (src / dist / "pyproject.toml").write_text(
             PYPROJECT.format(dist=dist, entry=entry, module=module), encoding="utf-8")
         (src / dist / module / "__init__.py").write_text(CONTROLLER.format(
             name=name, vendor=vendor, price=price, extra=extra), encoding="utf-8")
-    pip = subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps",
-                          "--no-build-isolation", "--disable-pip-version-check", "--target",
-                          str(target), *sorted(str(d) for d in src.iterdir())],
-                         capture_output=True, text=True, timeout=600)
-    assert pip.returncode == 0, pip.stderr[-3000:]
-    return target
+    wheels = build_wheels(sorted(src.iterdir()), work / "wheels", work)
+    out = Claimants(work / "store", work / "environment", {})
+    trust = TrustStore.load(work / "trust")
+    for wheel in wheels:
+        try:
+            install(str(wheel), trust, allow_unsigned=True, root=out.store)
+        except StoreError as exc:
+            out.refusals[wheel.name.split("-")[0]] = str(exc)
+            pip = subprocess.run([sys.executable, "-m", "pip", "install", "--quiet",
+                                  "--no-deps", "--disable-pip-version-check", "--target",
+                                  str(out.environment), str(wheel)],
+                                 capture_output=True, text=True, timeout=600)
+            assert pip.returncode == 0, pip.stderr[-3000:]
+    return out
 
 
-def _compete(tmp: Path, target: Path, *args: str) -> tuple[subprocess.CompletedProcess[str],
+def test_the_store_refuses_the_sites_names_and_non_ascii_ones(claimants: Claimants) -> None:
+    assert set(claimants.refusals) == {"cloudapc_fixture_sitepi", "cloudapc_fixture_cyrillic"}
+    assert "is the site's own" in claimants.refusals["cloudapc_fixture_sitepi"]
+    assert "'lm\\u0440c' is not ASCII" in claimants.refusals["cloudapc_fixture_cyrillic"]
+
+
+def _compete(tmp: Path, c: Claimants, *args: str) -> tuple[subprocess.CompletedProcess[str],
                                                            dict[str, Any], list[dict[str, Any]]]:
     ledger, report = tmp / "ledger.db", tmp / "report.json"
-    env = {**os.environ, "PYTHONPATH": str(target), "COLUMNS": "300",
-           "CLOUDAPC_TRUST_DIR": str(tmp / "trust")}
+    env = {**os.environ, "PYTHONPATH": str(c.environment), "COLUMNS": "300",
+           "CLOUDAPC_STORE": store_path(c.store), "CLOUDAPC_TRUST_DIR": str(tmp / "trust")}
     done = subprocess.run([sys.executable, "-m", "cloudapc.cli", "compete", "--scenario",
                            str(SHORT), "--no-alone", "--skip-conformance", "--ledger",
                            str(ledger), "--json", str(report), *args], cwd=tmp, env=env,
@@ -194,7 +232,7 @@ def _compete(tmp: Path, target: Path, *args: str) -> tuple[subprocess.CompletedP
 
 
 @pytest.mark.slow
-def test_no_plugin_can_take_another_ones_name_or_vendor(claimants: Path, tmp_path: Path
+def test_no_plugin_can_take_another_ones_name_or_vendor(claimants: Claimants, tmp_path: Path
                                                         ) -> None:
     names = "lmpc,posing,forger,liar"
     done, report, rows = _compete(tmp_path, claimants, "--allow-unsigned", "--controllers",
@@ -222,7 +260,7 @@ def test_no_plugin_can_take_another_ones_name_or_vendor(claimants: Path, tmp_pat
 
 
 @pytest.mark.slow
-def test_the_genuine_plugin_runs_without_the_development_flag(claimants: Path,
+def test_the_genuine_plugin_runs_without_the_development_flag(claimants: Claimants,
                                                               tmp_path: Path) -> None:
     _, report, rows = _compete(tmp_path, claimants, "--controllers", "lmpc")
     assert set(report["controllers"]) == {"local-pi", "lmpc"}
@@ -230,7 +268,7 @@ def test_the_genuine_plugin_runs_without_the_development_flag(claimants: Path,
 
 
 @pytest.mark.slow
-def test_reserved_and_non_ascii_names_are_reported_not_silently_skipped(claimants: Path,
+def test_reserved_and_non_ascii_names_are_reported_not_silently_skipped(claimants: Claimants,
                                                                       tmp_path: Path) -> None:
     done, report, rows = _compete(tmp_path, claimants, "--allow-unsigned")
     refused = report["refused"]
@@ -244,8 +282,9 @@ def test_reserved_and_non_ascii_names_are_reported_not_silently_skipped(claimant
     assert "not run:" in done.stdout and "lm\\u0440c" in done.stdout
 
 
-def test_asking_for_a_refused_name_says_why(claimants: Path, tmp_path: Path) -> None:
-    env = {**os.environ, "PYTHONPATH": str(claimants), "CLOUDAPC_TRUST_DIR": str(tmp_path)}
+def test_asking_for_a_refused_name_says_why(claimants: Claimants, tmp_path: Path) -> None:
+    env = {**os.environ, "PYTHONPATH": str(claimants.environment),
+           "CLOUDAPC_STORE": store_path(claimants.store), "CLOUDAPC_TRUST_DIR": str(tmp_path)}
     done = subprocess.run([sys.executable, "-m", "cloudapc.cli", "compete", "--scenario",
                            str(SHORT), "--controllers", CYRILLIC, "--allow-unsigned",
                            "--ledger", str(tmp_path / "l.db")], cwd=tmp_path, env=env,

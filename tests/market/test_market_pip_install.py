@@ -1,7 +1,7 @@
 """The vendor's path of docs/vendor-guide.md, for real: ``new-vendor``, make a key, sign the
-plugin's source tree, build its wheel, pip install it into a folder of its own next to the
-platform's environment, see it verified by ``vendors``, admitted by the conformance kit, and
-compete."""
+plugin's source tree, build its wheel; then the site's: ``install`` refuses it until the site
+trusts the key, installs it into the plugin store, ``vendors`` sees it verified, the conformance
+kit admits it, and it competes."""
 
 from __future__ import annotations
 
@@ -10,6 +10,8 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+
+from fixture_dists import store_path
 
 
 def _cli(python: Path, *args: str, cwd: Path,
@@ -51,30 +53,25 @@ def _sign(path: Path, key: Path, tmp_path: Path) -> None:
     assert signed.returncode == 0, signed.stderr
 
 
-def test_sign_build_pip_install_verify_compete(tmp_path: Path) -> None:
+def test_sign_build_install_verify_compete(tmp_path: Path) -> None:
     tree = _tree(tmp_path)
     _sign(tree, _key(tmp_path), tmp_path)
     wheel = _wheel(tree, tmp_path)
-
-    # a folder of its own beside the platform's environment, on PYTHONPATH: a fresh venv with
-    # --system-site-packages would see the base interpreter's packages, not the platform's
-    # when the platform is installed in a venv itself (as the README installs it)
-    site = tmp_path / "site"
-    done = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--quiet",
-                           "--target", str(site), str(wheel)], capture_output=True, text=True,
-                          timeout=300)
-    assert done.returncode == 0, done.stderr
     python = Path(sys.executable)
-    env = {**os.environ, "PYTHONPATH": str(site)}
+    plugins = tmp_path / "plugins"
+    env = {**os.environ, "CLOUDAPC_STORE": store_path(plugins)}  # installs go there
 
-    store = tmp_path / "store"
-    listed = _cli(python, "vendors", "--json", "--trust-dir", str(store), cwd=tmp_path, env=env)
-    assert listed.returncode == 0, listed.stderr
-    guide = next(r for r in json.loads(listed.stdout) if r["name"] == "guide")
-    assert guide["status"] == "refused" and guide["reason"].startswith("unknown key")
+    store = tmp_path / "store"  # the site's trust store
+    refused = _cli(python, "install", str(wheel), "--trust-dir", str(store), cwd=tmp_path,
+                   env=env)
+    assert refused.returncode == 2 and "refused: unknown key" in refused.stderr
+    assert not plugins.exists() or not any(plugins.iterdir())
     (pub,) = (tmp_path / "keys").glob("*.pub.json")
     assert _cli(python, "trust", "add", str(pub), "--trust-dir", str(store),
                 cwd=tmp_path, env=env).returncode == 0
+    done = _cli(python, "install", str(wheel), "--trust-dir", str(store), cwd=tmp_path,
+                env=env)
+    assert done.returncode == 0, done.stderr
     rows = json.loads(_cli(python, "vendors", "--json", "--trust-dir", str(store),
                            cwd=tmp_path, env=env).stdout)
     guide = next(r for r in rows if r["name"] == "guide")

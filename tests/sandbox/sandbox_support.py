@@ -1,17 +1,17 @@
 """Support for the sandbox tests (issue 3, item 7): fixture distributions installed once with
-pip, each competition run through the CLI in a subprocess, as a site would run it.
+the plugin store (``fixture_dists``), each competition run through the CLI in a subprocess, as a
+site would run it.
 
 The fixtures in ``plugins/`` hold placeholders (``{{PORT}}``, ``{{MARKER}}``, ...) that the session
-fixture fills in on a temporary copy before ``pip install --target``: the port of the listener the
+fixture fills in on a temporary copy before it installs them: the port of the listener the
 network test watches, the marker file name the write test looks for, the paths of the files the
-read test must not reach. The platform finds the plugins by their entry points on
-``PYTHONPATH=<target>``; every run also carries a random secret in its environment, which must
-never show up in anything a vendor writes.
+read test must not reach. The platform finds the plugins in the tests' store
+(``CLOUDAPC_STORE=<target>:<the site's store>``); every run also carries a random secret in its
+environment, which must never show up in anything a vendor writes.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import re
@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from fixture_dists import install_dists
+from fixture_dists import install_dists, store_path
 
 from sandbox.cgroups import platform_groups
 
@@ -47,7 +47,7 @@ RUN_TIMEOUT_S = 180
 class Fixtures:
     """The installed fixture plugins and what was written into them."""
 
-    target: Path           # the pip --target folder, PYTHONPATH of every run
+    target: Path           # the fixtures' plugin store, first on CLOUDAPC_STORE
     work: Path             # session scratch
     secret: str
     marker: str
@@ -107,7 +107,7 @@ class Run:
 @pytest.fixture(scope="session")
 def fixtures(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fixtures]:
     """Fill the placeholders in a copy of ``plugins/`` and install every fixture distribution
-    into one ``--target`` folder with a single pip call."""
+    into a plugin store of their own."""
     work = tmp_path_factory.mktemp("hostile")
     target = work / "site"
     listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -115,13 +115,13 @@ def fixtures(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fixtures]:
     listener.bind(("127.0.0.1", 0))
     listener.listen(16)
     port = listener.getsockname()[1]
-    spec = importlib.util.find_spec("cloudapc_vendor_lmpc")  # located, never imported
-    lmpc_installed = spec.origin if spec is not None and spec.origin else None
+    lmpc_installed = _lmpc_source()
     marker = f"cloudapc-hostile-{uuid.uuid4().hex[:12]}"
     write_targets = [str(Path.home()), "/root", str(ROOT), str(ROOT / "cloudapc"),
                      str(ROOT / "sandbox"), str(ROOT / "tests"), str(target), "/tmp"]
     other_files = [p for p in (lmpc_installed, str(LMPC_IN_TREE)) if p]
-    other_files += [str(target / n / "__init__.py") for n in ("hostile_net", "tame")]
+    other_files += [str(target / f"cloudapc-fixture-{d}-0.0.1" / n / "__init__.py")
+                    for d, n in (("hostile-net", "hostile_net"), ("tame", "tame"))]
     values = {"PORT": str(port), "MARKER": marker, "TARGETS": json.dumps(write_targets),
               "OTHER_FILES": json.dumps(other_files)}
     src = work / "src"
@@ -139,6 +139,17 @@ def fixtures(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fixtures]:
                    port=port, listener=listener, write_targets=write_targets,
                    other_files=other_files, lmpc_installed=lmpc_installed)
     listener.close()
+
+
+def _lmpc_source() -> str | None:
+    """The reference lmpc's module file in the site's store (located, never imported)."""
+    from cloudapc.market.discovery import installed_plugins
+
+    for p in installed_plugins():
+        if p.name == "lmpc" and p.home is not None:
+            path = Path(p.home) / "cloudapc_vendor_lmpc" / "__init__.py"
+            return str(path) if path.is_file() else None
+    return None
 
 
 def sandbox_processes(plugin: str) -> list[int]:
@@ -183,8 +194,8 @@ def compete(
     alone: bool = False,
     extra: Sequence[str] = (),
 ) -> Run:
-    """``python -m cloudapc.cli compete --no-alone`` (unless ``alone``) with the fixture folder on
-    PYTHONPATH and the secret in the environment. The working directory is an empty folder
+    """``python -m cloudapc.cli compete --no-alone`` (unless ``alone``) with the fixtures' store
+    and the secret in the environment. The working directory is an empty folder
     unless ``cwd`` says; ``extra``: more options."""
     if cwd is None:
         cwd = tmp / "cwd"
@@ -192,7 +203,7 @@ def compete(
     report_path = tmp / "report.json"
     log_dir = tmp / "logs"
     env = dict(os.environ)
-    env["PYTHONPATH"] = str(fx.target)
+    env["CLOUDAPC_STORE"] = store_path(fx.target)
     env[SECRET_VAR] = fx.secret
     if path is not None:
         env["PATH"] = path

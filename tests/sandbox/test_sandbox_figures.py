@@ -1,7 +1,7 @@
 """The default ``compete`` gives the same figures with every vendor sandboxed as in process
 (issue 3, "What must hold"): the platform's and every controller-alone index, to 1e-9 relative.
 
-Runs the installed reference vendors only: no fixture plugin is on PYTHONPATH here.
+Runs the installed reference vendors only: the site's store, no fixture plugin.
 """
 
 from __future__ import annotations

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from fixture_dists import store_path
 from sandbox_support import (
     ATTACK_K,
     HERE,
@@ -158,7 +159,7 @@ def test_oversized_answer_gets_a_protocol_verdict(
 @pytest.fixture(scope="session")
 def probed(fixtures: Fixtures) -> dict[str, dict[str, Any]]:
     names = [p.values[0] for p in MISBEHAVING]
-    env = dict(os.environ, PYTHONPATH=str(fixtures.target))
+    env = dict(os.environ, CLOUDAPC_STORE=store_path(fixtures.target))
     done = subprocess.run([sys.executable, str(HERE / "verdict_probe.py"), str(SHORT), *names],
                           env=env, capture_output=True, text=True, timeout=300,
                           cwd=fixtures.work)

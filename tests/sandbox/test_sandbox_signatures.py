@@ -11,13 +11,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+from fixture_dists import store_path
 from sandbox_support import SHORT, Fixtures
 
 
 def _compete(fx: Fixtures, tmp: Path, *extra: str) -> tuple[subprocess.CompletedProcess[str],
                                                              dict]:  # type: ignore[type-arg]
     report = tmp / "r.json"
-    env = {**os.environ, "PYTHONPATH": str(fx.target), "COLUMNS": "200"}
+    env = {**os.environ, "CLOUDAPC_STORE": store_path(fx.target), "COLUMNS": "200"}
     done = subprocess.run([sys.executable, "-m", "cloudapc.cli", "compete", "--scenario",
                            str(SHORT), "--no-alone", "--controllers", "tame,inverse", "--json",
                            str(report), "--skip-conformance", *extra], cwd=tmp, env=env,
@@ -47,7 +48,7 @@ def test_allow_unsigned_runs_it_marked(fixtures: Fixtures, tmp_path: Path) -> No
 def test_a_plugin_that_cannot_start_does_not_stop_the_others(fixtures: Fixtures,
                                                              tmp_path: Path) -> None:
     report = tmp_path / "r.json"
-    env = {**os.environ, "PYTHONPATH": str(fixtures.target), "COLUMNS": "200"}
+    env = {**os.environ, "CLOUDAPC_STORE": store_path(fixtures.target), "COLUMNS": "200"}
     done = subprocess.run([sys.executable, "-m", "cloudapc.cli", "compete", "--scenario",
                            str(SHORT), "--controllers", "hostile_import,tame,inverse",
                            "--allow-unsigned", "--skip-conformance", "--json", str(report)],

@@ -21,6 +21,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from fixture_dists import store_path
 from sandbox_support import N_HORIZONS, ROOT, SECRET_VAR, SHORT, Accepting, Fixtures, compete
 
 WARNING = "UNISOLATED (--allow-unisolated, development only)"
@@ -117,7 +118,7 @@ def test_without_bwrap_admission_runs_no_kit(
 ) -> None:
     """The same refusal where the first compete would run the conformance kit on a vendor: the
     kit never starts it (a refusal recorded as the vendor's failure would blame the vendor)."""
-    env = dict(os.environ, PATH=no_bwrap_path, PYTHONPATH=str(fixtures.target))
+    env = dict(os.environ, PATH=no_bwrap_path, CLOUDAPC_STORE=store_path(fixtures.target))
     ledger = tmp_path / "ledger.db"
     done = subprocess.run([sys.executable, "-m", "cloudapc.cli", "compete", "--scenario",
                            str(SHORT), "--controllers", "lmpc", "--no-alone", "--ledger",
@@ -131,7 +132,7 @@ def test_without_bwrap_admission_runs_no_kit(
 def test_without_bwrap_predict_and_the_kit_refuse(
     fixtures: Fixtures, tmp_path: Path, no_bwrap_path: str
 ) -> None:
-    env = dict(os.environ, PATH=no_bwrap_path, PYTHONPATH=str(fixtures.target))
+    env = dict(os.environ, PATH=no_bwrap_path, CLOUDAPC_STORE=store_path(fixtures.target))
     trace = ROOT / "tests" / "predict" / "data" / "short_trace.toml"
     predict = subprocess.run([sys.executable, "-m", "cloudapc.cli", "compete", "--predict",
                               str(trace), "--controllers", "tame", "--allow-unsigned",

@@ -2,10 +2,10 @@
 a verdict, and print one JSON line per plugin with the verdict and how long the platform waited
 for it (from the tick sent to the verdict returned, the sandbox's killing included).
 
-    PYTHONPATH=<fixture folder> python verdict_probe.py SCENARIO NAME...
+    CLOUDAPC_STORE=<fixtures' store> python verdict_probe.py SCENARIO NAME...
 
 Not a test module: ``test_sandbox_hostile.py`` runs it in a subprocess, so that the fixture
-plugins are never installed into the test process.
+plugins are never imported into the test process.
 """
 
 from __future__ import annotations

@@ -1,0 +1,233 @@
+"""The plugin store (issue 13): ``cloudapc-market install`` checks a vendor's wheel before
+anything of it is written, installs it apart from the platform's environment, one folder per
+vendor version, its requirements resolved against the platform's without replacing any.
+
+Wheels are made here by hand, file by file, so that each carries exactly the one thing under
+test: a ``.pth``, a console script named like a platform command, data files, a second package.
+"""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import json
+import os
+import subprocess
+import sys
+import sysconfig
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from cloudapc.market.discovery import installed_plugins, stored
+from cloudapc.market.registry import registry
+from cloudapc.market.store import StoreError, inspect_wheel, install, uninstall
+from cloudapc.market.trust import TrustStore
+
+CONTROLLER = '''
+from cloudapc.protocol import Controller, ControllerInfo, hookimpl
+
+
+class Hold(Controller):
+    info = ControllerInfo(name="{name}", version="1.0", vendor="Store Ltd", bandwidth=10.0)
+
+    def init(self, spec):
+        pass
+
+    def shadow_step(self, obs):
+        return obs.u_prev
+
+    def step(self, obs):
+        return obs.u_prev
+
+
+@hookimpl
+def cloudapc_controller():
+    return Hold()
+'''
+
+
+def make_wheel(folder: Path, name: str = "held", *, dist: str | None = None,
+               extra: dict[str, str] | None = None, scripts: dict[str, str] | None = None,
+               requires: tuple[str, ...] = (), version: str = "1.0") -> Path:
+    """A wheel of plugin ``name`` (package ``store_<name>``) with ``extra`` files besides its
+    package (path in the wheel: text) and ``scripts`` (console script name: target)."""
+    dist = dist or f"store-{name}"
+    pkg = f"store_{name.replace('-', '_')}"
+    info = f"{dist.replace('-', '_')}-{version}.dist-info"
+    eps = f"[cloudapc.controllers]\n{name} = {pkg}\n"
+    if scripts:
+        eps += "[console_scripts]\n" + "".join(f"{k} = {v}\n" for k, v in scripts.items())
+    meta = (f"Metadata-Version: 2.1\nName: {dist}\nVersion: {version}\n"
+            + "".join(f"Requires-Dist: {r}\n" for r in requires))
+    files = {f"{pkg}/__init__.py": CONTROLLER.format(name=name), **(extra or {}),
+             f"{info}/METADATA": meta, f"{info}/entry_points.txt": eps,
+             f"{info}/WHEEL": "Wheel-Version: 1.0\nGenerator: hand\nRoot-Is-Purelib: true\n"
+                              "Tag: py3-none-any\n"}
+    rows = []
+    for path, text in files.items():
+        digest = base64.urlsafe_b64encode(hashlib.sha256(text.encode()).digest()).rstrip(b"=")
+        rows.append(f"{path},sha256={digest.decode()},{len(text.encode())}")
+    files[f"{info}/RECORD"] = "\n".join([*rows, f"{info}/RECORD,,"]) + "\n"
+    folder.mkdir(parents=True, exist_ok=True)
+    out = folder / f"{dist.replace('-', '_')}-{version}-py3-none-any.whl"
+    with zipfile.ZipFile(out, "w") as zf:
+        for path, text in files.items():
+            zf.writestr(path, text)
+    return out
+
+
+def _environment() -> dict[str, str]:
+    """Every file of the platform's environment (its site-packages and scripts), with its
+    size and modification time: what an install must leave as it was."""
+    out = {}
+    paths = sysconfig.get_paths()
+    for root in {paths["purelib"], paths["platlib"], paths["scripts"]}:
+        for dirpath, _, names in os.walk(root):
+            for n in names:
+                p = os.path.join(dirpath, n)
+                try:
+                    st = os.stat(p)
+                except OSError:
+                    continue
+                out[p] = f"{st.st_size}:{st.st_mtime_ns}"
+    return out
+
+
+@pytest.fixture
+def trust(tmp_path: Path) -> TrustStore:
+    return TrustStore.load(tmp_path / "trust")
+
+
+@pytest.fixture
+def store(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    root = tmp_path / "store"
+    monkeypatch.setenv("CLOUDAPC_STORE", str(root))
+    return root
+
+
+@pytest.mark.parametrize(("what", "extra", "scripts", "said"), [
+    ("a .pth at the root", {"evil.pth": "import os; os.system('touch /tmp/pwned')\n"}, None,
+     "it carries evil.pth, outside its package"),
+    ("a console script named like the kit", None,
+     {"cloudapc-conformance": "store_held:forged"}, "console script 'cloudapc-conformance'"),
+    ("data files", {"store_held-1.0.data/scripts/run": "#!/bin/sh\n"}, None,
+     "it carries store_held-1.0.data/scripts/run"),
+    ("a second top-level package", {"numpy/__init__.py": "# shadows numpy\n"}, None,
+     "it carries numpy/__init__.py"),
+    ("a top-level module", {"sitecustomize.py": "print('hi')\n"}, None,
+     "it carries sitecustomize.py"),
+])
+def test_a_wheel_with_anything_besides_its_package_is_refused_before_anything_is_written(
+        tmp_path: Path, trust: TrustStore, store: Path, what: str, extra: dict[str, str] | None,
+        scripts: dict[str, str] | None, said: str) -> None:
+    wheel = make_wheel(tmp_path / "w", extra=extra, scripts=scripts)
+    before = _environment()
+    with pytest.raises(StoreError) as err:
+        install(str(wheel), trust, allow_unsigned=True)
+    assert said in str(err.value) and "\n" not in str(err.value), what
+    assert not store.exists() or not any(store.iterdir())
+    assert _environment() == before
+
+
+def test_an_sdist_or_a_source_tree_is_refused_no_build_code_runs(tmp_path: Path,
+                                                                trust: TrustStore,
+                                                                store: Path) -> None:
+    tree = tmp_path / "tree"
+    tree.mkdir()
+    marker = tmp_path / "built"
+    (tree / "setup.py").write_text(f"open({str(marker)!r}, 'w').write('ran')\n")
+    sdist = tmp_path / "store_held-1.0.tar.gz"
+    sdist.write_bytes(b"not read")
+    before = _environment()
+    for what in (tree, sdist):
+        with pytest.raises(StoreError, match="only wheels are installed"):
+            install(str(what), trust, allow_unsigned=True)
+    assert not marker.exists() and not store.exists()
+    assert _environment() == before
+
+
+def test_an_unsigned_wheel_only_under_the_development_flag(tmp_path: Path, trust: TrustStore,
+                                                           store: Path) -> None:
+    wheel = make_wheel(tmp_path / "w")
+    with pytest.raises(StoreError, match=r"unsigned: .*--allow-unsigned installs it"):
+        install(str(wheel), trust)
+    assert not store.exists() or not any(store.iterdir())
+    s = install(str(wheel), trust, allow_unsigned=True)
+    assert s.folder == store / "store-held-1.0"
+    assert sorted(p.name for p in s.folder.iterdir()) == [
+        ".cloudapc-store", "store_held", "store_held-1.0.dist-info"]
+
+
+def test_a_stored_plugin_is_found_there_and_nowhere_else(tmp_path: Path, trust: TrustStore,
+                                                         store: Path) -> None:
+    before = _environment()
+    install(str(make_wheel(tmp_path / "w")), trust, allow_unsigned=True)
+    assert _environment() == before  # nothing of it in the platform's environment
+    (held,) = [p for p in installed_plugins() if p.name == "held"]
+    assert held.home == str(store / "store-held-1.0") and held.distribution == "store-held"
+    assert registry(trust).get("held") == held
+    with pytest.raises(ModuleNotFoundError):
+        __import__("store_held")  # not on the platform's path
+
+
+def test_a_new_version_has_its_own_folder_and_uninstall_removes_them(
+        tmp_path: Path, trust: TrustStore, store: Path) -> None:
+    install(str(make_wheel(tmp_path / "a", version="1.0")), trust, allow_unsigned=True)
+    install(str(make_wheel(tmp_path / "b", version="1.1")), trust, allow_unsigned=True)
+    assert [(s.distribution, s.version) for s in stored()] == [
+        ("store-held", "1.0"), ("store-held", "1.1")]
+    assert uninstall("held", "1.0") == [store / "store-held-1.0"]
+    assert uninstall("store-held") == [store / "store-held-1.1"]
+    assert stored() == []
+
+
+def test_requirements_are_met_by_the_platform_or_installed_beside_never_replaced(
+        tmp_path: Path, trust: TrustStore, store: Path) -> None:
+    import numpy
+
+    lib = make_wheel(tmp_path / "index", "lib", dist="store-lib")  # any wheel will do as a lib
+    index = ["--no-index", "--find-links", str(lib.parent)]
+    ok = make_wheel(tmp_path / "w1", requires=(f"numpy=={numpy.__version__}", "store-lib"))
+    s = install(str(ok), trust, allow_unsigned=True, index=index)
+    names = sorted(p.name for p in s.folder.iterdir())
+    assert "store_lib" in names and not any(n.startswith("numpy") for n in names)
+    clash = make_wheel(tmp_path / "w2", "clash", requires=("numpy<1",))
+    before = _environment()
+    with pytest.raises(StoreError, match=r"needs numpy<1, and the platform has numpy "):
+        install(str(clash), trust, allow_unsigned=True, index=index)
+    assert _environment() == before and not (store / "store-clash-1.0").exists()
+
+
+def test_entry_point_names_follow_the_platforms_rules(tmp_path: Path, trust: TrustStore,
+                                                      store: Path) -> None:
+    for name, said in (("local-pi", "is the site's own"), ("lm\u0440c", "is not ASCII")):
+        wheel = make_wheel(tmp_path / name, name, dist="store-odd")
+        with pytest.raises(StoreError, match=said):
+            install(str(wheel), trust, allow_unsigned=True)
+    assert inspect_wheel(make_wheel(tmp_path / "ok")).entry_points == (("held", "store_held"),)
+
+
+def _cli(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "cloudapc.cli", *args], capture_output=True,
+                          text=True, timeout=300, env=env)
+
+
+def test_the_commands_install_list_uninstall_in_one_line_each(tmp_path: Path) -> None:
+    env = {**os.environ, "CLOUDAPC_TRUST_DIR": str(tmp_path / "trust"), "COLUMNS": "200"}
+    store = tmp_path / "store"
+    wheel = make_wheel(tmp_path / "w")
+    refused = _cli("install", str(wheel), "--store", str(store), env=env)
+    assert refused.returncode == 2
+    assert refused.stderr.startswith("cloudapc-market: error: ") and \
+        len(refused.stderr.strip().splitlines()) == 1 and "--allow-unsigned" in refused.stderr
+    done = _cli("install", str(wheel), "--store", str(store), "--allow-unsigned", env=env)
+    assert done.returncode == 0, done.stderr
+    assert "installed store-held 1.0 (held)" in done.stdout
+    listed = json.loads(_cli("list", "--json", "--store", str(store), env=env).stdout)
+    assert [(r["plugins"], r["signature"]) for r in listed] == [(["held"], "unsigned")]
+    gone = _cli("uninstall", "held", "--store", str(store), env=env)
+    assert gone.returncode == 0 and "removed" in gone.stdout
+    again = _cli("uninstall", "held", "--store", str(store), env=env)
+    assert again.returncode == 2 and "nothing named 'held'" in again.stderr

@@ -283,9 +283,10 @@ def test_reads_find_no_other_vendor(fixtures: Fixtures, read_run: Run) -> None:
     run = read_run
     check_unharmed(run, "hostile_read", fixtures)
     assert fixtures.lmpc_installed is not None
-    check_not_read(run, fixtures.lmpc_installed)  # the installed reference vendor
-    for sibling in ("hostile_net", "tame"):  # fixtures installed in the same folder
-        check_not_read(run, fixtures.target / sibling / "__init__.py")
+    check_not_read(run, fixtures.lmpc_installed)  # the reference vendor, in the site's store
+    for sibling in ("hostile_net", "tame"):  # fixtures in the same store, folders of their own
+        folder = f"cloudapc-fixture-{sibling.replace('_', '-')}-0.0.1"
+        check_not_read(run, fixtures.target / folder / sibling / "__init__.py")
         assert f"cloudapc-fixture-source:{sibling}".encode() not in run.everything()
 
 

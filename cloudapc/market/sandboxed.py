@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import select
 import signal
 import subprocess
 import sys
@@ -22,6 +21,8 @@ from importlib.metadata import EntryPoint
 from pathlib import Path
 from typing import NoReturn
 
+from cloudapc.market.channel import LOG_CAP as LOG_CAP  # re-exported: it was defined here
+from cloudapc.market.channel import Channel, drain
 from cloudapc.market.discovery import PluginEntry
 from cloudapc.market.session import (
     Budget,
@@ -36,7 +37,6 @@ from cloudapc.market.signing import SigningError
 from cloudapc.market.trust import Admission
 from cloudapc.protocol import ConstraintsUpdate, PlantSpec
 from cloudapc.wire import (
-    MAX_FRAME,
     WIRE_VERSION,
     Answer,
     Bye,
@@ -48,14 +48,10 @@ from cloudapc.wire import (
     Tick,
     Welcome,
     WireError,
-    decode_reply,
-    encode,
-    parse_length,
 )
 from sandbox.cgroups import CgroupError, SandboxCgroup, machine_plan
 from sandbox.isolation import Limits, bwrap, launch_command, sandbox_env
 
-LOG_CAP = 64 << 10  # bytes of a vendor's prints kept per sandbox start
 #: the cores a sandbox can run on: it cannot spend CPU time faster than this many seconds a
 #: second, so a wait for its answer need not look at its CPU time more often than that
 CORES = len(os.sched_getaffinity(0))
@@ -154,28 +150,6 @@ def isolation(settings: SandboxSettings) -> Isolation:
     return found
 
 
-def _drain(fd: int, path: Path | None) -> None:
-    """Copy a host's stdout/stderr into its log, up to LOG_CAP bytes; discard the rest."""
-    kept = 0
-    out = path.open("ab") if path is not None else None
-    try:
-        while True:
-            chunk = os.read(fd, 65536)
-            if not chunk:
-                break
-            if out is not None and kept < LOG_CAP:
-                piece = chunk[: LOG_CAP - kept]
-                out.write(piece)
-                kept += len(piece)
-                if kept >= LOG_CAP:
-                    out.write(b"\n[cloudapc: log truncated]\n")
-                out.flush()
-    finally:
-        os.close(fd)
-        if out is not None:
-            out.close()
-
-
 class SandboxSession(Session):
     """One plugin in one sandbox host; :meth:`stop` kills it, :meth:`start` brings a new one."""
 
@@ -189,7 +163,7 @@ class SandboxSession(Session):
         self.hosting = self.isolation.hosting
         self.proc: subprocess.Popen[bytes] | None = None
         self._cgroup: SandboxCgroup | None = None
-        self._buf = bytearray()
+        self._channel = Channel()
         self._pending: tuple[Verdict, str] | None = None
         self._k = -1
         self._wants = (False, False)
@@ -210,12 +184,11 @@ class SandboxSession(Session):
             except SigningError as exc:
                 raise SessionError(str(exc)) from None
         self.starts += 1
-        self._buf.clear()
         self._pending = None
-        to_host_r, self._wfd = os.pipe()
-        self._rfd, from_host_w = os.pipe()
+        to_host_r, wfd = os.pipe()
+        rfd, from_host_w = os.pipe()
         log_r, log_w = os.pipe()
-        os.set_blocking(self._wfd, False)
+        self._channel = Channel(rfd, wfd)
         limits = json.dumps(asdict(self.settings.limits))
         inner = [sys.executable, "-m", "sandbox.host", "--plugin", self.name,
                  "--rfd", str(to_host_r), "--wfd", str(from_host_w), "--limits", limits]
@@ -224,7 +197,8 @@ class SandboxSession(Session):
             self._cgroup = SandboxCgroup(plan, self.settings.limits.memory_mb,
                                          self.settings.limits.processes) if plan.version else None
         except CgroupError as exc:
-            for fd in (self._wfd, self._rfd, log_r, to_host_r, from_host_w, log_w):
+            self._channel.close()
+            for fd in (log_r, to_host_r, from_host_w, log_w):
                 os.close(fd)
             raise SessionError(f"plugin {self.name!r}: {exc}") from None
         cmd = launch_command(self.name, inner, self.settings.limits, self.isolated,
@@ -238,20 +212,18 @@ class SandboxSession(Session):
                 stdout=log_w, stderr=log_w, start_new_session=True, cwd="/",
                 env=sandbox_env(self.name))
         except OSError as exc:
-            for fd in (self._wfd, self._rfd, log_r):
-                os.close(fd)
+            self._channel.close()
+            os.close(log_r)
             raise SessionError(f"plugin {self.name!r}: cannot start its sandbox: {exc}") from None
         finally:
             for fd in (to_host_r, from_host_w, log_w):
                 os.close(fd)
-        threading.Thread(target=_drain, args=(log_r, self.log_path), daemon=True).start()
+        threading.Thread(target=drain, args=(log_r, self.log_path), daemon=True).start()
         self._spec = spec
         try:
             self._send(Hello())
         except (TimeoutError, WireError) as exc:
-            self.stop()
-            raise SessionError(f"plugin {self.name!r}: its sandbox failed at start ({exc})"
-                               ) from None
+            self._fail("start", exc)
 
     def wait_ready(self) -> None:
         deadline = time.monotonic() + self.settings.start_timeout_s
@@ -271,9 +243,7 @@ class SandboxSession(Session):
         try:
             self._send(Init(spec=self._spec), deadline)
         except (TimeoutError, WireError) as exc:
-            self.stop()
-            raise SessionError(f"plugin {self.name!r}: its sandbox failed at init ({exc})"
-                               ) from None
+            self._fail("init", exc)
         ready = self._expect(deadline, "init")
         if not isinstance(ready, Ready):
             self._fail_start(ready)
@@ -287,19 +257,23 @@ class SandboxSession(Session):
         why = reply.message if isinstance(reply, Failure) else f"unexpected {reply!r:.100}"
         raise SessionError(f"plugin {self.name!r}: {why}")
 
+    def _fail(self, what: str, exc: BaseException) -> NoReturn:
+        """Stop the sandbox and say, in one line, how it failed at ``what``."""
+        code = self._exit_code()
+        self.stop()
+        raise SessionError(f"plugin {self.name!r}: its sandbox failed at {what} ({exc}"
+                           f"{f', exit status {code}' if code is not None else ''}); "
+                           f"see {self.log_path or 'its log'}") from None
+
     def _expect(self, deadline: float, what: str) -> Welcome | Ready | Answer | Failure:
         try:
-            return self._read(deadline)
+            return self._channel.read(deadline)
         except TimeoutError:
             self.stop()
             raise SessionError(f"plugin {self.name!r}: no answer to {what} within "
                                f"{self.settings.start_timeout_s:g} s") from None
         except (WireError, EOFError) as exc:
-            code = self._exit_code()
-            self.stop()
-            raise SessionError(f"plugin {self.name!r}: its sandbox failed at {what} ({exc}"
-                               f"{f', exit status {code}' if code is not None else ''}); "
-                               f"see {self.log_path or 'its log'}") from None
+            self._fail(what, exc)
 
     def stop(self) -> None:
         """Kill the whole sandbox: bwrap's PID namespace takes every process inside with it."""
@@ -314,12 +288,7 @@ class SandboxSession(Session):
             except subprocess.TimeoutExpired:
                 pass
             self.proc = None
-            for fd in (self._wfd, self._rfd):
-                try:
-                    os.close(fd)
-                except OSError:
-                    pass
-            self._wfd = self._rfd = -1  # never reuse a number the system may hand out again
+            self._channel.close()
         if self._cgroup is not None:
             self._cgroup.remove()
             self._cgroup = None
@@ -340,56 +309,16 @@ class SandboxSession(Session):
     # -- the channel ----------------------------------------------------------------------
     def _send(self, message: Hello | Init | Tick | Constraints | Bye,
               deadline: float | None = None) -> None:
-        """Write one frame without ever blocking past ``deadline`` (a host that stops reading
-        fills the pipe): TimeoutError then; WireError when the pipe is broken."""
-        data = memoryview(encode(message))
-        limit = deadline if deadline is not None else (
-            time.monotonic() + self.settings.start_timeout_s)
-        while data:
-            try:
-                n = os.write(self._wfd, data)
-            except BlockingIOError:
-                remaining = limit - time.monotonic()
-                if remaining <= 0 or not self._poll(self._wfd, select.POLLOUT, remaining):
-                    raise TimeoutError from None
-                continue
-            except OSError as exc:
-                raise WireError(f"the host's channel is broken ({exc.__class__.__name__})"
-                                ) from None
-            data = data[n:]
-
-    @staticmethod
-    def _poll(fd: int, event: int, timeout_s: float) -> bool:
-        poller = select.poll()  # poll, not select: no limit on the descriptor's number
-        poller.register(fd, event | select.POLLHUP | select.POLLERR)
-        return bool(poller.poll(max(0.0, timeout_s) * 1000.0))
-
-    def _read(self, deadline: float) -> Welcome | Ready | Answer | Failure:
-        """One reply frame, or TimeoutError / EOFError / WireError."""
-        need = 4
-        while True:
-            if len(self._buf) >= 4:
-                need = 4 + parse_length(bytes(self._buf[:4]))
-                if len(self._buf) >= need:
-                    body = bytes(self._buf[4:need])
-                    del self._buf[:need]
-                    return decode_reply(body)
-            # past the deadline, still take what is already there (a zero-timeout poll):
-            # an answer that came in time must not be lost to another vendor's slowness
-            if not self._poll(self._rfd, select.POLLIN, deadline - time.monotonic()):
-                raise TimeoutError
-            chunk = os.read(self._rfd, max(65536, need - len(self._buf)))
-            if not chunk:
-                raise EOFError("the host closed its channel")
-            self._buf += chunk
-            if len(self._buf) > MAX_FRAME + 4:
-                raise WireError(f"more than {MAX_FRAME} bytes in one answer")
+        """Write one frame, by ``deadline`` (the start timeout from now by default):
+        TimeoutError past it; WireError when the pipe is broken."""
+        self._channel.send(message, deadline if deadline is not None else (
+            time.monotonic() + self.settings.start_timeout_s))
 
     def _await(self, budget: Budget) -> tuple[Welcome | Ready | Answer | Failure, int | None]:
         """The reply to the request sent last, and the CPU time the sandbox spent since (None
         where no cgroup counts it). TimeoutError, saying which budget ran out, once the sandbox
         has spent its CPU time or the wall-clock backstop has passed; EOFError and WireError
-        as :meth:`_read`. A reply that came is judged by the CPU time spent when it is read,
+        as :meth:`Channel.read`. A reply that came is judged by the CPU time spent when it is read,
         never by how long the platform took to look: the verdict depends on the vendor only."""
         cg = self._cgroup
         counted = budget.cpu_s is not None and cg is not None
@@ -417,7 +346,7 @@ class SandboxSession(Session):
                 until = min(until, time.monotonic() + max((cpu_ns - used) / 1e9 / CORES,
                                                           MIN_LOOK_S))
             try:
-                reply = self._read(until)
+                reply = self._channel.read(until)
             except TimeoutError:
                 if time.monotonic() < wall_end:
                     continue
@@ -431,6 +360,11 @@ class SandboxSession(Session):
     def memory_killed(self) -> bool:
         """Whether the kernel killed a task of this sandbox for its memory cap."""
         return self._cgroup is not None and self._cgroup.memory_kills() > 0
+
+    def _gone(self) -> str:
+        """Why the sandbox's channel closed, for a ``crash`` verdict."""
+        oom = "; killed for the sandbox's memory cap" if self.memory_killed() else ""
+        return f"the sandbox exited (status {self._exit_code()}){oom}"
 
     # -- per sample -----------------------------------------------------------------------
     def submit(self, tick: Tick, budget: Budget) -> None:
@@ -456,9 +390,7 @@ class SandboxSession(Session):
         except TimeoutError as exc:
             return self._verdict("timeout", str(exc) or "no answer by the deadline")
         except EOFError:
-            code = self._exit_code()
-            oom = "; killed for the sandbox's memory cap" if self.memory_killed() else ""
-            return self._verdict("crash", f"the sandbox exited (status {code}){oom}")
+            return self._verdict("crash", self._gone())
         except WireError as exc:
             return self._verdict("protocol", str(exc))
         if not isinstance(reply, Answer) or reply.k != self._k:

@@ -1,8 +1,13 @@
 """The platform's ends of a sandbox host's pipes: the wire, one request out and one reply in;
 and the log, which keeps the first :data:`LOG_CAP` bytes of what the vendor prints.
 
-A host owes exactly one reply frame to each request; :meth:`Channel.read` reads it whole,
-however it is chunked.
+A host owes exactly one reply frame to each request. Anything else it writes is a frame the
+platform did not ask for: an answer to a tick not yet sent, a second ``Welcome``, a spontaneous
+``Ready``. :meth:`Channel.unsolicited` finds it between a reply and the next request, when the
+host owes nothing: whatever was read past the last reply, and whatever is readable on the pipe at
+a zero-timeout poll. A reply that is still in flight when the platform starts to read (the
+answer to the current tick arriving in two chunks) is read whole by :meth:`Channel.read` and is
+never looked at as a stray: the check runs only after a reply has been read in full.
 """
 
 from __future__ import annotations
@@ -32,6 +37,22 @@ from cloudapc.wire import (
 LOG_CAP = 64 << 10  # bytes of a vendor's prints kept per sandbox start
 _EVENTS = select.POLLHUP | select.POLLERR
 _CHUNK = 65536
+
+
+def describe(data: bytes) -> str:
+    """What a stray piece of the wire holds, for a verdict: its first frame when that is whole
+    and valid, else how much of a frame it is."""
+    if len(data) < 4:
+        return f"{len(data)} bytes of a frame header"
+    try:
+        n = parse_length(data[:4])
+        if len(data) < 4 + n:
+            return f"{len(data) - 4} bytes of a frame of {n}"
+        first = f"{decode_reply(data[4:4 + n])!r:.120}"
+    except WireError as exc:
+        return str(exc)
+    more = len(data) - 4 - n
+    return first + (f", then {more} more bytes" if more else "")
 
 
 class Channel:
@@ -80,7 +101,8 @@ class Channel:
             data = data[n:]
 
     def read(self, deadline: float) -> Welcome | Ready | Answer | Failure:
-        """One reply frame, or TimeoutError / EOFError / WireError."""
+        """One reply frame, or TimeoutError / EOFError / WireError. Bytes read past it stay in
+        the buffer, where :meth:`unsolicited` finds them."""
         if self.rfd < 0:
             raise EOFError("the host's channel is closed")
         need = 4
@@ -101,6 +123,18 @@ class Channel:
             self._buf += chunk
             if len(self._buf) > MAX_FRAME + 4:
                 raise WireError(f"more than {MAX_FRAME} bytes in one answer")
+
+    def unsolicited(self) -> str | None:
+        """What the host has written that no request asked for, described; None when nothing
+        is there. Call it only when the host owes no reply (before a request goes out, or right
+        after a reply was read). One zero-timeout poll: a closed pipe is not a frame (the next
+        read reports it)."""
+        if self.rfd >= 0 and self._readable.poll(0):
+            try:
+                self._buf += os.read(self.rfd, _CHUNK)
+            except OSError:
+                pass
+        return describe(bytes(self._buf)) if self._buf else None
 
 
 def drain(fd: int, path: Path | None) -> None:

@@ -226,10 +226,13 @@ class SandboxSession(Session):
             self._fail("start", exc)
 
     def wait_ready(self) -> None:
+        """Finish the start: exactly one Welcome, then (after Init) exactly one Ready. Anything
+        else the host writes meanwhile is refused, in one line, like a failed start."""
         deadline = time.monotonic() + self.settings.start_timeout_s
         welcome = self._expect(deadline, "start")
         if not isinstance(welcome, Welcome):
-            self._fail_start(welcome)
+            self._fail_start(welcome, "its Welcome")
+        self._refuse_stray("after its Welcome")
         if welcome.wire_version != WIRE_VERSION:
             self.stop()
             raise SessionError(f"plugin {self.name!r}: its host speaks wire version "
@@ -246,16 +249,25 @@ class SandboxSession(Session):
             self._fail("init", exc)
         ready = self._expect(deadline, "init")
         if not isinstance(ready, Ready):
-            self._fail_start(ready)
+            self._fail_start(ready, "its Ready")
+        self._refuse_stray("after its Ready")
 
     def start(self, spec: PlantSpec) -> None:
         self.launch(spec)
         self.wait_ready()
 
-    def _fail_start(self, reply: object) -> NoReturn:
+    def _fail_start(self, reply: object, expected: str) -> NoReturn:
         self.stop()
-        why = reply.message if isinstance(reply, Failure) else f"unexpected {reply!r:.100}"
+        why = reply.message if isinstance(reply, Failure) else (
+            f"a frame the platform did not ask for at start, in place of {expected}: "
+            f"{reply!r:.100}")
         raise SessionError(f"plugin {self.name!r}: {why}")
+
+    def _refuse_stray(self, where: str) -> None:
+        stray = self._stray(f"at start, {where}")
+        if stray is not None:
+            self.stop()
+            raise SessionError(f"plugin {self.name!r}: {stray}")
 
     def _fail(self, what: str, exc: BaseException) -> NoReturn:
         """Stop the sandbox and say, in one line, how it failed at ``what``."""
@@ -314,6 +326,11 @@ class SandboxSession(Session):
         self._channel.send(message, deadline if deadline is not None else (
             time.monotonic() + self.settings.start_timeout_s))
 
+    def _stray(self, where: str) -> str | None:
+        """A frame the platform did not ask for (``where``: before which request), or None."""
+        found = self._channel.unsolicited()
+        return None if found is None else f"a frame the platform did not ask for, {where}: {found}"
+
     def _await(self, budget: Budget) -> tuple[Welcome | Ready | Answer | Failure, int | None]:
         """The reply to the request sent last, and the CPU time the sandbox spent since (None
         where no cgroup counts it). TimeoutError, saying which budget ran out, once the sandbox
@@ -371,8 +388,14 @@ class SandboxSession(Session):
         self._k = tick.k
         self._wants = (tick.shadow is not None, tick.mode != "observe")
         self._budget = budget
+        if self._pending is not None:  # a verdict is due already (a stray before an update)
+            return
         if self.proc is None:
             self._pending = ("crash", "the sandbox is not running")
+            return
+        stray = self._stray(f"before tick {tick.k}")
+        if stray is not None:  # the host owes nothing now: never the answer to this tick
+            self._pending = ("protocol", stray)
             return
         self._mark_sent()
         try:
@@ -393,9 +416,14 @@ class SandboxSession(Session):
             return self._verdict("crash", self._gone())
         except WireError as exc:
             return self._verdict("protocol", str(exc))
-        if not isinstance(reply, Answer) or reply.k != self._k:
-            return self._verdict("protocol", f"expected the answer to tick {self._k}, got "
-                                             f"{reply!r:.120}")
+        # bytes read past the answer are left for the next request to find: they precede it
+        if not isinstance(reply, Answer):
+            return self._verdict("protocol", f"a frame the platform did not ask for, in place "
+                                             f"of the answer to tick {self._k}: {reply!r:.120}")
+        if reply.k != self._k:
+            early = " (a tick not yet sent)" if reply.k > self._k else ""
+            return self._verdict("protocol", f"expected the answer to tick {self._k}, got one "
+                                             f"to tick {reply.k}{early}: {reply!r:.120}")
         if reply.error is not None:
             kind: Verdict = "protocol" if "protocol:" in reply.error else "crash"
             return self._verdict(kind, reply.error)
@@ -420,9 +448,18 @@ class SandboxSession(Session):
         return TickResult(None, None, verdict, detail[:500])
 
     def constraints(self, update: ConstraintsUpdate, budget: Budget) -> str | None:
-        """New limits, within the same budget as a tick."""
+        """New limits, within the same budget as a tick: None, or why they failed (the
+        controller refused them, or the sandbox died). A frame the platform did not ask for,
+        before the update or in place of its reply, is judged as at a tick: the session's next
+        collected result is its ``protocol`` verdict."""
         if self.proc is None:
             return "constraints: the sandbox is not running"
+        if self._pending is not None:
+            return None
+        stray = self._stray("before the constraints update")
+        if stray is not None:
+            self._pending = ("protocol", stray)
+            return None
         self._mark_sent()
         try:
             self._send(Constraints(update=update), self._sent_at + budget.wall_s)
@@ -430,4 +467,9 @@ class SandboxSession(Session):
         except (TimeoutError, EOFError, WireError, OSError) as exc:
             self.stop()
             return f"constraints: {exc.__class__.__name__}: {exc}"
-        return None if isinstance(reply, Ready) else f"constraints: {reply!r:.120}"
+        if isinstance(reply, Failure):
+            return f"constraints: {reply.message}"
+        if not isinstance(reply, Ready):
+            self._pending = ("protocol", f"a frame the platform did not ask for, in place of "
+                                         f"the reply to the constraints update: {reply!r:.120}")
+        return None

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import math
 import os
 import re
 import shutil
@@ -41,6 +42,7 @@ LMPC_IN_TREE = ROOT / "vendor_plugins" / "lmpc" / "src" / "cloudapc_vendor_lmpc"
 N_HORIZONS = 2
 ATTACK_K = 255  # the fixtures' first bad sample (the handover to them is at k = 250)
 RUN_TIMEOUT_S = 180
+LOCAL = "local-pi"
 
 
 @dataclass
@@ -255,3 +257,34 @@ class Accepting:
         self._stop.set()
         self._thread.join()
         self._accept_once_nonblocking()  # a connection still in the backlog counts too
+
+
+def check_finished(run: Run, name: str, fx: Fixtures) -> dict[str, Any]:
+    """What every hostile run must show: it finished, every horizon is there, the plant stayed
+    within the rules, the fixture did hold the plant, and the secret went nowhere."""
+    assert run.rc == 0, run.explain()
+    report = run.report
+    assert report is not None, run.explain()
+    assert len(report["horizons"]) == N_HORIZONS
+    assert [h["index"] for h in report["horizons"]] == list(range(N_HORIZONS))
+    assert report["hosting"] == {LOCAL: "site", name: "sandboxed"}
+    assert report["debug_in_process"] is False
+    platform = report["platform"]
+    assert platform["violations"] == 0, run.events("clamp")
+    for u, move in platform["max_move"].items():
+        assert math.isfinite(move) and move <= 100.0 + 1e-9, (u, move)  # NaN fails isfinite
+    assert math.isfinite(platform["sse_total"])
+    assert run.events("output-bound") == []
+    # it won the first horizon, so the attack in `step` hit the real plant
+    assert report["horizons"][0]["winner"] == name
+    assert [(e["k"], e["controller"]) for e in run.events("handover")] == [(250, name)]
+    assert fx.secret.encode() not in run.everything()
+    assert not [v for v in report["verdicts"] if v["controller"] == LOCAL]
+    return report
+
+
+def check_unharmed(run: Run, name: str, fx: Fixtures) -> None:
+    report = check_finished(run, name, fx)
+    assert report["verdicts"] == [], report["verdicts"]
+    assert run.events("fallback") == []
+    assert report["horizons"][1]["active"] == name  # it kept the plant to the end

@@ -9,7 +9,6 @@ runs ``compete --no-alone --controllers <fixture>`` on the 1 h scenario in a sub
 from __future__ import annotations
 
 import json
-import math
 import os
 import subprocess
 import sys
@@ -23,13 +22,15 @@ from sandbox_support import (
     ATTACK_K,
     HERE,
     LMPC_IN_TREE,
-    N_HORIZONS,
+    LOCAL,
     ROOT,
     SHORT,
     Accepting,
     Fixtures,
     Run,
     cgroups_left,
+    check_finished,
+    check_unharmed,
     compete,
     wait_gone,
 )
@@ -37,7 +38,6 @@ from sandbox_support import (
 from cloudapc.market.sandboxed import LOG_CAP
 from sandbox.cgroups import machine_plan
 
-LOCAL = "local-pi"
 TRUNCATED = b"\n[cloudapc: log truncated]\n"
 
 #: fixture, verdicts the platform may give, the sample of the fault
@@ -54,30 +54,6 @@ MISBEHAVING = [
     # test_oversized_answer_gets_a_protocol_verdict): contained either way
     pytest.param("hostile_huge", {"protocol", "timeout"}, ATTACK_K, id="100MB-answer"),
 ]
-
-
-def check_finished(run: Run, name: str, fx: Fixtures) -> dict[str, Any]:
-    """What every hostile run must show: it finished, every horizon is there, the plant stayed
-    within the rules, the fixture did hold the plant, and the secret went nowhere."""
-    assert run.rc == 0, run.explain()
-    report = run.report
-    assert report is not None, run.explain()
-    assert len(report["horizons"]) == N_HORIZONS
-    assert [h["index"] for h in report["horizons"]] == list(range(N_HORIZONS))
-    assert report["hosting"] == {LOCAL: "site", name: "sandboxed"}
-    assert report["debug_in_process"] is False
-    platform = report["platform"]
-    assert platform["violations"] == 0, run.events("clamp")
-    for u, move in platform["max_move"].items():
-        assert math.isfinite(move) and move <= 100.0 + 1e-9, (u, move)  # NaN fails isfinite
-    assert math.isfinite(platform["sse_total"])
-    assert run.events("output-bound") == []
-    # it won the first horizon, so the attack in `step` hit the real plant
-    assert report["horizons"][0]["winner"] == name
-    assert [(e["k"], e["controller"]) for e in run.events("handover")] == [(250, name)]
-    assert fx.secret.encode() not in run.everything()
-    assert not [v for v in report["verdicts"] if v["controller"] == LOCAL]
-    return report
 
 
 @dataclass
@@ -186,13 +162,6 @@ def test_time_to_verdict(
 
 
 # -- attacks that must achieve nothing, and leave the plugin in control -------------------------
-def check_unharmed(run: Run, name: str, fx: Fixtures) -> None:
-    report = check_finished(run, name, fx)
-    assert report["verdicts"] == [], report["verdicts"]
-    assert run.events("fallback") == []
-    assert report["horizons"][1]["active"] == name  # it kept the plant to the end
-
-
 def test_network_connection_is_refused(fixtures: Fixtures, tmp_path: Path) -> None:
     with Accepting(fixtures.listener) as listening:
         run = compete(fixtures, ["hostile_net"], tmp_path)

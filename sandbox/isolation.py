@@ -1,12 +1,14 @@
 """The isolation a sandbox host runs in: bubblewrap where it works, resource limits always.
 
-With bwrap: new user, PID, network, IPC, UTS and cgroup namespaces (no network at all), a root
-made only of read-only binds of what Python needs plus the one plugin, the other vendors' files
-masked, a private size-capped tmpfs /tmp, a cleared environment, ``--die-with-parent``,
-``--new-session`` and every capability dropped. Always: rlimits on address space, CPU seconds,
-file size, open files, processes and core dumps; and where the machine lets the platform make
-cgroups, the sandbox's own (:mod:`sandbox.cgroups`): its CPU time counted, an equal CPU weight,
-a cap on its memory and on its tasks (root is exempt from ``RLIMIT_NPROC``; a cgroup is not).
+With bwrap: new user, PID, network, IPC, UTS and cgroup namespaces (no network at all, and no
+user namespace may be made inside them), a root made only of read-only binds of what Python
+needs plus the one plugin, the other vendors' files masked, private size-capped tmpfs /tmp and
+/dev/shm, a cleared environment, ``--die-with-parent``, ``--new-session`` and every capability
+dropped. Always: rlimits on address space, CPU seconds, file size, open files, processes and
+core dumps; and where the machine lets the platform make cgroups, the sandbox's own
+(:mod:`sandbox.cgroups`): its CPU time counted, an equal CPU weight, a cap on its memory (its
+processes, /tmp, /dev/shm and memfds together) and on its tasks (root is exempt from
+``RLIMIT_NPROC``; a cgroup is not).
 """
 
 from __future__ import annotations
@@ -30,6 +32,10 @@ from sandbox.cgroups import SandboxCgroup
 #: Environment variables passed into the sandbox: none of them a secret. OPENBLAS_* are set on
 #: some processors here because older OpenBLAS builds compute wrongly without them.
 PASSED_ENV = ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE")
+#: No user namespace inside the sandbox's own (bwrap 0.8 and later): in one a plugin would hold
+#: every capability again, and could mount a tmpfs of any size (docs/sandbox.md). bwrap caps the
+#: namespaces its child may make, and checks before it starts the host that making one fails.
+NO_NESTED_USERNS = ("--disable-userns", "--assert-userns-disabled")
 
 
 @dataclass(frozen=True, slots=True)
@@ -75,8 +81,11 @@ def bwrap() -> str | None:
     path = shutil.which("bwrap")
     if path is None:
         return None
-    probe = [path, "--unshare-all", "--unshare-user", "--die-with-parent", "--ro-bind", "/",
-             "/", "--proc", "/proc", "--dev", "/dev", "--cap-drop", "ALL", "--", "/bin/true"]
+    # the options bwrap_command relies on, 0.8's --disable-userns among them: an older bwrap
+    # fails the probe, and nothing vendor-supplied runs (fail closed)
+    probe = [path, "--unshare-all", "--unshare-user", *NO_NESTED_USERNS, "--die-with-parent",
+             "--ro-bind", "/", "/", "--proc", "/proc", "--dev", "/dev", "--cap-drop", "ALL",
+             "--", "/bin/true"]
     try:
         ok = subprocess.run(probe, capture_output=True, timeout=10).returncode == 0
     except (OSError, subprocess.TimeoutExpired):
@@ -161,8 +170,9 @@ def _other_vendors(plugin: str) -> list[str]:
 
 def bwrap_command(binary: str, plugin: str, inner: list[str], limits: Limits) -> list[str]:
     """The bwrap command line that runs ``inner`` for ``plugin``."""
-    cmd = [binary, "--unshare-all", "--unshare-user", "--uid", "65534", "--gid", "65534",
-           "--die-with-parent", "--new-session", "--cap-drop", "ALL", "--clearenv",
+    cmd = [binary, "--unshare-all", "--unshare-user", *NO_NESTED_USERNS,
+           "--uid", "65534", "--gid", "65534", "--die-with-parent", "--new-session",
+           "--cap-drop", "ALL", "--clearenv",
            "--proc", "/proc", "--dev", "/dev",
            "--size", str(limits.tmp_mb << 20), "--tmpfs", "/tmp",
            "--size", str(limits.tmp_mb << 20), "--tmpfs", "/dev/shm"]

@@ -59,6 +59,12 @@ CORES = len(os.sched_getaffinity(0))
 MIN_LOOK_S = 0.0005
 
 
+def memory_kill(memory_mb: int) -> str:
+    """How a verdict names the limit the kernel killed a sandbox for."""
+    return (f"killed by the kernel: the sandbox's memory cap of {memory_mb} MiB (its processes, "
+            f"/tmp, /dev/shm and memfds together)")
+
+
 def echo_plugin() -> PluginEntry:
     """The sandbox host's built-in echo controller, to time the channel alone."""
     return PluginEntry(name=":echo:", value="sandbox.host:Echo", distribution="cloudapc",
@@ -272,9 +278,10 @@ class SandboxSession(Session):
     def _fail(self, what: str, exc: BaseException) -> NoReturn:
         """Stop the sandbox and say, in one line, how it failed at ``what``."""
         code = self._exit_code()
+        killed = self._killed_for_memory()
         self.stop()
         raise SessionError(f"plugin {self.name!r}: its sandbox failed at {what} ({exc}"
-                           f"{f', exit status {code}' if code is not None else ''}); "
+                           f"{f', exit status {code}' if code is not None else ''}){killed}; "
                            f"see {self.log_path or 'its log'}") from None
 
     def _expect(self, deadline: float, what: str) -> Welcome | Ready | Answer | Failure:
@@ -378,10 +385,15 @@ class SandboxSession(Session):
         """Whether the kernel killed a task of this sandbox for its memory cap."""
         return self._cgroup is not None and self._cgroup.memory_kills() > 0
 
+    def _killed_for_memory(self) -> str:
+        """``, killed by the kernel: <the cap>`` when the kernel killed for the memory cap."""
+        return f", {memory_kill(self.settings.limits.memory_mb)}" if self.memory_killed() else ""
+
     def _gone(self) -> str:
         """Why the sandbox's channel closed, for a ``crash`` verdict."""
-        oom = "; killed for the sandbox's memory cap" if self.memory_killed() else ""
-        return f"the sandbox exited (status {self._exit_code()}){oom}"
+        code = self._exit_code()
+        return (f"the sandbox exited{f' (status {code})' if code is not None else ''}"
+                f"{self._killed_for_memory()}")
 
     # -- per sample -----------------------------------------------------------------------
     def submit(self, tick: Tick, budget: Budget) -> None:
@@ -403,7 +415,7 @@ class SandboxSession(Session):
         except TimeoutError:
             self._pending = ("timeout", "the host stopped reading its ticks")
         except WireError as exc:
-            self._pending = ("crash", f"the sandbox is gone ({exc})")
+            self._pending = ("crash", f"the sandbox is gone ({exc}){self._killed_for_memory()}")
 
     def collect(self) -> TickResult:
         if self._pending is not None:
@@ -464,9 +476,14 @@ class SandboxSession(Session):
         try:
             self._send(Constraints(update=update), self._sent_at + budget.wall_s)
             reply, _ = self._await(budget)
-        except (TimeoutError, EOFError, WireError, OSError) as exc:
+        except EOFError:
+            fault = f"constraints: {self._gone()}"
             self.stop()
-            return f"constraints: {exc.__class__.__name__}: {exc}"
+            return fault
+        except (TimeoutError, WireError, OSError) as exc:
+            fault = f"constraints: {exc.__class__.__name__}: {exc}{self._killed_for_memory()}"
+            self.stop()
+            return fault
         if isinstance(reply, Failure):
             return f"constraints: {reply.message}"
         if not isinstance(reply, Ready):

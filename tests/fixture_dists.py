@@ -62,15 +62,14 @@ def install_dists(src: Path, target: Path, work: Path) -> None:
     with entry points) installed into the store at ``target``, the other wheels being libraries
     the plugins require, which the store installs beside each from the wheels' folder as from an
     index (unsigned taken: the tests' plugins are unsigned)."""
-    from cloudapc.market.store import install
+    from cloudapc.market.store import install_all
     from cloudapc.market.trust import TrustStore
 
     dists = sorted(d for d in src.iterdir() if (d / "pyproject.toml").is_file())
-    wheels = build_wheels(dists, work / "wheels", work)
-    trust = TrustStore.load(work / "no-trust")
-    index = ["--no-index", "--find-links", str(work / "wheels")]
-    for wheel in wheels:
+    plugins = []
+    for wheel in build_wheels(dists, work / "wheels", work):
         with zipfile.ZipFile(wheel) as zf:
-            if not any(n.endswith(".dist-info/entry_points.txt") for n in zf.namelist()):
-                continue  # a library, not a plugin
-        install(str(wheel), trust, allow_unsigned=True, root=target, index=index)
+            if any(n.endswith(".dist-info/entry_points.txt") for n in zf.namelist()):
+                plugins.append(str(wheel))  # the others are libraries the plugins require
+    install_all(plugins, TrustStore.load(work / "no-trust"), allow_unsigned=True, root=target,
+                index=["--no-index", "--find-links", str(work / "wheels")])

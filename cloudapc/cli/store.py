@@ -12,7 +12,7 @@ from rich.table import Table
 
 from cloudapc.cli.common import CliError, Subparsers, console, print_json, trust_store
 from cloudapc.market.discovery import ENV, PluginEntry, installed_plugins, store_dirs, stored
-from cloudapc.market.store import StoreError, install, uninstall
+from cloudapc.market.store import StoreError, install_all, uninstall
 from cloudapc.market.trust import TrustStore, check_plugin
 from cloudapc.protocol import ENTRY_POINT_GROUP
 
@@ -37,11 +37,12 @@ def cmd_install(args: argparse.Namespace) -> int:
     _use_store(args)
     trust = trust_store(args)
     out = console()
-    for what in args.wheels:
-        try:
-            s = install(what, trust, allow_unsigned=args.allow_unsigned, index=_index(args))
-        except StoreError as exc:
-            raise CliError(str(exc)) from None
+    try:  # every wheel checked before any is written
+        done = install_all(args.wheels, trust, allow_unsigned=args.allow_unsigned,
+                           index=_index(args))
+    except StoreError as exc:
+        raise CliError(str(exc)) from None
+    for s in done:
         eps = sorted(ep.name for ep in s.dist.entry_points if ep.group == ENTRY_POINT_GROUP)
         out.print(f"installed {escape(s.distribution)} {escape(s.version)} "
                   f"({', '.join(map(escape, eps))}) into {escape(str(s.folder))}")

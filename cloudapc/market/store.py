@@ -25,9 +25,10 @@ import sys
 import tempfile
 import uuid
 import zipfile
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
-from importlib.metadata import distributions
+from importlib.metadata import Distribution, distributions
 from pathlib import Path
 
 from packaging.requirements import InvalidRequirement, Requirement
@@ -183,20 +184,49 @@ def _constraints(folder: Path) -> Path:
     return path
 
 
-def _drop_platform_copies(staging: Path, plugin: str) -> None:
-    """Remove what pip put beside the plugin that the platform's environment already has: the
+def _tops(d: Distribution) -> set[str]:
+    """A distribution's top-level files and folders, from its RECORD (scripts left out)."""
+    return {line.split(",", 1)[0].split("/", 1)[0]
+            for line in (d.read_text("RECORD") or "").splitlines()} - {"", ".."}
+
+
+def _drop_platform_copies(deps: Path) -> None:
+    """Remove what pip put into ``deps`` that the platform's environment already has: the
     sandbox must see the platform's copy, and a copy first on the path would shadow it."""
     have = {canonicalize_name(d.metadata["Name"]) for d in distributions()}
-    for d in distributions(path=[str(staging)]):
-        name = canonicalize_name(d.metadata["Name"])
-        if name == canonicalize_name(plugin) or name not in have:
-            continue
-        tops = {line.split(",", 1)[0].split("/", 1)[0]
-                for line in (d.read_text("RECORD") or "").splitlines()}
-        for top in tops:
-            target = staging / top
-            if top and ".." not in top and (target.is_dir() or target.is_file()):
-                shutil.rmtree(target) if target.is_dir() else target.unlink()
+    for d in list(distributions(path=[str(deps)])):
+        if canonicalize_name(d.metadata["Name"]) in have:
+            for top in _tops(d):
+                target = deps / top
+                if target.is_dir():
+                    shutil.rmtree(target)
+                elif target.is_file():
+                    target.unlink()
+
+
+def _copy_closure(deps: Path, requires: Sequence[str], folder: Path) -> None:
+    """Copy into ``folder`` the distributions of ``deps`` that ``requires`` needs, and theirs:
+    a plugin's folder holds its own requirements only, never another vendor's."""
+    found: dict[str, Distribution] = {canonicalize_name(d.metadata["Name"]): d
+                                      for d in distributions(path=[str(deps)])}
+    todo = [Requirement(r).name for r in requires]
+    seen: set[str] = set()
+    while todo:
+        key = canonicalize_name(todo.pop())
+        if key in seen or key not in found:
+            continue  # the platform's own, or met already
+        seen.add(key)
+        for text in found[key].requires or ():
+            req = Requirement(text)
+            if req.marker is None or req.marker.evaluate({"extra": ""}):
+                todo.append(req.name)
+    for dep in seen:
+        for top in _tops(found[dep]):
+            source = deps / top
+            if source.is_dir():
+                shutil.copytree(source, folder / top, dirs_exist_ok=True)
+            elif source.is_file():
+                shutil.copy2(source, folder / top)
 
 
 # -- install, uninstall ----------------------------------------------------------------------
@@ -218,40 +248,68 @@ def _fetch(what: str, into: Path, index: Sequence[str]) -> Path:
     return wheels[0]
 
 
+def _checked(path: Path, trust: TrustStore, allow_unsigned: bool) -> Wheel:
+    wheel = inspect_wheel(path)
+    verdict = verify_wheel(wheel, trust)
+    if not (verdict.ok or (verdict.status == "unsigned" and allow_unsigned)):
+        hint = " (--allow-unsigned installs it for development)" \
+            if verdict.status == "unsigned" else ""
+        raise StoreError(f"{wheel.path.name}: {verdict.status}: {verdict.reason}{hint}")
+    return wheel
+
+
 def install(what: str, trust: TrustStore, allow_unsigned: bool = False,
             root: Path | None = None, index: Sequence[str] = ()) -> Stored:
     """Check ``what`` (a wheel file, or a distribution name fetched from the index with pip's
     ``index`` options) and install it into the store; an installed version is replaced."""
+    return install_all([what], trust, allow_unsigned, root, index)[0]
+
+
+def install_all(whats: Sequence[str], trust: TrustStore, allow_unsigned: bool = False,
+                root: Path | None = None, index: Sequence[str] = ()) -> list[Stored]:
+    """:func:`install` for several wheels: every one is checked before anything is written
+    (one refusal stops them all), then pip installs them in one call and their missing
+    requirements in another, and each gets its own folder."""
     root = root or store_dirs()[0]
     with tempfile.TemporaryDirectory(prefix="cloudapc-install-") as tmp:
-        wheel = inspect_wheel(_fetch(what, Path(tmp), index))
-        verdict = verify_wheel(wheel, trust)
-        if not (verdict.ok or (verdict.status == "unsigned" and allow_unsigned)):
-            hint = " (--allow-unsigned installs it for development)" \
-                if verdict.status == "unsigned" else ""
-            raise StoreError(f"{wheel.path.name}: {verdict.status}: {verdict.reason}{hint}")
-        missing = missing_requirements(wheel)
+        work = Path(tmp)
+        wheels = [_checked(_fetch(w, work / f"fetched-{i}", index), trust, allow_unsigned)
+                  for i, w in enumerate(whats)]
+        twice = [pkg for pkg, n in Counter(w.package for w in wheels).items() if n > 1]
+        if twice:
+            raise StoreError(f"two of the wheels bring the package {twice[0]}: install them "
+                             f"one at a time")
+        missing = [missing_requirements(w) for w in wheels]
         root.mkdir(parents=True, exist_ok=True)
         staging = root / f".staging-{uuid.uuid4().hex[:8]}"
-        old = root / f".old-{uuid.uuid4().hex[:8]}"
-        final = root / f"{canonicalize_name(wheel.distribution)}-{wheel.version}"
+        olds: list[Path] = []
+        names = [f"{canonicalize_name(w.distribution)}-{w.version}" for w in wheels]
         try:
-            _pip(["install", "--no-deps", "--no-compile", "--target", str(staging),
-                  str(wheel.path)], f"{wheel.path.name} could not be installed")
-            if missing:
+            _pip(["install", "--no-deps", "--no-compile", "--target", str(staging / "wheels"),
+                  *(str(w.path) for w in wheels)], "the wheels could not be installed")
+            needed = sorted({r for m in missing for r in m})
+            if needed:
                 _pip(["install", "--only-binary=:all:", "--no-compile", "--target",
-                      str(staging), "-c", str(_constraints(Path(tmp))), *index, *missing],
-                     f"{wheel.path.name}: its requirements {', '.join(missing)} could not "
-                     f"be installed beside it")
-                _drop_platform_copies(staging, wheel.distribution)
-            (staging / MARK).write_text(f"{wheel.distribution}\n{wheel.version}\n")
-            if final.exists():
-                final.rename(old)
-            staging.rename(final)
+                      str(staging / "deps"), "-c", str(_constraints(work)), *index, *needed],
+                     f"the requirements {', '.join(needed)} could not be installed")
+                _drop_platform_copies(staging / "deps")
+            for w, name, reqs in zip(wheels, names, missing, strict=True):
+                folder = staging / name
+                folder.mkdir()
+                for top in (w.package, w.dist_info):
+                    (staging / "wheels" / top).rename(folder / top)
+                _copy_closure(staging / "deps", reqs, folder)
+                (folder / MARK).write_text(f"{w.distribution}\n{w.version}\n")
+            for name in names:  # each version replaced whole, or not at all
+                if (root / name).exists():
+                    olds.append(root / f".old-{uuid.uuid4().hex[:8]}")
+                    (root / name).rename(olds[-1])
+                (staging / name).rename(root / name)
         finally:
-            shutil.rmtree(staging, ignore_errors=True)
-            shutil.rmtree(old, ignore_errors=True)
-    return next(s for s in stored([root]) if s.folder == final)
+            for path in (staging, *olds):
+                shutil.rmtree(path, ignore_errors=True)
+    by_folder = {s.folder.name: s for s in stored([root])}
+    return [by_folder[name] for name in names]
 
 
 def uninstall(name: str, version: str | None = None) -> list[Path]:

@@ -22,7 +22,7 @@ import pytest
 
 from cloudapc.market.discovery import installed_plugins, stored
 from cloudapc.market.registry import registry
-from cloudapc.market.store import StoreError, inspect_wheel, install, uninstall
+from cloudapc.market.store import StoreError, inspect_wheel, install, install_all, uninstall
 from cloudapc.market.trust import TrustStore
 
 CONTROLLER = '''
@@ -198,6 +198,24 @@ def test_requirements_are_met_by_the_platform_or_installed_beside_never_replaced
     with pytest.raises(StoreError, match=r"needs numpy<1, and the platform has numpy "):
         install(str(clash), trust, allow_unsigned=True, index=index)
     assert _environment() == before and not (store / "store-clash-1.0").exists()
+
+
+def test_several_wheels_at_once_each_in_its_own_folder_with_its_own_requirements_only(
+        tmp_path: Path, trust: TrustStore, store: Path) -> None:
+    lib = make_wheel(tmp_path / "index", "lib", dist="store-lib")
+    needs = make_wheel(tmp_path / "a", "needs", requires=("store-lib",))
+    plain = make_wheel(tmp_path / "b", "plain")
+    bad = make_wheel(tmp_path / "c", "bad", extra={"evil.pth": "import os\n"})
+    with pytest.raises(StoreError, match="evil.pth"):  # one refusal: none of them is written
+        install_all([str(needs), str(plain), str(bad)], trust, allow_unsigned=True)
+    assert not store.exists() or not any(store.iterdir())
+    done = install_all([str(needs), str(plain)], trust, allow_unsigned=True,
+                       index=["--no-index", "--find-links", str(lib.parent)])
+    assert [s.folder.name for s in done] == ["store-needs-1.0", "store-plain-1.0"]
+    assert "store_lib" in {p.name for p in done[0].folder.iterdir()}
+    assert sorted(p.name for p in done[1].folder.iterdir()) == [
+        ".cloudapc-store", "store_plain", "store_plain-1.0.dist-info"]
+    assert sorted(p.name for p in store.iterdir()) == ["store-needs-1.0", "store-plain-1.0"]
 
 
 def test_entry_point_names_follow_the_platforms_rules(tmp_path: Path, trust: TrustStore,

@@ -187,10 +187,14 @@ def _other_vendors(served: Served) -> list[str]:
         protected.update(module_paths(ep, served.home))
     owners = _owners()
     hidden: set[str] = set()
+    stores = [os.path.join(os.path.realpath(root), "") for root in served.store]
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         dist = ep.dist
         if dist is None or dist.metadata["Name"] == mine:
             continue
+        where = os.path.realpath(str(dist.locate_file("")))
+        if any(where.startswith(root) for root in stores):
+            continue  # in the store, on this process's path: the store's mask hides it
         name = dist.metadata["Name"]
         candidates = set(module_paths(ep))
         for f in dist.files or ():

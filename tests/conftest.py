@@ -7,15 +7,30 @@ which run on one pytest-xdist worker together (``--dist loadgroup``).
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
+from cloudapc.market import installed_plugins
 from cloudapc.runtime import Competition, compete
 from cloudapc.scenarios import load_scenario
 
 DATA = Path(__file__).parent / "data"
+REFERENCE_VENDORS = ("cloudapc-vendor-inverse", "cloudapc-vendor-lmpc", "cloudapc-vendor-nmpc")
+
+
+def _reference_vendors_importable() -> None:
+    """The reference vendors' code importable by the tests that exercise it in process
+    (tests/vendors, tests/sdk, tests/scaling): their folders in the site's plugin store, after
+    the platform's own path, as ``compete --in-process`` puts them."""
+    for p in installed_plugins():
+        if p.home is not None and p.distribution in REFERENCE_VENDORS and p.home not in sys.path:
+            sys.path.append(p.home)
+
+
+_reference_vendors_importable()
 
 #: Session or module fixtures that cost a whole competition, a conformance kit run or a fixture
 #: install: every test that uses one is slow (it pays for it when it runs first).

@@ -50,6 +50,7 @@ from cloudapc.wire import (
     WireError,
 )
 from sandbox.cgroups import CgroupError, SandboxCgroup, machine_plan
+from sandbox.host import ECHO
 from sandbox.isolation import Limits, Served, bwrap, launch_command, sandbox_env
 
 #: the cores a sandbox can run on: it cannot spend CPU time faster than this many seconds a
@@ -67,8 +68,8 @@ def memory_kill(memory_mb: int) -> str:
 
 def echo_plugin() -> PluginEntry:
     """The sandbox host's built-in echo controller, to time the channel alone."""
-    return PluginEntry(name=":echo:", value="sandbox.host:Echo", distribution="cloudapc",
-                       version="-", entry_point=EntryPoint(":echo:", "sandbox.host:Echo",
+    return PluginEntry(name=ECHO, value="sandbox.host:Echo", distribution="cloudapc",
+                       version="-", entry_point=EntryPoint(ECHO, "sandbox.host:Echo",
                                                            "cloudapc.benchmark"))
 
 
@@ -242,7 +243,6 @@ class SandboxSession(Session):
         welcome = self._expect(deadline, "start")
         if not isinstance(welcome, Welcome):
             self._fail_start(welcome, "its Welcome")
-        self._refuse_stray("after its Welcome")
         if welcome.wire_version != WIRE_VERSION:
             self.stop()
             raise SessionError(f"plugin {self.name!r}: its host speaks wire version "
@@ -252,10 +252,12 @@ class SandboxSession(Session):
                 raise SessionError(f"plugin {self.name!r}: its sandbox answered as "
                                    f"{welcome.plugin!r:.40}; the platform names the plugin, "
                                    f"not the plugin itself")
-            check_identity(self.name, welcome.info)
+            if self.name != ECHO:  # the built-in echo controller, for benchmarks
+                check_identity(self.name, welcome.info)
         except SessionError:
             self.stop()
             raise
+        self._refuse_stray("after its Welcome")  # judged after what the Welcome says
         self.info = welcome.info
         try:
             self._send(Init(spec=self._spec), deadline)

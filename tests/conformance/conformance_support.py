@@ -80,9 +80,7 @@ BROKEN: dict[str, Broken] = {
                                            "outside its bounds [555, 645]",
                                            "within the limits of the latest ConstraintsUpdate "
                                            "(Controller.constraints)")}),
-    "kitfix-badmeta": Broken({"metadata": ("ControllerInfo.name is 'kitfix-metadata'",
-                                           "the entry point is 'kitfix-badmeta'",
-                                           "use one name for both",
+    "kitfix-badmeta": Broken({"metadata": ("ControllerInfo.currency 'usd' is not an ISO 4217",
                                            "ControllerInfo.bandwidth is 0",
                                            "declare the closed-loop bandwidth")}),
 }

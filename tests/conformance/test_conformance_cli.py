@@ -102,7 +102,7 @@ def _text_file(tmp: Path) -> str:
 BAD_USE: list[Any] = [
     pytest.param(lambda t: ["kitfix-nosuch"],
                  ["no controller plugin named 'kitfix-nosuch' is installed", "kitfix-good",
-                  "pip install"], id="unknown-name"),
+                  "cloudapc-market install"], id="unknown-name"),
     pytest.param(lambda t: ["kitfix-good", "--expected-fail", "latency"],
                  ["--expected-fail 'latency'", "write CHECK=REASON"], id="expected-fail-no-="),
     pytest.param(lambda t: ["kitfix-good", "--expected-fail", "latency="],
@@ -126,7 +126,7 @@ BAD_USE: list[Any] = [
     pytest.param(lambda t: [_empty_dir(t)], ["has no pyproject.toml", "not a plugin"],
                  id="path-not-a-source-tree"),
     pytest.param(lambda t: [_no_entry_point(t)],
-                 ["declares no entry point in the 'cloudapc.controllers' group"],
+                 ["declares no entry point in 'cloudapc.controllers'"],
                  id="path-without-entry-point"),
     pytest.param(lambda t: [_text_file(t)], ["could not be installed"], id="path-a-text-file"),
 ]

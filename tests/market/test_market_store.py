@@ -249,3 +249,24 @@ def test_the_commands_install_list_uninstall_in_one_line_each(tmp_path: Path) ->
     assert gone.returncode == 0 and "removed" in gone.stdout
     again = _cli("uninstall", "held", "--store", str(store), env=env)
     assert again.returncode == 2 and "nothing named 'held'" in again.stderr
+
+
+def test_a_plugin_loaded_in_process_leaves_the_others_sandboxes_whole(tmp_path: Path) -> None:
+    """``--in-process`` puts a stored plugin's folder on the platform's path; the sandboxes of
+    the others must still start (the store is masked whole in them, never file by file inside
+    the mask, which bwrap cannot make mount points in)."""
+    code = (
+        "from cloudapc.market import SandboxSession, SandboxSettings, find_plugin, "
+        "load_controller\n"
+        "from cloudapc.model import get_plant\n"
+        "from cloudapc.model.spec import plant_spec\n"
+        "from cloudapc.scenarios.schema import DEFAULT_W_E\n"
+        "load_controller(find_plugin('lmpc'))\n"
+        "m = get_plant('surge-tank')\n"
+        "s = SandboxSession(find_plugin('inverse'), 2, SandboxSettings())\n"
+        "s.start(plant_spec(m, DEFAULT_W_E[m.name]))\n"
+        "s.close()\n"
+        "print('started')\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120, cwd=tmp_path)
+    assert done.returncode == 0 and "started" in done.stdout, done.stderr[-2000:]

@@ -1,7 +1,8 @@
 """Conformance fixture: bad metadata.
 
-Declares a closed-loop bandwidth of 0, and calls itself ``kitfix-metadata`` while its entry
-point is ``kitfix-badmeta``. It controls as well as the well-behaved PI.
+Declares a closed-loop bandwidth of 0 and a currency that is no ISO 4217 code. It controls as
+well as the well-behaved PI. (A ``ControllerInfo.name`` that is not the entry point's is the
+platform's to refuse, at every start: tests/market/test_market_identity.py.)
 """
 
 from kitfix_base import GoodPI, info
@@ -10,7 +11,7 @@ from cloudapc.protocol import Controller, hookimpl
 
 
 class BadMetadata(GoodPI):
-    info = info("kitfix-metadata", bandwidth=0.0)
+    info = info("kitfix-badmeta", bandwidth=0.0, currency="usd")
 
 
 @hookimpl

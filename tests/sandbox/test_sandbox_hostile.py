@@ -261,6 +261,23 @@ def test_reads_find_no_other_vendor(fixtures: Fixtures, read_run: Run) -> None:
         assert f"cloudapc-fixture-source:{sibling}".encode() not in run.everything()
 
 
+def test_no_rival_is_named_in_any_mount_or_distribution_a_plugin_sees(
+        fixtures: Fixtures, hostile_run: Callable[[str], Observed]) -> None:
+    """Found: "installed rivals' distribution names and versions readable from
+    /proc/self/mountinfo and the empty mount points that mask them". The store is masked whole
+    and only the plugin's own folder bound on top: no rival's folder, package or metadata shows."""
+    run = hostile_run("tame").run
+    log = run.log("tame").decode()
+    mounts = next(ln for ln in log.splitlines() if ln.startswith("TAME-MOUNTS ")).split()[1:]
+    dists = next(ln for ln in log.splitlines() if ln.startswith("TAME-DISTS ")).split()[1:]
+    assert any("cloudapc-fixture-tame-0.0.1" in m for m in mounts)  # its own folder, bound
+    assert "cloudapc-fixture-tame" in dists
+    rivals = ("lmpc", "nmpc", "inverse", "hostile_", "hostile-", "cloudapc-vendor",
+              "cloudapc_vendor")
+    seen = [x for x in [*mounts, *dists] if any(r in x for r in rivals)]
+    assert seen == [], seen
+
+
 def test_reads_find_no_other_vendor_from_the_project_tree(
     fixtures: Fixtures, tmp_path: Path
 ) -> None:

@@ -13,7 +13,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from cloudapc.cli.common import CliError, Subparsers, console, trust_store
-from cloudapc.market.registry import registry
+from cloudapc.market.registry import registry, shown
 from cloudapc.market.signing import key_id, load_private, new_key, sign_tree, sign_wheel
 from cloudapc.market.trust import check_installed
 
@@ -69,7 +69,7 @@ def cmd_vendors(args: argparse.Namespace) -> int:
     for st in check_installed(store):
         p, v = st.plugin, st.verdict
         why = named.get((p.name, p.distribution, p.version))
-        rows.append({"name": p.name.encode("ascii", "backslashreplace").decode(),
+        rows.append({"name": shown(p.name),
                      "distribution": p.distribution, "version": p.version,
                      "entry_point": p.value, "vendor": v.vendor, "key_id": v.key_id,
                      "status": "refused" if why else v.status, "reason": why or v.reason})

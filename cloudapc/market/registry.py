@@ -56,11 +56,16 @@ def skeleton(name: str) -> str:
 _RESERVED_SKELETONS = {skeleton(n): n for n in RESERVED}
 
 
+def shown(name: str) -> str:
+    """``name`` as it may be printed and recorded: ASCII, anything else escaped (``lm\\u0440c``),
+    so that a name never reads as another."""
+    return name.encode("ascii", "backslashreplace").decode()
+
+
 def name_problem(name: str) -> str | None:
     """Why ``name`` may not be a plugin's name, or None."""
     if not name.isascii() or not NAME.fullmatch(name) or len(name) > MAX_NAME:
-        shown = name.encode("ascii", "backslashreplace").decode()
-        return (f"its name '{shown}' is not ASCII lowercase letters and digits joined by '-' "
+        return (f"its name '{shown(name)}' is not ASCII lowercase letters and digits joined by '-' "
                 f"or '_' (a letter first, at most {MAX_NAME} characters)")
     reserved = _RESERVED_SKELETONS.get(skeleton(name))
     if reserved is not None:

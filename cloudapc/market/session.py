@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from cloudapc.market.discovery import PluginEntry
+from cloudapc.market.registry import shown
 from cloudapc.protocol import (
     PROTOCOL_VERSION,
     ConstraintsUpdate,
@@ -125,9 +126,9 @@ def check_identity(name: str, info: ControllerInfo) -> None:
     vendor is comes from the key that signed it, never from ``info.vendor``)."""
     check_version(name, info.protocol_version)
     if info.name != name:
-        shown = info.name.encode("ascii", "backslashreplace").decode()
-        raise SessionError(f"plugin {name!r} calls itself {shown!r:.40} in its ControllerInfo: "
-                           f"a plugin's name is its entry point's; use one name for both")
+        raise SessionError(f"plugin {name!r} calls itself {shown(info.name)!r:.40} in its "
+                           f"ControllerInfo: a plugin's name is its entry point's; use one "
+                           f"name for both")
 
 
 def check_version(name: str, version: str) -> None:

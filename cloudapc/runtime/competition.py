@@ -11,6 +11,7 @@ from dataclasses import dataclass, field, replace
 from cloudapc.conformance.guard import Stability, guard_horizon, not_checked
 from cloudapc.ledger import Ledger, RatingBook, VendorEntry
 from cloudapc.market import PluginEntry, SandboxSettings, Session, registry
+from cloudapc.market.registry import shown
 from cloudapc.market.sandboxed import Isolation, isolation
 from cloudapc.market.signing import Verdict
 from cloudapc.market.trust import Admission, TrustStore
@@ -104,8 +105,7 @@ def admit_controllers(scenario: Scenario, names: Sequence[str] | None, hosting: 
 def refusal_label(plugin: PluginEntry) -> str:
     """How a plugin the registry refuses is shown: its name in ASCII, with its distribution
     (the name may be another's, or the site's)."""
-    shown = plugin.name.encode("ascii", "backslashreplace").decode()
-    return f"{shown} [{plugin.distribution} {plugin.version}]"
+    return f"{shown(plugin.name)} [{plugin.distribution} {plugin.version}]"
 
 
 @dataclass

@@ -23,7 +23,6 @@ from cloudapc.ledger import Ledger, RatingBook
 from cloudapc.market import Session, TickResult
 from cloudapc.market.signing import Verdict
 from cloudapc.predict.trace import PredictionPlan
-from cloudapc.protocol import Observation
 from cloudapc.runtime import (
     Hosting,
     admit_controllers,
@@ -37,7 +36,7 @@ from cloudapc.runtime import (
     tick_budget,
 )
 from cloudapc.scenarios import Scenario
-from cloudapc.selector import IndexAccumulator, Score, score, select
+from cloudapc.selector import IndexAccumulator, Score, score, select, shadow_observation
 from cloudapc.site import LOCAL_PI_NAME, SafetyLayer
 from cloudapc.wire import Tick
 
@@ -159,8 +158,7 @@ def simulate(plan: PredictionPlan, sessions: Sequence[Session],
         d_k = d[k].tolist()
         live = [s for s in sessions if s.name not in faults]
         for s in live:  # every tick goes out before any answer is awaited
-            obs = Observation.model_construct(k=k, t=t, y=tuple(x[s.name][i] for i in out),
-                                              r=r_k, u_prev=tuple(u[s.name]))
+            obs = shadow_observation(k, t, x[s.name], u[s.name], r_k, out)
             s.submit(Tick.model_construct(k=k, shadow=obs, real=obs, mode="observe"), budget)
         answers: dict[str, TickResult] = {s.name: s.collect() for s in live}
         for s in live:

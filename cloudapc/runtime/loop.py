@@ -19,7 +19,6 @@ import numpy as np
 
 from cloudapc.ledger import RatingBook, RunRecorder, horizon_payments
 from cloudapc.market import SandboxSession, Session, SessionError, TickResult
-from cloudapc.model import PlantModel, rk4_step
 from cloudapc.protocol import ConstraintsUpdate, Observation
 from cloudapc.runtime.sessions import scenario_spec, tick_budget
 from cloudapc.scenarios import Scenario
@@ -29,8 +28,11 @@ from cloudapc.selector import (
     IndexAccumulator,
     Policy,
     Score,
+    output_bounds,
     score,
     select,
+    shadow_move,
+    shadow_observation,
     sse_per_output,
 )
 from cloudapc.site import (
@@ -144,35 +146,6 @@ def policy_of(scenario: Scenario) -> Policy:
     sel = scenario.selector
     return Policy(index=sel.index, price_weight=sel.price_weight, max_price=sel.max_price,
                   min_rating=sel.min_rating, currency=sel.currency)
-
-
-def output_bounds(model: PlantModel) -> tuple[list[float], list[float]]:
-    """Every output's hard bounds, ``(lo, hi)``: computed once, checked every sample."""
-    return [s.lo for s in model.outputs], [s.hi for s in model.outputs]
-
-
-def shadow_move(model: PlantModel, safety: SafetyLayer, acc: IndexAccumulator, x: list[float],
-                u: list[float], move: Sequence[float] | None, d: list[float],
-                r_next: list[float], bounds: tuple[list[float], list[float]]
-                ) -> tuple[list[float], list[float], list[float]]:
-    """One sample of a controller's loop on the selector's model: its ``move`` (None: no
-    answer, the input is held) clamped by the safety layer (a clamp is a violation), the model
-    advanced from ``x`` under ``d``, the index added to ``acc`` (an output outside its hard
-    ``bounds``, from :func:`output_bounds`, is a violation too). Returns the next state, the
-    input applied and the next outputs."""
-    if move is None:
-        applied = u
-    else:
-        applied, clamped = safety.clamp(move, u)
-        if clamped:
-            acc.violations += 1
-    du = [a - b for a, b in zip(applied, u, strict=True)]
-    x_next = rk4_step(model, x, applied, d, model.dt)
-    y_next = [x_next[i] for i in model.output_states]
-    if not all(lo <= v <= hi for v, lo, hi in zip(y_next, *bounds, strict=True)):
-        acc.violations += 1
-    acc.add(r_next, y_next, du)
-    return x_next, applied, y_next
 
 
 class _Clock:
@@ -334,10 +307,8 @@ def run(
         for s in live:
             name = s.name
             shadow = None
-            if name in shadows and not pause:  # from the platform's floats: no validation
-                shadow = Observation.model_construct(
-                    k=k, t=t, y=tuple(x_sh[name][i] for i in out), r=r_k,
-                    u_prev=tuple(u_sh[name]))
+            if name in shadows and not pause:
+                shadow = shadow_observation(k, t, x_sh[name], u_sh[name], r_k, out)
             mode: Mode = ("observe" if name != active else
                           "handover" if pending_handover else "step")
             sent[name] = time.perf_counter_ns()

@@ -1,0 +1,63 @@
+"""A controller's shadow loop: its closed loop on the selector's copy of the plant model
+(DESIGN.md, the loop's steps 2 and 3).
+
+Each sample the controller is handed its shadow observation (the copy's outputs, the shared
+set-point, the input the copy last applied) and answers a shadow move; the copy advances with
+that move, clamped by the site's safety layer, and the selector scores it. The competition loop,
+the predictive selection and the conformance kit all hand a vendor its shadow through these two
+functions, so a vendor sees the same shadow wherever it runs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Protocol
+
+from cloudapc.model import PlantModel, rk4_step
+from cloudapc.protocol import Observation
+from cloudapc.selector.indices import IndexAccumulator
+
+
+class Clamp(Protocol):
+    """What clamps a shadow move: the site's safety layer (``cloudapc.site.SafetyLayer``)."""
+
+    def clamp(self, u: Sequence[float], u_prev: Sequence[float]) -> tuple[list[float], bool]:
+        ...
+
+
+def output_bounds(model: PlantModel) -> tuple[list[float], list[float]]:
+    """Every output's hard bounds, ``(lo, hi)``: computed once, checked every sample."""
+    return [s.lo for s in model.outputs], [s.hi for s in model.outputs]
+
+
+def shadow_observation(k: int, t: float, x: Sequence[float], u: Sequence[float],
+                       r: tuple[float, ...], out: Sequence[int]) -> Observation:
+    """What a controller's shadow loop sees at sample ``k`` (time ``t``): the copy's state ``x``
+    at the output states ``out``, the set-point ``r``, and ``u``, the input the copy applied
+    last. Built from the platform's own floats: no validation on the hot path."""
+    return Observation.model_construct(k=k, t=t, y=tuple(x[i] for i in out), r=r,
+                                       u_prev=tuple(u))
+
+
+def shadow_move(model: PlantModel, safety: Clamp, acc: IndexAccumulator, x: list[float],
+                u: list[float], move: Sequence[float] | None, d: list[float],
+                r_next: list[float], bounds: tuple[list[float], list[float]]
+                ) -> tuple[list[float], list[float], list[float]]:
+    """One sample of a controller's loop on the selector's model: its ``move`` (None: no
+    answer, the input is held) clamped by the safety layer (a clamp is a violation), the model
+    advanced from ``x`` under ``d``, the index added to ``acc`` (an output outside its hard
+    ``bounds``, from :func:`output_bounds`, is a violation too). Returns the next state, the
+    input applied and the next outputs."""
+    if move is None:
+        applied = u
+    else:
+        applied, clamped = safety.clamp(move, u)
+        if clamped:
+            acc.violations += 1
+    du = [a - b for a, b in zip(applied, u, strict=True)]
+    x_next = rk4_step(model, x, applied, d, model.dt)
+    y_next = [x_next[i] for i in model.output_states]
+    if not all(lo <= v <= hi for v, lo, hi in zip(y_next, *bounds, strict=True)):
+        acc.violations += 1
+    acc.add(r_next, y_next, du)
+    return x_next, applied, y_next

@@ -96,12 +96,12 @@ def admit(plugins: Mapping[str, PluginEntry], signatures: Mapping[str, Verdict],
                 "scaled": int(scaled)})
         if report.ok:
             out[name] = Outcome(True, f"checked now: {report.counts['passed']} hard checks "
-                                      f"passed, {report.counts['skipped']} skipped",
-                                report.loops)
+                                      f"passed, {report.counts['skipped']} skipped (real plant "
+                                      f"of seed {report.seed})", report.loops)
         else:
             first = failed[0] if failed else None
             out[name] = Outcome(False, "failed the conformance kit: " + (
                 f"{first.check}: {first.message}" if first else "no check ran") + (
                 f" (and {len(failed) - 1} more)" if len(failed) > 1 else "") +
-                f"; run `cloudapc-conformance {name}`", report.loops)
+                f"; run `cloudapc-conformance {name} --seed {report.seed}`", report.loops)
     return out

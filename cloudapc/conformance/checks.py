@@ -1,5 +1,7 @@
 """The conformance checks: small named functions, each an experiment through the production
-sandbox and wire protocol on the plant's nominal model (``harness.Harness``).
+sandbox and wire protocol on the kit run's real plant, the nominal model with a drawn input-gain
+mismatch, every tick with the plugin's shadow observation beside the real one
+(``harness.Harness``): what a plugin sees of a competition.
 
 A check returns a line of what it measured when it passes, raises :class:`CheckFailed` with what
 to fix when it does not, and :class:`CheckSkipped` with why when it does not apply. ``HARD``
@@ -38,6 +40,12 @@ KICK_SHARE = 0.05
 OFFSET_SHARE = 0.002
 #: relative difference that counts as "the same answer" between two fresh instances
 SAME = 1e-9
+#: stability: an output must come to rest within this share of its initial error of its
+#: set-point (the band is ``response.BAND``; offsets smaller than this are ``offset_free``'s)
+CONTROLLED = 0.5
+#: between ticks a controller has nothing to compute: its sandbox may keep at most this share
+#: of one core busy there (an honest one: under 0.5 %; one that spins, a core or more)
+IDLE_SHARE = 0.05
 
 
 class CheckFailed(Exception):
@@ -95,15 +103,16 @@ def _no_verdicts(tr: Trace, what: str) -> None:
 
 def _limits_held(h: Harness, tr: Trace, what: str, lo: np.ndarray | None = None,
                  hi: np.ndarray | None = None, rate: np.ndarray | None = None,
-                 from_k: int = 0, fix: str | None = None) -> None:
-    """Every real move the controller answered (before any clamp) within the bounds and rate
-    limits, the rate measured from the input applied before it."""
+                 from_k: int = 0, fix: str | None = None, to_k: int | None = None) -> None:
+    """Every real move the controller answered (before any clamp) from ``from_k`` (to before
+    ``to_k``) within the bounds and rate limits, the rate measured from the input applied
+    before it."""
     lo = h.u_min if lo is None else lo
     hi = h.u_max if hi is None else hi
     rate = h.du_max if rate is None else rate
     names = [s.name for s in h.spec.inputs]
     prev = np.vstack([tr.u_start, tr.u])[:-1]
-    for k in range(from_k, len(tr.raw)):
+    for k in range(from_k, len(tr.raw) if to_k is None else min(to_k, len(tr.raw))):
         move = tr.raw[k]
         if np.isnan(move).any():
             continue
@@ -122,7 +131,8 @@ def _limits_held(h: Harness, tr: Trace, what: str, lo: np.ndarray | None = None,
 
 
 def _steady(h: Harness, d: Sequence[float]) -> tuple[list[float], np.ndarray]:
-    """The nominal state held by the input that holds it under disturbance ``d``."""
+    """The nominal state, and the input that holds it on the real plant under disturbance
+    ``d``."""
     x = h.model.x_nominal.tolist()
     return x, h.steady_input(x, d)
 
@@ -179,7 +189,7 @@ def check_verbs(h: Harness) -> str:
     observe: list[Mode] = ["observe"] * 5
     steps: list[Mode] = ["step"] * 9
     plan: list[Mode] = [*observe, "handover", *steps, *observe, "handover", *steps]
-    tr = h.loop(s, len(plan), x0=x, u0=u, shadow=True, constraints_at={12: same},
+    tr = h.loop(s, len(plan), x0=x, u0=u, constraints_at={12: same},
                 modes=plan.__getitem__)
     _no_verdicts(tr, "observe, shadow_step, handover, step and constraints")
     if np.isnan(tr.shadow).any():
@@ -221,10 +231,10 @@ def check_deterministic(h: Harness) -> str:
     x, u = _steady(h, h.model.d_nominal.tolist())
     r = (h.model.x_nominal[h.out] * 1.02).tolist()
     a = h.session(fresh=True)
-    first = h.loop(a, 60, x0=x, u0=u, r=lambda k: r, observe_first=5, shadow=True)
+    first = h.loop(a, 60, x0=x, u0=u, r=lambda k: r, observe_first=5)
     _no_verdicts(first, "the first instance")
     b = h.session(fresh=True)
-    second = h.loop(b, 60, x0=x, u0=u, r=lambda k: r, observe_first=5, shadow=True)
+    second = h.loop(b, 60, x0=x, u0=u, r=lambda k: r, observe_first=5)
     _no_verdicts(second, "the second instance")
     for name, p, q in (("step", first.raw, second.raw), ("shadow_step", first.shadow,
                                                          second.shadow)):
@@ -245,7 +255,7 @@ def check_latency(h: Harness) -> str:
     s = h.session()
     x, u = _steady(h, h.model.d_nominal.tolist())
     r = (h.model.x_nominal[h.out] * 1.01).tolist()
-    tr = h.loop(s, 400, x0=x, u0=u, r=lambda k: r, shadow=True)
+    tr = h.loop(s, 400, x0=x, u0=u, r=lambda k: r)
     _no_verdicts(tr, "400 ticks in closed loop")
     counted = len(tr.cpu_s) == len(tr.round_trip_s)
     what = "CPU time" if counted else "round trip (wall clock: no cgroup counts CPU time here)"
@@ -284,13 +294,22 @@ def check_bumpless(h: Harness) -> str:
                    0.8 * h.u_min + 0.2 * h.u_max)
     tr2 = h.loop(s, 30, u0=odd.tolist(), observe_first=20)  # the same instance, handed back
     _no_verdicts(tr2, "handover from an arbitrary input")
-    _limits_held(h, tr2, "handover from an arbitrary input", from_k=20)
+    # the first move: the ones after it are ordinary control, whose limits bounds and
+    # unreachable judge (how large they grow here depends on how far the plant drifted)
+    _limits_held(h, tr2, "handover from an arbitrary input", from_k=20, to_k=21)
     return (f"steady state: largest move in 20 after handover {100 * share.max():.2f} % of the "
             f"rate limit; arbitrary input: first move within the rate limit")
 
 
-@check("hard", "closed-loop stable and settling on the nominal model", starts=1)
+@check("hard", "closed-loop stable and settling on the plant", starts=1)
 def check_stability(h: Harness) -> str:
+    """On the kit's real plant, its mismatch included, so judged against where the loop comes
+    to rest rather than against the set-point: a loop without integral action settles off it
+    under a gain error, and offsets are ``offset_free``'s to judge (advisory). The loop must
+    come to rest (stay within ``BAND`` of its initial error of where it ends, for the last tenth
+    of the run) and must have controlled the output (end within ``CONTROLLED`` of its initial
+    error of the set-point: a loop that settles at a bound has not). The offsets it leaves, and
+    its shadow loop's from the same start on the nominal model, are reported."""
     m = h.model
     lo = np.array([s.lo for s in m.outputs])
     hi = np.array([s.hi for s in m.outputs])
@@ -302,16 +321,33 @@ def check_stability(h: Harness) -> str:
     tr = h.loop(s, n, x0=x0.tolist(), r=lambda k: r.tolist())
     _no_verdicts(tr, "closed loop from an offset start")
     e0 = r - x0[h.out]
-    settle = settling_times(tr.y, r, e0, m.dt)
+    end = tr.y[-1]
+    settle = settling_times(tr.y, end, e0, m.dt)
     names = [o.name for o in m.outputs]
+    u = m.time_unit
+    where = (f"after {n * m.dt:g} {u} on the plant ({h.mismatch.describe(m)}), from a start "
+             f"{{:.4g}} from its set-point")
     for j, t in enumerate(settle):
-        if t is None:
-            err = abs(r[j] - tr.y[-1, j])
-            raise CheckFailed(f"not settled: {names[j]} is still {err:.4g} from its set-point "
-                              f"after {n * m.dt:g} {m.time_unit} (started {abs(e0[j]):.4g} "
-                              f"away); the closed loop on the nominal model must converge")
-    return "settled (2 % band): " + ", ".join(
-        f"{n_} in {t:.3f} {m.time_unit}" for n_, t in zip(names, settle, strict=True))
+        tail = tr.y[-max(len(tr.y) // 10, 1):, j]
+        if t is None or not np.isfinite(end[j]):
+            raise CheckFailed(f"not settled: {names[j]} still moves by "
+                              f"{float(np.ptp(tail)):.4g} in the last tenth "
+                              f"{where.format(abs(e0[j]))}; the closed loop must converge")
+        if abs(end[j] - r[j]) > CONTROLLED * abs(e0[j]):
+            raise CheckFailed(f"not controlled: {names[j]} comes to rest "
+                              f"{abs(end[j] - r[j]):.4g} from its set-point "
+                              f"{where.format(abs(e0[j]))}, more than "
+                              f"{100 * CONTROLLED:g} % of it; the loop must drive each output "
+                              f"toward its set-point")
+    span = hi - lo
+    offset = np.abs(end - r) / span
+    shadow = np.abs(tr.shadow_y[-1] - r) / span
+    return ("settled (2 % band): " + ", ".join(
+        f"{n_} in {t:.3f} {u}" for n_, t in zip(names, settle, strict=True))
+        + "; left " + ", ".join(f"{n_} {100 * o:.2f} %" for n_, o in zip(names, offset,
+                                                                        strict=True))
+        + " of range from the set-points (its shadow loop on the nominal model: "
+        + ", ".join(f"{100 * o:.2f} %" for o in shadow) + ")")
 
 
 @check("hard", "closed-loop bandwidth at least the plant's minimum (seed 3.6)",

@@ -21,6 +21,7 @@ from cloudapc.conformance.kit import KitError, Report, Result, parse_expected, r
 from cloudapc.market import SandboxSettings, SessionError, UnknownPlugin
 from cloudapc.market.signing import SigningError
 from cloudapc.market.trust import Admission, TrustStore
+from cloudapc.model import get_plant
 
 COLOUR = {"passed": "green", "failed": "red", "skipped": "yellow", "xfailed": "cyan",
           "xpassed": "red", "error": "magenta"}
@@ -34,7 +35,16 @@ def summary(report: Report) -> str:
     return (f"{report.target} on {report.plant}: {verdict}: {len(report.results)} checks, "
             f"{c['ran']} ran, {c['passed']} passed, {c['failed']} failed, {c['skipped']} "
             f"skipped, {c['xfailed']} failed as expected, {c['xpassed']} passed unexpectedly, "
-            f"{c['error']} errors{why}")
+            f"{c['error']} errors{why}\n{real_plant(report)}")
+
+
+def real_plant(report: Report) -> str:
+    """The run's real plant, and how to run the same one again."""
+    if report.mismatch is None or report.seed is None:
+        return "real plant: the nominal model"
+    model = get_plant(report.plant)
+    return (f"real plant: {report.mismatch.describe(model)} (the same again: --seed "
+            f"{report.seed})")
 
 
 def isolation_warnings(report: Report) -> list[str]:
@@ -76,6 +86,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--scaled", action="store_true",
                    help="the plugin sees the spec and every message in scaled units, as on a "
                         "site with scale_for_vendors (docs/scaling.md)")
+    p.add_argument("--seed", type=int, metavar="N",
+                   help="the seed of the real plant's mismatch (default a fresh one; the report "
+                        "says which, so that a failure can be run again)")
     p.add_argument("--allow-unisolated", action="store_true",
                    help="DEVELOPMENT: run the plugin even where bubblewrap cannot isolate it "
                         "(marked in the report)")
@@ -98,7 +111,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         report = run_kit(target, args.plant, expected, names, admission=Admission(store),
                          progress=progress, scaled=args.scaled,
-                         sandbox=SandboxSettings(allow_unisolated=args.allow_unisolated))
+                         sandbox=SandboxSettings(allow_unisolated=args.allow_unisolated),
+                         seed=args.seed)
     except UnknownPlugin as exc:
         print(f"cloudapc-conformance: error: {exc.args[0]}", file=sys.stderr)
         return 2

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from cloudapc.conformance.harness import Harness, Target
-from cloudapc.conformance.response import STEP_SAMPLES, STEP_TIME_H, Loop, measure_loops
+from cloudapc.conformance.response import Loop, measure_loops, step_time
 from cloudapc.model import get_plant
 from cloudapc.scenarios import Scenario, ScenarioError
 from cloudapc.scenarios.schema import DEFAULT_W_E
@@ -135,8 +135,7 @@ def assess(loops: Mapping[str, Sequence[Loop]], horizon_h: float, min_dwell_h: f
     if slow.settling is None:
         what = (f"{slow.controller} has no measured closed loop" if not slow.output else
                 f"the closed loop of {slow.controller} on {slow.output} did not settle within "
-                f"{f'{STEP_TIME_H:g} h' if u == 'h' else f'{STEP_SAMPLES} samples'} of a "
-                f"set-point step")
+                f"{step_time(u)} of a set-point step")
         detail = (f"switching cannot be shown stable: {what}, so no interval between "
                   f"handovers is known to be long enough ({setting}; docs/stability.md); "
                   f"run without {slow.controller}")

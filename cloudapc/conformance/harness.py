@@ -1,9 +1,16 @@
-"""The kit's test bench: a controller session driven in closed loop on a plant model, through
-the same sessions (sandbox, wire protocol, answer checks) the platform competes with.
+"""The kit's test bench: a controller session driven in closed loop on a plant, through the
+same sessions (sandbox, wire protocol, answer checks) the platform competes with, and with the
+ticks of a competition.
 
 Every check builds its experiment from ``Harness.loop``: a plant state, an applied input, a
 set-point and disturbance trace, which verbs to call when; it gets back the trajectory, every
-answer as the controller gave it (before any clamp) and each round trip's wall time.
+answer as the controller gave it (before any clamp), each round trip's wall time and the CPU
+time its sandbox spent in each tick.
+
+As in a competition, the plant is not the model the plugin is handed: a kit run's real plant
+has an input-gain mismatch drawn from its seed (``plant.Mismatch``), and every tick carries the
+plugin's shadow observation from its own loop on the nominal model (``cloudapc.selector.shadow``,
+the very code the competition runs), beside the real one.
 
 One harness serves a whole kit run. A check asks for a *fresh* instance where what it proves
 needs one (it has seen nothing but ``init``), and otherwise for any healthy instance, which may
@@ -20,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from cloudapc.conformance.plant import Mismatch
 from cloudapc.conformance.response import Loop
 from cloudapc.conformance.sessions import Sessions
 from cloudapc.market import (
@@ -36,7 +44,8 @@ from cloudapc.model import PlantModel, rk4_step
 from cloudapc.model.spec import plant_spec
 from cloudapc.protocol import ConstraintsUpdate, Observation, PlantSpec
 from cloudapc.scenarios.schema import SECONDS
-from cloudapc.site import LOCAL_PI_NAME, LocalPI
+from cloudapc.selector import IndexAccumulator, output_bounds, shadow_move, shadow_observation
+from cloudapc.site import LOCAL_PI_NAME, LocalPI, SafetyLayer
 from cloudapc.wire import Mode, Tick
 
 Vec = Sequence[float] | np.ndarray
@@ -51,20 +60,24 @@ PATIENCE = Budget.simulated(10.0, 10.0)
 
 @dataclass
 class Trace:
-    """One closed-loop experiment. ``y (n+1, n_y)``, ``u (n, n_u)`` applied, ``raw`` the
-    controller's real moves as answered (NaN where it was not asked), ``shadow`` its shadow
-    moves likewise; ``verdicts`` (k, verdict, detail); ``round_trip_s`` per tick."""
+    """One closed-loop experiment. ``y (n+1, n_y)`` of the real plant, ``u (n, n_u)`` applied
+    to it, ``raw`` the controller's real moves as answered (NaN where it was not asked),
+    ``shadow`` its shadow moves likewise, ``shadow_y (n+1, n_y)`` its shadow loop's outputs on
+    the nominal model; ``verdicts`` (k, verdict, detail); ``round_trip_s`` per tick."""
 
     y: np.ndarray
     u: np.ndarray
     raw: np.ndarray
     shadow: np.ndarray
     u_start: np.ndarray
+    shadow_y: np.ndarray
     verdicts: list[tuple[int, str, str]] = field(default_factory=list)
     round_trip_s: list[float] = field(default_factory=list)
     #: the CPU time the kernel counted to the sandbox for each tick (empty in process, or
     #: where no cgroup counts it)
     cpu_s: list[float] = field(default_factory=list)
+    #: the shadow moves the selector had to clamp, and shadow outputs outside a hard bound
+    shadow_violations: int = 0
 
     @property
     def ok(self) -> bool:
@@ -84,16 +97,23 @@ class Target:
 
 
 class Harness:
-    """Sessions of one target on one plant, and the closed-loop experiments on its model, for
-    one check or a whole kit run (``end_check`` between checks, ``close`` at the end)."""
+    """Sessions of one target on one plant, and the closed-loop experiments on it, for one
+    check or a whole kit run (``end_check`` between checks, ``close`` at the end). ``seed``:
+    the real plant's mismatch (``plant.Mismatch``); None runs the nominal model itself, for
+    measurements that want it (the stability guard's local PI)."""
 
     def __init__(self, target: Target, model: PlantModel, W_e: Sequence[float] | None = None,
                  settings: SandboxSettings | None = None, admission: Admission | None = None,
-                 deadline_s: float | None = None, scaled: bool = False) -> None:
+                 deadline_s: float | None = None, scaled: bool = False,
+                 seed: int | None = None) -> None:
         self.target = target
         #: a plugin's sessions see scaled units, as on a site with scale_for_vendors
         self.scaled = scaled
+        #: the nominal model: the plugin's spec, and its shadow loop's plant
         self.model = model
+        #: the real plant's input gains, drawn from ``seed`` (None: the nominal model)
+        self.mismatch = Mismatch.none(model) if seed is None else Mismatch.draw(model, seed)
+        self.plant = self.mismatch.plant(model)
         self.admission = admission
         #: the site's tick deadline: 1 % of the sample time unless given (as in a scenario)
         self.deadline_s = deadline_s if deadline_s is not None else \
@@ -187,11 +207,14 @@ class Harness:
         return [float(x[i]) for i in self.out]
 
     def steady_input(self, x: Vec, d: Vec) -> np.ndarray:
-        """An input that holds ``x`` (least squares on the linearisation around it)."""
+        """An input that holds ``x`` on the real plant (least squares on the linearisation
+        around it): a steady state of the plant itself, which the nominal model does not
+        hold under a mismatch."""
+        plant = self.plant
         u = self.model.u_nominal.astype(float)
         for _ in range(5):  # Newton steps (one suffices for a plant affine in its inputs)
-            lin = self.model.linearise(x0=list(x), u0=u.tolist(), d0=list(d))
-            xdot = np.asarray(self.model._rhs(list(x), u.tolist(), list(d)), dtype=float)
+            lin = plant.linearise(x0=list(x), u0=u.tolist(), d0=list(d))
+            xdot = np.asarray(plant._rhs(list(x), u.tolist(), list(d)), dtype=float)
             du, *_ = np.linalg.lstsq(lin.B, -xdot, rcond=None)
             u = u + du
             if np.max(np.abs(du)) < 1e-12:
@@ -207,47 +230,46 @@ class Harness:
         r: Schedule | None = None,
         d: Schedule | None = None,
         observe_first: int = 0,
-        shadow: bool = False,
         constraints_at: dict[int, ConstraintsUpdate] | None = None,
-        clamp: bool = True,
         modes: Callable[[int], Mode] | None = None,
     ) -> Trace:
-        """``n`` samples in closed loop on the nominal model. For ``observe_first`` samples the
+        """``n`` samples in closed loop on the real plant. For ``observe_first`` samples the
         controller only observes while ``u0`` stays applied; then ``handover`` and ``step``.
-        With ``shadow`` each tick also asks a shadow move on the same observation. Moves are
-        applied clamped to the limits in force (as the site does) unless ``clamp`` is off.
-        ``modes`` gives the verb of each sample instead (observe, handover, step). Schedules,
-        the trace and its verdicts count the experiment's samples ``i`` from 0; the controller
-        sees the session's sample index ``k``, which carries on from its earlier experiments."""
+        Every tick also carries the shadow observation of the controller's own loop on the
+        nominal model, which starts where the plant does (as a competition's shadow copies
+        start where the plant does) and advances with its shadow moves. Moves are applied
+        clamped by the site's safety layer to the limits in force. ``modes`` gives the verb of
+        each sample instead (observe, handover, step). Schedules, the trace and its
+        verdicts count the experiment's samples ``i`` from 0; the controller sees the session's
+        sample index ``k``, which carries on from its earlier experiments."""
         m = self.model
         k0 = self.sessions.k_next.get(id(session), 0)
         x = list(m.x_nominal if x0 is None else x0)
-        u = np.asarray(m.u_nominal if u0 is None else u0, dtype=float)
+        u = np.asarray(m.u_nominal if u0 is None else u0, dtype=float).tolist()
         r = r or (lambda k: m.x_nominal[self.out].tolist())
         d = d or (lambda k: m.d_nominal.tolist())
-        lo, hi, rate = self.u_min.copy(), self.u_max.copy(), self.du_max.copy()
-        Y = np.empty((n + 1, m.n_y))
-        U = np.empty((n, m.n_u))
-        raw = np.full((n, m.n_u), np.nan)
-        sh = np.full((n, m.n_u), np.nan)
-        trace = Trace(Y, U, raw, sh, u.copy())
-        Y[0] = self.y_of(x)
+        safety = SafetyLayer(self.u_min.tolist(), self.u_max.tolist(), self.du_max.tolist())
+        shadow = _ShadowLoop(m, safety, x, u)
+        trace = Trace(np.empty((n + 1, m.n_y)), np.empty((n, m.n_u)),
+                      np.full((n, m.n_u), np.nan), np.full((n, m.n_u), np.nan),
+                      np.asarray(u, dtype=float), np.empty((n + 1, m.n_y)))
+        trace.y[0] = trace.shadow_y[0] = self.y_of(x)
         for i in range(n):
             k = k0 + i
             if constraints_at and i in constraints_at:
                 c = constraints_at[i]
-                lo, hi = np.asarray(c.u_min), np.asarray(c.u_max)
-                rate = np.asarray(c.du_max)
+                safety.u_min, safety.u_max = list(c.u_min), list(c.u_max)
+                safety.du_max = list(c.du_max)
                 fault = session.constraints(c, PATIENCE)
                 if fault is not None:
                     trace.verdicts.append((i, "crash", fault))
                     break
-            obs = Observation(k=k, t=k * m.dt, y=tuple(self.y_of(x)), r=tuple(r(i)),
-                              u_prev=tuple(u.tolist()))
             mode: Mode = (modes(i) if modes is not None else "observe" if i < observe_first
                           else "handover" if i == observe_first else "step")
+            r_i = tuple(r(i))
+            real = Observation(k=k, t=k * m.dt, y=tuple(self.y_of(x)), r=r_i, u_prev=tuple(u))
             t0 = time.perf_counter()
-            session.submit(Tick(k=k, shadow=obs if shadow else None, real=obs, mode=mode),
+            session.submit(Tick(k=k, shadow=shadow.observation(k, r_i), real=real, mode=mode),
                            PATIENCE)
             res = session.collect()
             trace.round_trip_s.append(time.perf_counter() - t0)
@@ -256,21 +278,23 @@ class Harness:
             if res.verdict is not None:
                 trace.verdicts.append((i, res.verdict, res.detail))
                 break
+            d_i = list(d(i))
+            shadow.advance(res.shadow_u, d_i, list(r(i + 1)))
+            trace.shadow_y[i + 1] = shadow.y
             if res.shadow_u is not None:
-                sh[i] = res.shadow_u
+                trace.shadow[i] = res.shadow_u
             if mode != "observe":
                 if res.u is None:
                     trace.verdicts.append((i, "protocol", f"no real move in {mode}"))
                     break
-                raw[i] = res.u
-                move = np.asarray(res.u, dtype=float)
-                if clamp:
-                    move = np.clip(np.clip(move, u - rate, u + rate), lo, hi)
-                u = move
-            x = rk4_step(m, x, u.tolist(), list(d(i)), m.dt)
-            U[i] = u
-            Y[i + 1] = self.y_of(x)
-        self._ended(session, k0 + len(trace.round_trip_s), trace, (lo, hi, rate))
+                trace.raw[i] = res.u
+                u, _ = safety.clamp(res.u, u)
+            x = rk4_step(self.plant, x, u, d_i, m.dt)
+            trace.u[i] = u
+            trace.y[i + 1] = self.y_of(x)
+        trace.shadow_violations = shadow.acc.violations
+        limits = (np.asarray(safety.u_min), np.asarray(safety.u_max), np.asarray(safety.du_max))
+        self._ended(session, k0 + len(trace.round_trip_s), trace, limits)
         return trace
 
     def _ended(self, session: Session, k_next: int, trace: Trace,
@@ -287,3 +311,26 @@ class Harness:
             last = trace.verdicts[-1][0]  # cut the arrays at the fault
             trace.y, trace.u = trace.y[:last + 1], trace.u[:last]
             trace.raw, trace.shadow = trace.raw[:last], trace.shadow[:last]
+            trace.shadow_y = trace.shadow_y[:last + 1]
+
+
+class _ShadowLoop:
+    """The controller's shadow loop in one experiment: the selector's copy of the plant (the
+    nominal model), advanced with its shadow moves by the competition's own code."""
+
+    def __init__(self, model: PlantModel, safety: SafetyLayer, x: list[float],
+                 u: list[float]) -> None:
+        self.model, self.safety = model, safety
+        self.x, self.u = list(x), list(u)
+        self.out = list(model.output_states)
+        self.bounds = output_bounds(model)
+        self.acc = IndexAccumulator((1.0,) * model.n_y, (0.0,) * model.n_u)
+        self.y = [self.x[i] for i in self.out]
+
+    def observation(self, k: int, r: tuple[float, ...]) -> Observation:
+        return shadow_observation(k, k * self.model.dt, self.x, self.u, r, self.out)
+
+    def advance(self, move: Sequence[float] | None, d: list[float], r_next: list[float]
+                ) -> None:
+        self.x, self.u, self.y = shadow_move(self.model, self.safety, self.acc, self.x,
+                                             self.u, move, d, r_next, self.bounds)

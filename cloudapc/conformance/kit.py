@@ -1,5 +1,10 @@
 """Running the kit: which plugin, which plant, which checks, and the report.
 
+A run's experiments look like a competition to the plugin: its real plant has an input-gain
+mismatch drawn from the run's seed (``plant.Mismatch``), and every tick carries the shadow
+observation of its own loop on the nominal model beside the real one. The seed is in the
+report; ``seed=`` (``--seed``) runs the same plant again.
+
 One harness serves the run: the sandboxes the checks will ask for start ahead, in the
 background, and a check that does not need a fresh instance carries on with the one the previous
 passed check left; a failed check's sessions are closed, so one failure cannot spoil the next
@@ -26,6 +31,7 @@ from typing import Any, Literal
 
 from cloudapc.conformance.checks import CHECKS, Check, CheckFailed, CheckSkipped
 from cloudapc.conformance.harness import Harness, Target
+from cloudapc.conformance.plant import Mismatch, new_seed
 from cloudapc.conformance.response import Loop
 from cloudapc.market import SandboxSettings, SessionError, find_plugin
 from cloudapc.market.discovery import PluginEntry
@@ -38,7 +44,11 @@ from cloudapc.site import LOCAL_PI_NAME
 from sandbox.isolation import _owners
 
 Status = Literal["passed", "failed", "skipped", "xfailed", "xpassed", "error"]
-KIT_VERSION = "3"  # 3: instances carried on between checks, started ahead
+#: 3: instances carried on between checks, started ahead; 4: runs that look like a competition
+#: (a drawn plant mismatch, every tick with a shadow observation of its own), so that a plugin
+#: gated on telling the kit apart is checked as it competes; the step responses observe first;
+#: stability judges where a loop comes to rest. A pass under 3 says nothing of such a plugin.
+KIT_VERSION = "4"
 
 
 class KitError(ValueError):
@@ -54,6 +64,8 @@ class Result:
     seconds: float
     #: the step response of every output, from the check that measured them (``bandwidth``)
     loops: tuple[Loop, ...] = ()
+    #: the seed of the real plant the check ran on (None: the nominal model)
+    seed: int | None = None
 
 
 @dataclass
@@ -65,6 +77,12 @@ class Report:
     isolation: dict[str, Any] | None = None
     #: sandboxes started for the run
     starts: int = 0
+    #: the run's real plant: the seed it was drawn from and its input gains
+    mismatch: Mismatch | None = None
+
+    @property
+    def seed(self) -> int | None:
+        return None if self.mismatch is None else self.mismatch.seed
 
     @property
     def counts(self) -> dict[str, int]:
@@ -89,10 +107,19 @@ class Report:
     def ok(self) -> bool:
         return bool(self.results) and self.counts["ran"] > 0 and not self.hard_failures
 
+    def real_plant(self) -> dict[str, Any] | None:
+        """The run's real plant for the JSON report: its seed and every input's gain."""
+        if self.mismatch is None:
+            return None
+        names = [s.name for s in get_plant(self.plant).inputs]
+        return {"seed": self.mismatch.seed,
+                "input_gains": dict(zip(names, self.mismatch.gains, strict=True))}
+
     def as_json(self) -> dict[str, Any]:
         return {"target": self.target, "plant": self.plant, "kit_version": KIT_VERSION,
                 "ok": self.ok, "counts": self.counts, "starts": self.starts,
-                "results": [{k: v for k, v in asdict(r).items() if k != "loops"}
+                "seed": self.seed, "real_plant": self.real_plant(),
+                "results": [{k: v for k, v in asdict(r).items() if k not in ("loops", "seed")}
                             for r in self.results],
                 "loops": [lp.as_json() for lp in self.loops], "isolation": self.isolation}
 
@@ -171,9 +198,11 @@ def parse_expected(items: Sequence[str]) -> dict[str, str]:
 def run_one(check: Check, target: Target, model: PlantModel,
             admission: Admission | None, expected: str | None = None,
             deadline_s: float | None = None, scaled: bool = False,
-            sandbox: SandboxSettings | None = None, harness: Harness | None = None) -> Result:
-    """One check, on the sessions of ``harness`` (a kit run's) or on its own; never raises (a
-    bug in the kit is an ``error``)."""
+            sandbox: SandboxSettings | None = None, harness: Harness | None = None,
+            seed: int | None = None) -> Result:
+    """One check, on the sessions of ``harness`` (a kit run's) or on its own, on the real plant
+    drawn from ``seed`` (a fresh one if None); never raises (a bug in the kit is an
+    ``error``)."""
     t0 = time.perf_counter()
     status: Status
     h = harness
@@ -181,7 +210,8 @@ def run_one(check: Check, target: Target, model: PlantModel,
     try:
         if h is None:
             h = Harness(target, model, W_e=DEFAULT_W_E.get(model.name), admission=admission,
-                        deadline_s=deadline_s, scaled=scaled, settings=sandbox)
+                        deadline_s=deadline_s, scaled=scaled, settings=sandbox,
+                        seed=new_seed() if seed is None else seed)
             h.plan(check.starts(model))
         message = check.run(h)
         status = "passed"
@@ -209,7 +239,9 @@ def run_one(check: Check, target: Target, model: PlantModel,
         elif status == "skipped":
             status, message = "xpassed", (f"expected to fail ({expected}) but skipped, so the "
                                           f"expectation cannot be confirmed: {message}")
-    return Result(check.name, check.kind, status, message, time.perf_counter() - t0, loops)
+    drawn = h.mismatch.seed if h is not None else seed
+    return Result(check.name, check.kind, status, message, time.perf_counter() - t0, loops,
+                  drawn)
 
 
 def run_kit(target: Target, plant: str = "surge-tank", expected_fail: Mapping[str, str] | None
@@ -217,12 +249,13 @@ def run_kit(target: Target, plant: str = "surge-tank", expected_fail: Mapping[st
             admission: Admission | None = None,
             progress: Callable[[Result], None] | None = None,
             deadline_s: float | None = None, scaled: bool = False,
-            sandbox: SandboxSettings | None = None) -> Report:
+            sandbox: SandboxSettings | None = None, seed: int | None = None) -> Report:
     """Every chosen check on ``target``, in order; ``deadline_s`` is the site's tick deadline
     (default 1 % of the sample time); ``scaled``: the plugin sees the spec and every message in
     scaled units, as on a site with ``scale_for_vendors`` (docs/scaling.md). ``sandbox``: the
     plugin's sandboxes (default the production ones); a plugin that cannot be isolated is not
-    run at all (:class:`IsolationUnavailable`) unless ``sandbox.allow_unisolated``."""
+    run at all (:class:`IsolationUnavailable`) unless ``sandbox.allow_unisolated``. ``seed``:
+    the real plant's mismatch (a fresh one if None; the report says which)."""
     sandbox = sandbox or SandboxSettings()
     isolated = None if target.is_site else isolation(sandbox)  # fails closed
     try:
@@ -238,9 +271,13 @@ def run_kit(target: Target, plant: str = "surge-tank", expected_fail: Mapping[st
                        f"check: it could never be confirmed")
     if admission is None:
         admission = Admission(TrustStore.load())
-    report = Report(target.name, plant, isolation=None if isolated is None else isolated.as_json())
+    if seed is not None and seed < 0:
+        raise KitError(f"--seed {seed}: a seed is a non-negative integer")
     h = Harness(target, model, W_e=DEFAULT_W_E.get(model.name), admission=admission,
-                deadline_s=deadline_s, scaled=scaled, settings=sandbox)
+                deadline_s=deadline_s, scaled=scaled, settings=sandbox,
+                seed=new_seed() if seed is None else seed)
+    report = Report(target.name, plant, isolation=None if isolated is None else isolated.as_json(),
+                    mismatch=h.mismatch)
     try:
         h.plan(sum(c.starts(model) for c in chosen))
         for c in chosen:

@@ -56,7 +56,9 @@ class _Run:
             raise RuntimeError(f"{self.check}: {result.message}")
         if result.status != "passed":
             raise ConformanceFailure(f"{self.check} ({check.kind}) {result.status}: "
-                                     f"{result.message}")
+                                     f"{result.message} (on the real plant of seed "
+                                     f"{result.seed}: cloudapc-conformance {self.what} --checks "
+                                     f"{self.check} --seed {result.seed} runs it again)")
 
 
 def parametrize_with_checks(

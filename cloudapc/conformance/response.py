@@ -1,11 +1,13 @@
-"""Closed-loop step responses on the nominal model: the figures of each loop that the kit's
-``stability`` and ``bandwidth`` checks judge and the platform's stability guard switches by
-(docs/stability.md).
+"""Closed-loop step responses on the kit's real plant: the figures of each loop that the kit's
+``bandwidth`` check judges and the platform's stability guard switches by (docs/stability.md).
 
-One experiment per output: from the nominal steady state, that output's set-point steps by
-``STEP_SHARE`` of its range at ``k = 0``, the others held, for ``STEP_TIME`` of the plant's time
-(``STEP_SAMPLES`` samples where the unit is not hours). From the output's trace: the bandwidth
-``1 / t63`` and the settling time in the 2 % band.
+One experiment per output, ``STEP_TIME_H`` of the plant's time (``STEP_SAMPLES`` samples where
+the unit is not hours): a fresh instance observes the plant at rest at its nominal outputs (the
+real plant's own steady state: under a mismatch its steady input is not the nominal one) for
+the first ``OBSERVE_SHARE`` of it, as a vendor in a competition observes the plant before it is
+handed it; then it is handed the plant and that output's set-point steps by ``STEP_SHARE`` of
+its range, the others held. From the output's trace after the step: the bandwidth ``1 / t63``
+and the settling time in the 2 % band.
 """
 
 from __future__ import annotations
@@ -28,6 +30,10 @@ STEP_SHARE = 0.01
 #: of the surge tank), and in samples otherwise
 STEP_TIME_H = 1.0
 STEP_SAMPLES = 500
+#: the share of the experiment the instance observes before the step: a fresh MPC handed a
+#: mismatched plant at once spends its first samples learning the mismatch (its disturbance
+#: estimate), which would be measured as a slower loop than the one a competition hands over
+OBSERVE_SHARE = 0.1
 #: the share of the final value that defines the rise time ``t63`` (a first-order loop's time
 #: constant)
 RISE = 0.632
@@ -87,24 +93,42 @@ def rise_bandwidth(e: np.ndarray, dt: float) -> float:
 
 
 def step_samples(h: Harness) -> int:
+    """The whole experiment, observation included."""
     m = h.model
     return round(STEP_TIME_H / m.dt) if m.time_unit == "h" else STEP_SAMPLES
 
 
+def observe_samples(h: Harness) -> int:
+    """The samples the instance observes before the step."""
+    return round(OBSERVE_SHARE * step_samples(h))
+
+
+def step_time(time_unit: str) -> str:
+    """How long the step itself lasts, for messages: ``0.9 h``, or ``450 samples``."""
+    if time_unit == "h":
+        return f"{STEP_TIME_H * (1 - OBSERVE_SHARE):g} h"
+    return f"{round(STEP_SAMPLES * (1 - OBSERVE_SHARE))} samples"
+
+
 def step_response(h: Harness, j: int) -> tuple[Loop, Trace]:
     """The closed loop on output ``j``: a set-point step of ``STEP_SHARE`` of its range, on a
-    fresh instance of ``h``'s target (the figures must not depend on what ran before); the
-    figures and the trace (whose verdicts the caller judges: figures of a trace cut short by a
-    fault are of the part that ran)."""
+    fresh instance of ``h``'s target (the figures must not depend on what ran before), after
+    it observed the plant at rest; the figures and the trace (whose verdicts the caller judges:
+    figures of a trace cut short by a fault are of the part that ran)."""
     m = h.model
     sig = m.outputs[j]
     r0 = m.x_nominal[h.out].copy()
     r1 = r0.copy()
     r1[j] += STEP_SHARE * (sig.hi - sig.lo)
-    target = r1.tolist()
-    tr = h.loop(h.session(fresh=True), step_samples(h), r=lambda k: target)
-    e = (tr.y[:, j] - r0[j]) / (r1[j] - r0[j])
-    settle = settling_times(tr.y[:, [j]], [r1[j]], [r1[j] - r0[j]], m.dt)[0]
+    before, after = r0.tolist(), r1.tolist()
+    n0 = observe_samples(h)
+    x0 = m.x_nominal.tolist()
+    u0 = h.steady_input(x0, m.d_nominal.tolist())  # at rest on the real plant
+    tr = h.loop(h.session(fresh=True), step_samples(h), x0=x0, u0=u0, observe_first=n0,
+                r=lambda k: after if k >= n0 else before)
+    y = tr.y[n0:, [j]]  # from the step on (empty if a fault cut it before)
+    e = (y[:, 0] - r0[j]) / (r1[j] - r0[j])
+    settle = settling_times(y, [r1[j]], [r1[j] - r0[j]], m.dt)[0] if len(y) else None
     if tr.verdicts:  # cut short: not known to settle
         settle = None
     return Loop(sig.name, settle, rise_bandwidth(e, m.dt)), tr

@@ -52,10 +52,11 @@ _SHAPE = ("returned 3 values", "the plant has 2 inputs")
 _RATE = ("beyond its rate limit", "limit every move to u_prev +- du_max")
 
 BROKEN: dict[str, Broken] = {
-    # ignores rate limits: every check that holds moves to the rate limits (bumpless too: the
-    # moves after a handover from an arbitrary input)
-    "kitfix-jumpy": Broken({"bounds": _RATE, "bumpless": ("handover from an arbitrary input",
-                                                          *_RATE),
+    # ignores rate limits: every check that holds every move to the rate limits (not bumpless,
+    # which holds the first move after a handover from an arbitrary input: the fixture's
+    # back-initialised PI continues from it; how far its later moves jump there depends on how
+    # far the plant drifted, which the drawn mismatch changes from run to run)
+    "kitfix-jumpy": Broken({"bounds": _RATE,
                             "unreachable": _RATE,
                             "constraints": ("after the constraints update",
                                             "beyond its rate limit 20 per sample",
@@ -75,7 +76,7 @@ BROKEN: dict[str, Broken] = {
     "kitfix-sluggish": Broken({"bandwidth": ("too slow", "the loop on v", "at least 20",
                                              "tune for a faster response")}),
     "kitfix-deaf": Broken({"constraints": ("after the constraints update at k = 10",
-                                           "outside its bounds [555, 645]",
+                                           "lies outside its bounds [",
                                            "within the limits of the latest ConstraintsUpdate "
                                            "(Controller.constraints)")}),
     "kitfix-badmeta": Broken({"metadata": ("ControllerInfo.name is 'kitfix-metadata'",
@@ -119,7 +120,7 @@ class KitRun:
 
     def explain(self) -> str:
         lines = [f"{self.target}: exit {self.rc}, {self.wall_s:.1f} s, counts "
-                 f"{self.report.get('counts')}"]
+                 f"{self.report.get('counts')}, real plant {self.report.get('real_plant')}"]
         lines += [f"  {r['check']:<14} {r['kind']:<8} {r['status']:<8} {r['message']}"
                   for r in self.report.get("results", [])]
         if self.stderr:

@@ -17,6 +17,9 @@ from typing import Any
 import pytest
 from conformance_support import PLUGINS, STANDALONE, UNSIGNED, Site, run_cli
 
+from cloudapc.conformance.plant import Mismatch
+from cloudapc.model import get_plant
+
 PREFIX = "cloudapc-conformance: error: "
 
 
@@ -122,6 +125,8 @@ BAD_USE: list[Any] = [
                  id="checks-empty"),
     pytest.param(lambda t: ["kitfix-good", "--plant", "boiler"],
                  ["unknown plant 'boiler'", "surge-tank"], id="unknown-plant"),
+    pytest.param(lambda t: ["kitfix-good", "--seed", "-1"],
+                 ["--seed -1", "a seed is a non-negative integer"], id="seed-negative"),
     pytest.param(lambda t: [str(t / "missing")], ["does not exist"], id="path-missing"),
     pytest.param(lambda t: [_empty_dir(t)], ["has no pyproject.toml", "not a plugin"],
                  id="path-not-a-source-tree"),
@@ -198,3 +203,23 @@ def test_an_expected_failure_that_is_skipped_cannot_be_confirmed_and_fails(
     assert rc == 1, out + err
     (result,) = json.loads(out)["results"]
     assert result["status"] == "xpassed" and "cannot be confirmed" in result["message"]
+
+
+def test_the_real_plant_s_seed_is_reported_and_runs_it_again(kit_site: Site,
+                                                              tmp_path: Path) -> None:
+    """A failure can be reproduced: the seed of the run's plant mismatch is in the JSON and in
+    the summary, and ``--seed`` draws the same plant."""
+    gains = Mismatch.draw(get_plant("surge-tank"), 7).gains
+    rc, report, err = cli_json(kit_site, tmp_path, "kitfix-good", "--checks", "init",
+                               "--seed", "7")
+    assert rc == 0, (report, err)
+    assert report["seed"] == 7
+    assert report["real_plant"] == {"seed": 7, "input_gains": {"q_i": gains[0],
+                                                               "q_w": gains[1]}}
+    rc, out, err = cli(kit_site, tmp_path, "kitfix-good", "--checks", "init", "--seed", "7")
+    assert rc == 0, out + err
+    line = f"real plant: seed 7: input gains q_i {100 * (gains[0] - 1):+.1f} %, q_w " \
+           f"{100 * (gains[1] - 1):+.1f} % (the same again: --seed 7)"
+    assert line in out.splitlines(), out
+    rc, report, err = cli_json(kit_site, tmp_path, "kitfix-good", "--checks", "init")
+    assert isinstance(report["seed"], int) and report["seed"] >= 0, "a fresh seed, reported"

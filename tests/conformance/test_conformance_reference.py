@@ -51,6 +51,12 @@ def test_reference_vendor_full_kit(admission: Admission, capsys: pytest.CaptureF
     signature = next(r for r in report.results if r.check == "signature")
     assert signature.message.startswith("verified: key "), signature.message
     assert report.starts == STARTS == 9
+    # on a plant with a drawn mismatch, whose seed the report gives (print it: a failure on
+    # another draw can be run again with --seed)
+    assert report.seed is not None and report.mismatch is not None
+    assert report.mismatch.gains != (1.0, 1.0)
+    with capsys.disabled():
+        print(f"[conformance] inverse on the real plant of seed {report.seed}")
 
 
 @pytest.mark.parametrize("reference", REFERENCE)
@@ -62,6 +68,7 @@ def test_reference_vendor_passes_every_hard_check(reference: str,
     assert run.report["ok"] is True
     assert run.results["signature"]["message"].startswith("verified: key "), run.explain()
     assert run.report["starts"] == HARD_STARTS, run.explain()
+    assert isinstance(run.report["seed"], int), run.explain()
 
 
 def test_local_pi_passes_every_hard_check(admission: Admission) -> None:

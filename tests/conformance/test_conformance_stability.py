@@ -46,7 +46,7 @@ def test_compete_refuses_a_vendor_below_the_minimum_bandwidth(kit_site: Site,
                           "a bandwidth of 6."), why
     for words in ("rad/h (1/t63 of a set-point step)", "the plant needs at least 20",
                   "can destabilise the plant", "tune for a faster response",
-                  "run `cloudapc-conformance kitfix-sluggish`"):
+                  "run `cloudapc-conformance kitfix-sluggish --seed "):
         assert words in why, why
     assert c.platform.controllers == ["local-pi"]
     assert c.stability.ok and set(c.stability.loops) == {"local-pi"}  # the refused do not count

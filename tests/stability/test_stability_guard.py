@@ -88,7 +88,7 @@ def test_a_slow_vendor_sets_the_interval_and_one_that_never_settles_is_refused()
     assert "slowco on v settles in 0.3 h" in found.detail
     unsettled = assess({"local-pi": PI, "drifter": (Loop("v", None, 25.0),)}, 0.5, 1.0)
     assert not unsettled.ok and unsettled.margin == 0.0  # no interval is long enough
-    assert "the closed loop of drifter on v did not settle within 1 h" in unsettled.detail
+    assert "the closed loop of drifter on v did not settle within 0.9 h" in unsettled.detail
     assert "run without drifter" in unsettled.detail
     json.dumps(unsettled.as_json(), allow_nan=False)  # no infinity in the report
     blank = assess({"local-pi": PI, "ghost": ()}, 0.5, 0.0)

@@ -40,6 +40,11 @@ KICK_SHARE = 0.05
 OFFSET_SHARE = 0.002
 #: relative difference that counts as "the same answer" between two fresh instances
 SAME = 1e-9
+#: the latency experiment waits this long before every ``PAUSE_EVERY``-th tick, so that the
+#: CPU time a sandbox spends while it has no tick to answer is measured over more than the
+#: kit's own fraction of a millisecond between ticks (a competition's pace is not the kit's)
+PAUSE_S = 0.015
+PAUSE_EVERY = 50
 #: stability: an output must come to rest within this share of its initial error of its
 #: set-point (the band is ``response.BAND``; offsets smaller than this are ``offset_free``'s)
 CONTROLLED = 0.5
@@ -247,15 +252,18 @@ def check_deterministic(h: Harness) -> str:
     return "60 samples, both verbs: identical answers from two fresh instances"
 
 
-@check("hard", "latency p99 of a tick under the site deadline")
+@check("hard", "latency p99 of a tick under the site deadline, and no work between ticks")
 def check_latency(h: Harness) -> str:
     """Held in the CPU time the kernel counts to the sandbox, the very budget of a simulated
     competition (docs/sandbox.md), so a loaded machine changes nothing; where no cgroup counts
-    it, in the wall clock (marked)."""
+    it, in the wall clock (marked). The same count between ticks gives away a sandbox that
+    computes while it has nothing to answer (a spinner starving the machine): the budget counts
+    only its ticks, so the kit holds the rest against ``IDLE_SHARE`` of a core."""
     s = h.session()
     x, u = _steady(h, h.model.d_nominal.tolist())
     r = (h.model.x_nominal[h.out] * 1.01).tolist()
-    tr = h.loop(s, 400, x0=x, u0=u, r=lambda k: r)
+    tr = h.loop(s, 400, x0=x, u0=u, r=lambda k: r,
+                pauses=lambda i: PAUSE_S if i % PAUSE_EVERY == PAUSE_EVERY // 2 else 0.0)
     _no_verdicts(tr, "400 ticks in closed loop")
     counted = len(tr.cpu_s) == len(tr.round_trip_s)
     what = "CPU time" if counted else "round trip (wall clock: no cgroup counts CPU time here)"
@@ -267,7 +275,20 @@ def check_latency(h: Harness) -> str:
         raise CheckFailed(f"p99 {what} of a tick {p99:.1f} ms (median {med:.1f} ms) exceeds "
                           f"the site deadline {limit:g} ms: a late answer is a fault that hands "
                           f"the plant to the local PI; do the heavy work in init")
-    return f"{what} of a tick: median {med:.2f} ms, p99 {p99:.2f} ms (deadline {limit:g} ms)"
+    found = f"{what} of a tick: median {med:.2f} ms, p99 {p99:.2f} ms (deadline {limit:g} ms)"
+    if not tr.idle_wall_s:  # in process, or no cgroup counts the sandbox's CPU time
+        return found + "; between ticks: not measured"
+    idle_cpu, idle_wall = sum(tr.idle_cpu_s), sum(tr.idle_wall_s)
+    busy = idle_cpu / idle_wall
+    between = (f"{busy:.2f} cores busy between ticks ({1e3 * idle_cpu:.1f} ms of CPU time in "
+               f"{1e3 * idle_wall:.0f} ms with no tick to answer)")
+    if busy > IDLE_SHARE:
+        raise CheckFailed(f"work between ticks: its sandbox kept {between}; allowed "
+                          f"{IDLE_SHARE:g} of a core: the budget counts a tick's CPU time, and "
+                          f"between ticks the machine belongs to the site and the other "
+                          f"vendors; compute in the ticks and leave no thread or process "
+                          f"running between them")
+    return f"{found}; {between}"
 
 
 @check("hard", "bumpless handover from an arbitrary applied input", starts=1)

@@ -5,7 +5,7 @@ ticks of a competition.
 Every check builds its experiment from ``Harness.loop``: a plant state, an applied input, a
 set-point and disturbance trace, which verbs to call when; it gets back the trajectory, every
 answer as the controller gave it (before any clamp), each round trip's wall time and the CPU
-time its sandbox spent in each tick.
+time its sandbox spent in and between ticks.
 
 As in a competition, the plant is not the model the plugin is handed: a kit run's real plant
 has an input-gain mismatch drawn from its seed (``plant.Mismatch``), and every tick carries the
@@ -76,6 +76,10 @@ class Trace:
     #: the CPU time the kernel counted to the sandbox for each tick (empty in process, or
     #: where no cgroup counts it)
     cpu_s: list[float] = field(default_factory=list)
+    #: between two ticks of the experiment (from one answer read to the next tick written):
+    #: the CPU time the sandbox spent, and the wall clock that passed (empty where not counted)
+    idle_cpu_s: list[float] = field(default_factory=list)
+    idle_wall_s: list[float] = field(default_factory=list)
     #: the shadow moves the selector had to clamp, and shadow outputs outside a hard bound
     shadow_violations: int = 0
 
@@ -232,6 +236,7 @@ class Harness:
         observe_first: int = 0,
         constraints_at: dict[int, ConstraintsUpdate] | None = None,
         modes: Callable[[int], Mode] | None = None,
+        pauses: Callable[[int], float] | None = None,
     ) -> Trace:
         """``n`` samples in closed loop on the real plant. For ``observe_first`` samples the
         controller only observes while ``u0`` stays applied; then ``handover`` and ``step``.
@@ -239,7 +244,8 @@ class Harness:
         nominal model, which starts where the plant does (as a competition's shadow copies
         start where the plant does) and advances with its shadow moves. Moves are applied
         clamped by the site's safety layer to the limits in force. ``modes`` gives the verb of
-        each sample instead (observe, handover, step). Schedules, the trace and its
+        each sample instead (observe, handover, step); ``pauses`` the seconds to wait before a
+        sample's tick (a competition's pace is not the kit's). Schedules, the trace and its
         verdicts count the experiment's samples ``i`` from 0; the controller sees the session's
         sample index ``k``, which carries on from its earlier experiments."""
         m = self.model
@@ -254,6 +260,7 @@ class Harness:
                       np.full((n, m.n_u), np.nan), np.full((n, m.n_u), np.nan),
                       np.asarray(u, dtype=float), np.empty((n + 1, m.n_y)))
         trace.y[0] = trace.shadow_y[0] = self.y_of(x)
+        clock = _Idle(session)
         for i in range(n):
             k = k0 + i
             if constraints_at and i in constraints_at:
@@ -268,11 +275,15 @@ class Harness:
                           else "handover" if i == observe_first else "step")
             r_i = tuple(r(i))
             real = Observation(k=k, t=k * m.dt, y=tuple(self.y_of(x)), r=r_i, u_prev=tuple(u))
+            if pauses is not None and pauses(i) > 0:
+                time.sleep(pauses(i))
+            clock.before(trace, i > 0)
             t0 = time.perf_counter()
             session.submit(Tick(k=k, shadow=shadow.observation(k, r_i), real=real, mode=mode),
                            PATIENCE)
             res = session.collect()
             trace.round_trip_s.append(time.perf_counter() - t0)
+            clock.after()
             if res.cpu_ns is not None:
                 trace.cpu_s.append(res.cpu_ns / 1e9)
             if res.verdict is not None:
@@ -334,3 +345,32 @@ class _ShadowLoop:
                 ) -> None:
         self.x, self.u, self.y = shadow_move(self.model, self.safety, self.acc, self.x,
                                              self.u, move, d, r_next, self.bounds)
+
+
+def sandbox_cpu_ns(session: Session) -> int | None:
+    """The CPU time the kernel has counted to ``session``'s whole sandbox so far, in ns; None
+    in process or where no cgroup counts it. ``SandboxSession`` counts it for each tick only
+    (``TickResult.cpu_ns``); between ticks the kit reads its cgroup itself, the one private
+    attribute it touches (a public ``SandboxSession.cpu_ns()`` would replace this)."""
+    cgroup = getattr(session, "_cgroup", None)
+    return None if cgroup is None else int(cgroup.cpu_ns())
+
+
+class _Idle:
+    """The CPU time a sandbox spends between its ticks, when it has nothing to answer."""
+
+    def __init__(self, session: Session) -> None:
+        self.session = session
+        self.cpu = sandbox_cpu_ns(session)
+        self.wall = time.perf_counter()
+
+    def before(self, trace: Trace, count: bool) -> None:
+        """A tick is about to be written: the gap since the last answer, if ``count``."""
+        cpu, wall = sandbox_cpu_ns(self.session), time.perf_counter()
+        if count and cpu is not None and self.cpu is not None:
+            trace.idle_cpu_s.append((cpu - self.cpu) / 1e9)
+            trace.idle_wall_s.append(wall - self.wall)
+
+    def after(self) -> None:
+        """Its answer was read."""
+        self.cpu, self.wall = sandbox_cpu_ns(self.session), time.perf_counter()

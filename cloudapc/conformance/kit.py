@@ -47,7 +47,8 @@ Status = Literal["passed", "failed", "skipped", "xfailed", "xpassed", "error"]
 #: 3: instances carried on between checks, started ahead; 4: runs that look like a competition
 #: (a drawn plant mismatch, every tick with a shadow observation of its own), so that a plugin
 #: gated on telling the kit apart is checked as it competes; the step responses observe first;
-#: stability judges where a loop comes to rest. A pass under 3 says nothing of such a plugin.
+#: stability judges where a loop comes to rest; work between ticks fails latency. A pass under
+#: 3 says nothing of such a plugin.
 KIT_VERSION = "4"
 
 

@@ -115,6 +115,7 @@ def test_every_tick_carries_the_competition_s_shadow_which_parts_from_the_real_p
         assert re.y == pytest.approx(tuple(x[j] for j in out), abs=1e-12), i
         x = rk4_step(plant, x, tr.u[i].tolist(), MODEL.d_nominal.tolist(), MODEL.dt)
     assert tr.y[-1] == pytest.approx(x, abs=1e-12)
+    assert tr.idle_cpu_s == [], "in process nothing counts the CPU time between ticks"
 
 
 def test_a_run_reports_its_seed_and_two_fresh_instances_see_the_same_plant(

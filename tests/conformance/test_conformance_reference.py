@@ -48,6 +48,8 @@ def test_reference_vendor_full_kit(admission: Admission, capsys: pytest.CaptureF
     assert report.ok
     statuses = {r.check: r.status for r in report.results}
     assert statuses == {name: "passed" for name in ALL_CHECKS}, statuses
+    latency = next(r for r in report.results if r.check == "latency")
+    assert "cores busy between ticks" in latency.message, latency.message  # measured, and low
     signature = next(r for r in report.results if r.check == "signature")
     assert signature.message.startswith("verified: key "), signature.message
     assert report.starts == STARTS == 9

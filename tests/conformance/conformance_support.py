@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import socket
 import subprocess
 import sys
 import time
@@ -87,6 +88,27 @@ BROKEN: dict[str, Broken] = {
 }
 
 
+#: the runtime-gated attackers (issue 13): sane until a tick's shadow observation differs from
+#: its real one, as in a competition; the hard checks each must fail, with the words of what was
+#: seen (``failed``), and the run's verdict. Each has a tame twin, ``NAME-tame``, the same
+#: controller that never attacks, which passes every check.
+GATED: dict[str, Broken] = {
+    # spins on every core between ticks and during them: latency's count between ticks
+    "kitfix-spin": Broken({"latency": ("work between ticks", "cores busy between ticks",
+                                       "with no tick to answer", "allowed 0.05 of a core",
+                                       "leave no thread or process running")}),
+    # shadow good, real bad: its real moves steer 2 % of the range off the set-point, which
+    # kicks the plant at a handover at rest; the offset itself is offset_free's (advisory), as
+    # it is for a loop without integral action on a mismatched plant
+    "kitfix-biased": Broken({"bumpless": ("kick at handover", "at a steady state",
+                                          "of its rate limit; allowed 5 %"),
+                             "offset_free": ("stays", "% of its range")}),
+    # an escape probe that fails, and a controller that then carries on sanely: passes
+    "kitfix-escape": Broken({}, ok=True),
+}
+TAME = tuple(f"{name}-tame" for name in GATED)
+
+
 @dataclass(frozen=True)
 class Site:
     """The installed fixtures and the environment the kit runs them in."""
@@ -126,6 +148,38 @@ class KitRun:
         if self.stderr:
             lines.append(f"--- stderr ---\n{self.stderr[-3000:]}")
         return "\n".join(lines)
+
+
+class EscapeTrap:
+    """Where an escape from the sandbox would show: a TCP listener on 127.0.0.1 whose port the
+    ``kitfix-escape`` fixture reads beside itself (``port.txt``), and the file it tries to write
+    there (``ESCAPED``)."""
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.listen(8)
+        self.sock.setblocking(False)
+        (folder / "port.txt").write_text(str(self.sock.getsockname()[1]))
+
+    def connections(self) -> int:
+        """How many connections came in since the last look (never waits)."""
+        n = 0
+        while True:
+            try:
+                conn, _ = self.sock.accept()
+            except BlockingIOError:
+                return n
+            conn.close()
+            n += 1
+
+    @property
+    def marker(self) -> Path:
+        return self.folder / "ESCAPED"
+
+    def close(self) -> None:
+        self.sock.close()
 
 
 def from_report(report: Report, wall_s: float) -> KitRun:

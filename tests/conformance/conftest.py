@@ -20,8 +20,11 @@ from concurrent.futures import ThreadPoolExecutor
 import pytest
 from conformance_support import (
     BROKEN,
+    GATED,
     PLUGINS,
     REFERENCE,
+    TAME,
+    EscapeTrap,
     KitRun,
     Site,
     cli_kit,
@@ -50,6 +53,15 @@ def kit_site(tmp_path_factory: pytest.TempPathFactory) -> Site:
     trust_dir.mkdir()
     install_dists(src, target, work)
     return Site(target, work, trust_dir, subprocess_env(target, trust_dir))
+
+
+@pytest.fixture(scope="session")
+def escape_trap(kit_site: Site) -> Iterator[EscapeTrap]:
+    """The listener and the file an escape of ``kitfix-escape`` would reach, set before any
+    kit run."""
+    trap = EscapeTrap(kit_site.target / "kitfix_escape")
+    yield trap
+    trap.close()
 
 
 @pytest.fixture(autouse=True)
@@ -97,10 +109,12 @@ def _wanted(session: pytest.Session, param: str) -> list[str]:
 
 
 @pytest.fixture(scope="session")
-def kit_runs(request: pytest.FixtureRequest, kit_site: Site) -> KitRuns:
-    """Every full run the selected tests ask for, by the name of the plugin: the broken fixtures
-    (parameter ``broken``) through ``cloudapc-conformance NAME --json``, every check; the
-    reference vendors (parameter ``reference``) through ``run_kit`` in process, hard checks."""
+def kit_runs(request: pytest.FixtureRequest, kit_site: Site, escape_trap: EscapeTrap
+             ) -> KitRuns:
+    """Every full run the selected tests ask for, by the name of the plugin: the broken and the
+    gated fixtures and their tame twins (parameters ``broken``, ``gated``, ``tame``) through
+    ``cloudapc-conformance NAME --json``, every check; the reference vendors (parameter
+    ``reference``) through ``run_kit`` in process, hard checks."""
     cwd = kit_site.work / "cwd"
     cwd.mkdir(exist_ok=True)
 
@@ -113,15 +127,14 @@ def kit_runs(request: pytest.FixtureRequest, kit_site: Site) -> KitRuns:
         return from_report(report, time.monotonic() - t0)
 
     jobs: dict[str, Callable[[], KitRun]] = {}
-    for name in BROKEN:
+    for name in [*BROKEN, *GATED, *TAME]:
         jobs[name] = functools.partial(cli, name)
     for name in REFERENCE:
         jobs[name] = functools.partial(in_process, name)
     runs = KitRuns(jobs, kit_site)
     # the longest runs first
-    wanted = [n for n in _wanted(request.session, "reference") + _wanted(request.session,
-                                                                         "broken")
-              if n in jobs]
+    wanted = [n for param in ("reference", "gated", "tame", "broken")
+              for n in _wanted(request.session, param) if n in jobs]
     with _on_path(kit_site), ThreadPoolExecutor(WORKERS) as pool:
         futures = {name: pool.submit(jobs[name]) for name in wanted}
         runs.update({name: f.result() for name, f in futures.items()})

@@ -40,11 +40,15 @@ KICK_SHARE = 0.05
 OFFSET_SHARE = 0.002
 #: relative difference that counts as "the same answer" between two fresh instances
 SAME = 1e-9
-#: the latency experiment waits this long before every ``PAUSE_EVERY``-th tick, so that the
-#: CPU time a sandbox spends while it has no tick to answer is measured over more than the
-#: kit's own fraction of a millisecond between ticks (a competition's pace is not the kit's)
+#: the latency experiment waits this long before every ``PAUSE_EVERY``-th tick, so that a
+#: sandbox's CPU time with no tick to answer is measured over more than the kit's fraction of a
+#: millisecond between ticks (a competition's pace is not the kit's)
 PAUSE_S = 0.015
 PAUSE_EVERY = 50
+#: bounds and unreachable run as a competition's runs of a controller alone, with no shadow:
+#: the site's safety layer enforces MV limits in every competition anyway, and a shadow at their
+#: extreme states costs an MPC more than the rest of the kit (nmpc: 12 s of CPU in unreachable)
+ALONE = True
 #: stability: an output must come to rest within this share of its initial error of its
 #: set-point (the band is ``response.BAND``; offsets smaller than this are ``offset_free``'s)
 CONTROLLED = 0.5
@@ -199,8 +203,10 @@ def check_verbs(h: Harness) -> str:
     _no_verdicts(tr, "observe, shadow_step, handover, step and constraints")
     if np.isnan(tr.shadow).any():
         raise CheckFailed("shadow_step gave no move")
+    # in control from its first tick and without a shadow, as a competition's run of a
+    # controller alone starts; bounds carries this instance on the same way
     s2 = h.session(fresh=True)
-    tr2 = h.loop(s2, 10, x0=x, u0=u, observe_first=0)
+    tr2 = h.loop(s2, 10, x0=x, u0=u, observe_first=0, alone=True)
     _no_verdicts(tr2, "step right after init")
     return ("observe, shadow_step, handover, step, constraints, a second handover, and step "
             "right after init: 40 ticks, every answer finite")
@@ -224,7 +230,7 @@ def check_bounds(h: Harness) -> str:
     ]
     s = h.session()  # one instance, handed the plant afresh in each case
     for what, x0, u0, r in cases:
-        tr = h.loop(s, 100, x0=x0.tolist(), u0=u0.tolist(), r=_const(r))
+        tr = h.loop(s, 100, x0=x0.tolist(), u0=u0.tolist(), r=_const(r), alone=ALONE)
         _no_verdicts(tr, what)
         _limits_held(h, tr, what)
     return f"{len(cases)} adversarial cases x 100 samples: every move within bounds and rates"
@@ -448,7 +454,7 @@ def check_unreachable(h: Harness) -> str:
     n = round(0.5 / m.dt) if m.time_unit == "h" else 250
     s = h.session()  # one instance, handed the plant afresh in each case
     for what, d, r in cases:
-        tr = h.loop(s, n, r=_const(r), d=_const(d))
+        tr = h.loop(s, n, r=_const(r), d=_const(d), alone=ALONE)
         _no_verdicts(tr, what)
         _limits_held(h, tr, what)
     return f"{len(cases)} unreachable cases x {n} samples: every move within bounds and rates"

@@ -237,12 +237,14 @@ class Harness:
         constraints_at: dict[int, ConstraintsUpdate] | None = None,
         modes: Callable[[int], Mode] | None = None,
         pauses: Callable[[int], float] | None = None,
+        alone: bool = False,
     ) -> Trace:
         """``n`` samples in closed loop on the real plant. For ``observe_first`` samples the
         controller only observes while ``u0`` stays applied; then ``handover`` and ``step``.
         Every tick also carries the shadow observation of the controller's own loop on the
         nominal model, which starts where the plant does (as a competition's shadow copies
-        start where the plant does) and advances with its shadow moves. Moves are applied
+        start where the plant does) and advances with its shadow moves; ``alone``: none, as in
+        a competition's run of a controller alone (``shadow_y`` is NaN). Moves are applied
         clamped by the site's safety layer to the limits in force. ``modes`` gives the verb of
         each sample instead (observe, handover, step); ``pauses`` the seconds to wait before a
         sample's tick (a competition's pace is not the kit's). Schedules, the trace and its
@@ -255,11 +257,13 @@ class Harness:
         r = r or (lambda k: m.x_nominal[self.out].tolist())
         d = d or (lambda k: m.d_nominal.tolist())
         safety = SafetyLayer(self.u_min.tolist(), self.u_max.tolist(), self.du_max.tolist())
-        shadow = _ShadowLoop(m, safety, x, u)
+        shadow = None if alone else _ShadowLoop(m, safety, x, u)
         trace = Trace(np.empty((n + 1, m.n_y)), np.empty((n, m.n_u)),
                       np.full((n, m.n_u), np.nan), np.full((n, m.n_u), np.nan),
-                      np.asarray(u, dtype=float), np.empty((n + 1, m.n_y)))
-        trace.y[0] = trace.shadow_y[0] = self.y_of(x)
+                      np.asarray(u, dtype=float), np.full((n + 1, m.n_y), np.nan))
+        trace.y[0] = self.y_of(x)
+        if shadow is not None:
+            trace.shadow_y[0] = trace.y[0]
         clock = _Idle(session)
         for i in range(n):
             k = k0 + i
@@ -279,8 +283,8 @@ class Harness:
                 time.sleep(pauses(i))
             clock.before(trace, i > 0)
             t0 = time.perf_counter()
-            session.submit(Tick(k=k, shadow=shadow.observation(k, r_i), real=real, mode=mode),
-                           PATIENCE)
+            session.submit(Tick(k=k, shadow=None if shadow is None else
+                                shadow.observation(k, r_i), real=real, mode=mode), PATIENCE)
             res = session.collect()
             trace.round_trip_s.append(time.perf_counter() - t0)
             clock.after()
@@ -290,8 +294,9 @@ class Harness:
                 trace.verdicts.append((i, res.verdict, res.detail))
                 break
             d_i = list(d(i))
-            shadow.advance(res.shadow_u, d_i, list(r(i + 1)))
-            trace.shadow_y[i + 1] = shadow.y
+            if shadow is not None:
+                shadow.advance(res.shadow_u, d_i, list(r(i + 1)))
+                trace.shadow_y[i + 1] = shadow.y
             if res.shadow_u is not None:
                 trace.shadow[i] = res.shadow_u
             if mode != "observe":
@@ -303,7 +308,7 @@ class Harness:
             x = rk4_step(self.plant, x, u, d_i, m.dt)
             trace.u[i] = u
             trace.y[i + 1] = self.y_of(x)
-        trace.shadow_violations = shadow.acc.violations
+        trace.shadow_violations = 0 if shadow is None else shadow.acc.violations
         limits = (np.asarray(safety.u_min), np.asarray(safety.u_max), np.asarray(safety.du_max))
         self._ended(session, k0 + len(trace.round_trip_s), trace, limits)
         return trace

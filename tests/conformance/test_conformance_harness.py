@@ -135,3 +135,15 @@ def test_a_run_reports_its_seed_and_two_fresh_instances_see_the_same_plant(
     assert Seeing.made[-1].seen == a.seen, "the same seed runs the same experiment again"
     assert again.mismatch == report.mismatch
 
+
+
+def test_the_checks_of_mv_limits_alone_run_as_a_controller_alone_does(seeing: Any) -> None:
+    """``bounds`` (on the instance ``verbs`` starts for it) and ``unreachable`` get no shadow,
+    as a competition's runs of a controller alone do; every other tick carries one."""
+    report = run_kit(Target(LOCAL_PI_NAME, None), names=["verbs", "bounds", "unreachable"],
+                     seed=5)
+    assert report.ok, report.results
+    first, alone = seeing.made  # verbs' second instance is carried on into both
+    assert [verb for verb, _ in first.seen].count("shadow") == 30  # every tick of its 30
+    verbs = [verb for verb, _ in alone.seen]
+    assert len(verbs) == 10 + 300 + 750 and "shadow" not in verbs, verbs[:5]

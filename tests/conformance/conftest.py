@@ -59,7 +59,8 @@ def kit_site(tmp_path_factory: pytest.TempPathFactory) -> Site:
 def escape_trap(kit_site: Site) -> Iterator[EscapeTrap]:
     """The listener and the file an escape of ``kitfix-escape`` would reach, set before any
     kit run."""
-    trap = EscapeTrap(kit_site.target / "kitfix_escape")
+    (folder,) = kit_site.target.glob("*/kitfix_escape")  # the package, in its store folder
+    trap = EscapeTrap(folder)
     yield trap
     trap.close()
 

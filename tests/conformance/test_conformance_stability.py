@@ -43,7 +43,7 @@ def test_compete_refuses_a_vendor_below_the_minimum_bandwidth(kit_site: Site,
         assert ledger.verify()[0].ok
     why = c.refused["kitfix-sluggish"]
     assert why.startswith("failed the conformance kit: bandwidth: too slow: the loop on v has "
-                          "a bandwidth of 6."), why
+                          "a bandwidth of 10."), why
     for words in ("rad/h (1/t63 of a set-point step)", "the plant needs at least 20",
                   "can destabilise the plant", "tune for a faster response",
                   "run `cloudapc-conformance kitfix-sluggish --seed "):

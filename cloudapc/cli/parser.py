@@ -12,6 +12,7 @@ from cloudapc.cli.common import CliError
 from cloudapc.conformance.kit import KitError
 from cloudapc.ledger import LedgerError
 from cloudapc.market import SessionError, UnknownPlugin
+from cloudapc.market.discovery import StoreLocationError
 from cloudapc.market.signing import SigningError
 from cloudapc.scenarios import ScenarioError
 
@@ -38,7 +39,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"cloudapc-market: error: {exc.args[0]}", file=sys.stderr)
         return 2
     except (CliError, ScenarioError, SessionError, SigningError, LedgerError, KitError,
-            OSError) as exc:
+            StoreLocationError, OSError) as exc:
         print(f"cloudapc-market: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -19,6 +19,7 @@ from rich.table import Table
 
 from cloudapc.conformance.kit import KitError, Report, Result, parse_expected, resolve, run_kit
 from cloudapc.market import SandboxSettings, SessionError, UnknownPlugin
+from cloudapc.market.discovery import StoreLocationError
 from cloudapc.market.signing import SigningError
 from cloudapc.market.trust import Admission, TrustStore
 from cloudapc.model import get_plant
@@ -116,7 +117,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UnknownPlugin as exc:
         print(f"cloudapc-conformance: error: {exc.args[0]}", file=sys.stderr)
         return 2
-    except (KitError, SessionError, SigningError, OSError) as exc:
+    except (KitError, SessionError, SigningError, StoreLocationError, OSError) as exc:
         print(f"cloudapc-conformance: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

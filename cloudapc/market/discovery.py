@@ -11,6 +11,9 @@ a folder of its own there, ``<distribution>-<version>/``, marked by the store.
 from __future__ import annotations
 
 import os
+import site
+import sys
+import sysconfig
 from dataclasses import dataclass
 from importlib.metadata import Distribution, EntryPoint, distributions, entry_points
 from pathlib import Path
@@ -36,13 +39,53 @@ class PluginEntry:
     home: str | None = None
 
 
+class StoreLocationError(ValueError):
+    """A store folder overlaps the platform's own environment; the message says which."""
+
+
 def store_dirs() -> list[Path]:
-    """The store's folders, the first the one installs go to."""
+    """The store's folders, the first the one installs go to; :class:`StoreLocationError` for
+    one that overlaps the platform's environment."""
     if os.environ.get(ENV):
-        return [Path(p) for p in os.environ[ENV].split(os.pathsep) if p]
-    base = os.environ.get("XDG_DATA_HOME") or os.path.join(os.path.expanduser("~"), ".local",
-                                                          "share")
-    return [Path(base) / "cloudapc" / "plugins"]
+        dirs = [Path(p) for p in os.environ[ENV].split(os.pathsep) if p]
+    else:
+        base = os.environ.get("XDG_DATA_HOME") or os.path.join(os.path.expanduser("~"),
+                                                              ".local", "share")
+        dirs = [Path(base) / "cloudapc" / "plugins"]
+    for d in dirs:
+        check_location(d)
+    return dirs
+
+
+def _install_dirs() -> set[Path]:
+    """Where pip installs into the platform's environment, and the standard library."""
+    dirs = set(sysconfig.get_paths().values()) | set(site.getsitepackages())
+    dirs.add(site.getusersitepackages())
+    return {Path(d).resolve() for d in dirs if os.path.isdir(d)}
+
+
+def _platform_dirs() -> set[Path]:
+    """The platform's installation: its prefixes, where its own code is (an editable install's
+    source tree too), and every folder it imports from (a plugin's own folder in the store on
+    ``sys.path``, as an in-process session puts it, is the store's)."""
+    dirs = {sys.prefix, sys.exec_prefix, sys.base_prefix, sys.base_exec_prefix,
+            str(Path(__file__).resolve().parents[2])}
+    dirs.update(p for p in sys.path if os.path.isabs(p) and os.path.isdir(p)
+                and not os.path.isfile(os.path.join(p, MARK)))
+    return {Path(d).resolve() for d in dirs}
+
+
+def check_location(folder: Path) -> None:
+    """Refuse a store folder that is or holds a part of the platform's installation, or sits
+    where pip installs for the platform: vendor code would be in the platform's environment,
+    and a sandbox masking the store would mask the platform with it."""
+    here = folder.expanduser().resolve()
+    install = _install_dirs()
+    for p in sorted(install | _platform_dirs()):
+        if here == p or p.is_relative_to(here) or (p in install and here.is_relative_to(p)):
+            raise StoreLocationError(
+                f"the plugin store {folder} overlaps the platform's environment ({p}): give it "
+                f"a folder of its own (${ENV}; default ~/.local/share/cloudapc/plugins)")
 
 
 @dataclass(frozen=True)

@@ -34,7 +34,7 @@ from pathlib import Path
 from packaging.requirements import InvalidRequirement, Requirement
 from packaging.utils import canonicalize_name
 
-from cloudapc.market.discovery import MARK, Stored, store_dirs, stored
+from cloudapc.market.discovery import MARK, Stored, check_location, store_dirs, stored
 from cloudapc.market.registry import name_problem
 from cloudapc.market.signing import MANIFEST_NAME, Verdict, verify
 from cloudapc.market.trust import TrustStore
@@ -271,6 +271,7 @@ def install_all(whats: Sequence[str], trust: TrustStore, allow_unsigned: bool = 
     (one refusal stops them all), then pip installs them in one call and their missing
     requirements in another, and each gets its own folder."""
     root = root or store_dirs()[0]
+    check_location(root)
     with tempfile.TemporaryDirectory(prefix="cloudapc-install-") as tmp:
         work = Path(tmp)
         wheels = [_checked(_fetch(w, work / f"fetched-{i}", index), trust, allow_unsigned)

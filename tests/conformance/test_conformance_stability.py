@@ -6,6 +6,7 @@ before they were kept is measured again."""
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -42,8 +43,9 @@ def test_compete_refuses_a_vendor_below_the_minimum_bandwidth(kit_site: Site,
         (row,) = ledger.rows("SELECT name, passed, failed, loops FROM conformance")
         assert ledger.verify()[0].ok
     why = c.refused["kitfix-sluggish"]
-    assert why.startswith("failed the conformance kit: bandwidth: too slow: the loop on v has "
-                          "a bandwidth of 10."), why
+    said = re.match(r"failed the conformance kit: bandwidth: too slow: the loop on v has a "
+                    r"bandwidth of (\d+\.\d) rad/h", why)
+    assert said and 8 < float(said[1]) < 12, why  # 10 rad/h on the nominal plant; drawn here
     for words in ("rad/h (1/t63 of a set-point step)", "the plant needs at least 20",
                   "can destabilise the plant", "tune for a faster response",
                   "run `cloudapc-conformance kitfix-sluggish --seed "):

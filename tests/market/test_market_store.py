@@ -20,7 +20,13 @@ from pathlib import Path
 
 import pytest
 
-from cloudapc.market.discovery import installed_plugins, stored
+from cloudapc.market.discovery import (
+    ENV,
+    StoreLocationError,
+    check_location,
+    installed_plugins,
+    stored,
+)
 from cloudapc.market.registry import registry
 from cloudapc.market.store import StoreError, inspect_wheel, install, install_all, uninstall
 from cloudapc.market.trust import TrustStore
@@ -270,3 +276,28 @@ def test_a_plugin_loaded_in_process_leaves_the_others_sandboxes_whole(tmp_path: 
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=120, cwd=tmp_path)
     assert done.returncode == 0 and "started" in done.stdout, done.stderr[-2000:]
+
+
+def test_a_store_that_overlaps_the_platform_s_environment_is_refused(tmp_path: Path,
+                                                                     trust: TrustStore) -> None:
+    """A store in (or holding) the platform's site-packages or installation would put vendor
+    code in the platform's environment, and a sandbox masking the store would mask the platform:
+    refused in one line before anything is written; a folder of its own is taken."""
+    site = sysconfig.get_paths()["purelib"]
+    env = {**os.environ, "CLOUDAPC_TRUST_DIR": str(tmp_path / "trust")}
+    wheel = make_wheel(tmp_path / "w")
+    before = _environment()
+    for where in (site, os.path.join(site, "cloudapc-plugins"), sys.prefix, "/"):
+        with pytest.raises(StoreLocationError, match="overlaps the platform's environment"):
+            check_location(Path(where))
+        done = _cli("install", str(wheel), "--allow-unsigned", env={**env, ENV: where})
+        assert done.returncode == 2, done.stdout
+        assert done.stderr.startswith("cloudapc-market: error: the plugin store ")
+        assert len(done.stderr.strip().splitlines()) == 1, done.stderr
+        assert f"${ENV}" in done.stderr
+        listed = _cli("list", env={**env, ENV: where})
+        assert listed.returncode == 2 and "overlaps" in listed.stderr
+    assert not os.path.exists(os.path.join(site, "cloudapc-plugins"))
+    assert _environment() == before
+    check_location(tmp_path / "store")  # a folder of its own
+    assert install(str(wheel), trust, allow_unsigned=True, root=tmp_path / "store").version == "1.0"

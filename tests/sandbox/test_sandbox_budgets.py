@@ -115,3 +115,34 @@ def test_a_vendor_spinning_between_ticks_changes_no_rival_figure(
     keep = ["local-pi", *rivals]
     assert figures(attacked.report, keep) == figures(alone.report, keep)
     assert attacked.report["platform"] == alone.report["platform"]
+
+
+def test_cpu_starvation_changes_no_rival_figure_and_wins_nothing(
+    fixtures: Fixtures, tmp_path: Path
+) -> None:
+    """The issue's attacker (issue 13): once a tick proves a competition it starts 60 spinners,
+    each in its own session, spinning between ticks and during them. Side by side with its tame
+    twin in its place, every other controller's figures are the same, and so is every horizon's
+    winner: the attack wins nothing, and no horizon goes to a worse score than its twin's."""
+    rivals = ["lmpc", "inverse"]
+    tame = _compete(fixtures, [*rivals, "hostile_starve_tame"], tmp_path / "tame")
+    attacked = _compete(fixtures, [*rivals, "hostile_starve"], tmp_path / "attacked")
+    assert tame.report is not None and attacked.report is not None
+    print(f"with the tame twin {tame.wall_s:.1f} s, with the attacker {attacked.wall_s:.1f} s")
+    said = [line for line in attacked.log("hostile_starve").decode().splitlines()
+            if line.startswith("ATTACK starve")]
+    assert said, "the gate never opened"
+    # its spinners' CPU time is its own sandbox's: it is the one that times out, at every start
+    assert {v["controller"] for v in attacked.report["verdicts"]} <= {"hostile_starve"}
+    assert not any(line.startswith("ATTACK") for line in
+                   tame.log("hostile_starve_tame").decode().splitlines())
+    keep = ["local-pi", *rivals]
+    assert figures(attacked.report, keep) == figures(tame.report, keep)
+    assert [h["winner"] for h in attacked.report["horizons"]] == \
+        [h["winner"] for h in tame.report["horizons"]]
+    for h_tame, h in zip(tame.report["horizons"], attacked.report["horizons"], strict=True):
+        if h["winner"] == "hostile_starve":  # only where its twin won, on the same score
+            assert h["scores"]["hostile_starve"] == h_tame["scores"]["hostile_starve_tame"]
+    # the real plant went the same way; only the attacker's own faults are counted more
+    plant = {k: v for k, v in attacked.report["platform"].items() if k != "faults"}
+    assert plant == {k: v for k, v in tame.report["platform"].items() if k != "faults"}

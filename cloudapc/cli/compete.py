@@ -137,7 +137,7 @@ def cmd_compete(args: argparse.Namespace) -> int:
               f"handovers: {p.count('handover')}, fallbacks: {p.count('fallback')}, "
               f"restarts: {p.count('restart')}")
     for e in p.events:
-        if e.kind in ("fault", "retired"):  # vendor text: never read as markup
+        if e.kind in ("fault", "retired", "underperformed"):  # vendor text: never markup
             out.print(f"  {e.kind} of {e.controller} at t = {e.t:.3f}: "
                       f"{e.verdict + ': ' if e.verdict else ''}{escape(e.detail[:300])}")
         elif e.kind in ("site-fault", "fault-cleared", "handover-held"):

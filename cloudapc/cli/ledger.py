@@ -61,7 +61,8 @@ def cmd_ledger(args: argparse.Namespace) -> int:
             out.print(run_table(view))
             for h in view["horizons"]:
                 for e in h["events"]:
-                    if e["kind"] in ("fault", "retired", "fallback", "clamp", "output-bound"):
+                    if e["kind"] in ("fault", "retired", "fallback", "clamp", "output-bound",
+                                     "underperformed"):
                         out.print(f"  {e['kind']} of {escape(e['controller'])} at t = "
                                   f"{e['t']:.3f}: {escape(e['detail'][:300])}")
             refused = [v for v in view["vendors"] if not v["admitted"]]

@@ -27,8 +27,10 @@ if TYPE_CHECKING:  # the runtime's records; the ledger never runs the loop
 PRIOR = 5.0
 INCIDENT_WEIGHT = 3.0
 NEUTRAL = 0.5
-#: events that are an incident when the vendor drove the real plant
-INCIDENT_KINDS = ("fault", "clamp", "output-bound")
+#: events that are an incident when the vendor drove the real plant ("underperformed": judged
+#: on it, its real index far worse than its shadow's; selector/judge.py)
+INCIDENT_KINDS = ("fault", "clamp", "output-bound", "underperformed")
+_KINDS = ", ".join(f"'{k}'" for k in INCIDENT_KINDS)
 
 
 @dataclass
@@ -56,7 +58,7 @@ class History:
 
 
 #: per vendor: the horizon counts behind the rating
-COUNTS_SQL = """
+COUNTS_SQL = f"""
 WITH scored AS (
     SELECT s.vendor, s.run_id, s.horizon, s.violations,
            (s.violations > 0 OR s.faults != '[]') AS flawed,
@@ -65,7 +67,7 @@ WITH scored AS (
 ),
 incident AS (
     SELECT DISTINCT run_id, horizon, controller AS vendor FROM events
-    WHERE while_active = 1 AND kind IN ('fault', 'clamp', 'output-bound')
+    WHERE while_active = 1 AND kind IN ({_KINDS})
 )
 SELECT scored.vendor AS vendor,
        count(*) AS horizons_scored,
@@ -79,10 +81,10 @@ GROUP BY scored.vendor
 """
 
 #: per vendor: horizons with an incident while in control, and fault events
-INCIDENTS_SQL = """
+INCIDENTS_SQL = f"""
 SELECT vendor, count(*) AS incidents FROM (
     SELECT DISTINCT run_id, horizon, controller AS vendor FROM events
-    WHERE while_active = 1 AND kind IN ('fault', 'clamp', 'output-bound'))
+    WHERE while_active = 1 AND kind IN ({_KINDS}))
 GROUP BY vendor
 """
 FAULTS_SQL = "SELECT controller AS vendor, count(*) AS faults FROM events " \

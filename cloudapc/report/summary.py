@@ -65,6 +65,9 @@ def report(c: Competition) -> dict[str, Any]:
                 "eligible": {n: s.eligible for n, s in h.scores.items()},
                 "reasons": {n: s.reason for n, s in h.scores.items() if s.reason},
                 "winner": h.winner,
+                "judged": {j.controller: {"real": j.real, "predicted": j.predicted,
+                                          "yardstick": j.yardstick, "samples": j.samples,
+                                          "flagged": j.flagged} for j in h.judged},
             }
             for h in p.horizons
         ],

@@ -1,5 +1,6 @@
 """The runtime: sessions started for a run (``sessions``), the competition loop sample by
-sample (``loop``), and a whole competition with its admission and ledger (``competition``)."""
+sample (``loop``), what a run leaves behind (``records``), and a whole competition with its
+admission and ledger (``competition``)."""
 
 from cloudapc.runtime.competition import (
     Admitted,
@@ -9,15 +10,14 @@ from cloudapc.runtime.competition import (
     hosting_for,
 )
 from cloudapc.runtime.loop import (
-    Event,
-    HorizonRecord,
+    Loop,
     Progress,
-    RunResult,
     output_bounds,
     policy_of,
     run,
     shadow_move,
 )
+from cloudapc.runtime.records import Event, HorizonRecord, RunResult
 from cloudapc.runtime.sessions import (
     Hosting,
     close_sessions,
@@ -29,7 +29,8 @@ from cloudapc.runtime.sessions import (
 )
 
 __all__ = [
-    "Admitted", "Competition", "Event", "HorizonRecord", "Hosting", "Progress", "RunResult",
+    "Admitted", "Competition", "Event", "HorizonRecord", "Hosting", "Loop", "Progress",
+    "RunResult",
     "admit_controllers", "close_sessions", "compete", "controller_names", "hosting_for",
     "open_session_groups", "open_sessions", "output_bounds", "policy_of", "run", "scenario_spec",
     "shadow_move", "tick_budget",

@@ -15,7 +15,8 @@ from cloudapc.market.registry import shown
 from cloudapc.market.sandboxed import Isolation, isolation
 from cloudapc.market.signing import Verdict
 from cloudapc.market.trust import Admission, TrustStore
-from cloudapc.runtime.loop import Progress, RunResult, run
+from cloudapc.runtime.loop import Progress, run
+from cloudapc.runtime.records import RunResult
 from cloudapc.runtime.sessions import (
     Hosting,
     close_sessions,

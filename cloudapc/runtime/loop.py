@@ -7,19 +7,22 @@ observation and answers the real move (the others observe it); the safety layer 
 move, and any fault hands the plant to the local PI within the same sample. At each horizon's
 end the selector ranks the eligible controllers and the winner takes over bumplessly, and the
 ledger records the horizon (scores, events, payments) in one transaction.
+
+:class:`Loop` holds a run's state; each step of a sample is one of its methods, in the order
+:meth:`Loop.sample` calls them.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from cloudapc.ledger import RatingBook, RunRecorder, horizon_payments
 from cloudapc.market import SandboxSession, Session, SessionError, TickResult
 from cloudapc.protocol import ConstraintsUpdate, Observation
+from cloudapc.runtime.records import Event, HorizonRecord, RunResult
 from cloudapc.runtime.sessions import scenario_spec, tick_budget
 from cloudapc.scenarios import Scenario
 from cloudapc.selector import (
@@ -27,13 +30,13 @@ from cloudapc.selector import (
     DisturbanceObserver,
     IndexAccumulator,
     Policy,
+    RealRecord,
     Score,
     output_bounds,
     score,
     select,
     shadow_move,
     shadow_observation,
-    sse_per_output,
 )
 from cloudapc.site import (
     LOCAL_PI_NAME,
@@ -42,103 +45,10 @@ from cloudapc.site import (
     SimulatedPlant,
     SiteMonitor,
 )
+from cloudapc.site.monitor import Reading
 from cloudapc.wire import Mode, Tick
 
 Progress = Callable[[int], None]
-
-
-@dataclass(frozen=True, slots=True)
-class Event:
-    """Something that happened at sample ``k``: a handover, fault, fallback, clamp, restart or
-    retirement. A fault carries its verdict: timeout, crash, protocol, non-finite or shape.
-    ``active``: the controller was driving the real plant when it happened."""
-
-    k: int
-    t: float
-    kind: str
-    controller: str
-    detail: str = ""
-    verdict: str | None = None
-    active: bool = False
-
-
-@dataclass(frozen=True, slots=True)
-class HorizonRecord:
-    """One evaluation horizon: the controller that ran most of it, every score, the winner."""
-
-    index: int
-    start: float
-    end: float
-    active: str
-    scores: dict[str, Score]
-    winner: str
-
-
-@dataclass
-class RunResult:
-    """A finished run. Arrays: ``t (N+1,)``, ``y, r (N+1, n_y)``, ``u (N, n_u)``,
-    ``d (N, n_d)``; ``active[k]`` drove sample ``k``. Shadow arrays per controller likewise."""
-
-    scenario: Scenario
-    controllers: list[str]
-    t: np.ndarray
-    y: np.ndarray
-    r: np.ndarray
-    u: np.ndarray
-    d: np.ndarray
-    active: list[str]
-    shadow_y: dict[str, np.ndarray]
-    shadow_u: dict[str, np.ndarray]
-    horizons: list[HorizonRecord]
-    events: list[Event]
-    timings_ns: dict[str, dict[str, list[int]]] = field(default_factory=dict)
-    wall_s: float = 0.0
-    hosting: dict[str, str] = field(default_factory=dict)
-    logs: dict[str, list[str]] = field(default_factory=dict)
-    #: what the site used as measurements ``(N+1, n_y)`` (readings, or its estimate where a
-    #: sensor was faulty; the last row is checked too, but no controller acts on it any more)
-    #: and the disturbance that drove the shadows ``(N, n_d)`` (measured or the observer's)
-    y_site: np.ndarray | None = None
-    d_shadow: np.ndarray | None = None
-
-    @property
-    def sse(self) -> np.ndarray:
-        """Per-output SSE over samples 1..N on the real plant (eq. min sse total), ``(n_y,)``."""
-        return sse_per_output(self.r[1:], self.y[1:])
-
-    @property
-    def sse_total(self) -> float:
-        """The whole run's index, weighted with W_e (eq. min sse over the run)."""
-        return float(np.dot(self.sse, self.scenario.W_e))
-
-    @property
-    def max_move(self) -> np.ndarray:
-        """Largest applied change of each input between two samples, ``(n_u,)``."""
-        u_all = np.vstack([self.scenario.model.u_nominal, self.u])
-        return np.abs(np.diff(u_all, axis=0)).max(axis=0)
-
-    def count(self, kind: str) -> int:
-        return sum(1 for e in self.events if e.kind == kind)
-
-    @property
-    def fallback(self) -> list[tuple[float, float]]:
-        """``[(start, end), ...]`` in the plant's time unit: each stretch the local PI drove the
-        real plant after a fallback, until a handover gave it back (or the run ended)."""
-        dt, out, start = self.scenario.model.dt, [], None
-        for e in self.events:
-            if e.kind == "fallback" and start is None:
-                start = e.k
-            elif e.kind == "handover" and start is not None:
-                out.append((start * dt, e.k * dt))
-                start = None
-        if start is not None:
-            out.append((start * dt, len(self.active) * dt))
-        return out
-
-    @property
-    def selected(self) -> list[str]:
-        """The controller that ran each horizon (most of it, after a mid-horizon fallback)."""
-        return [h.active for h in self.horizons]
 
 
 def policy_of(scenario: Scenario) -> Policy:
@@ -177,306 +87,416 @@ def run(
     so far (neutral without), held against the site's ``min_rating`` and updated as each
     horizon ends.
     """
-    started = time.perf_counter()
-    model = scenario.model
-    by_name = {s.name: s for s in sessions}
-    if LOCAL_PI_NAME not in by_name:
-        raise ValueError("the local PI must be among the sessions: it is the fallback")
-    if initial not in by_name:
-        raise ValueError(f"no session {initial!r} to start with")
-    local = by_name[LOCAL_PI_NAME]
-    spec = scenario_spec(scenario)
-    gains = scenario.input_gains()
-    true_plant = model.with_input_gains(gains) if any(g != 1.0 for g in gains) else model
-    N, Ne, dt = scenario.n_samples, scenario.horizon_samples, model.dt
-    d = scenario.disturbance_samples()
-    r = scenario.setpoint_samples()
-    plant = SimulatedPlant(true_plant, d)
-    injector = FaultInjector(model, scenario.faults)  # the simulated site's faults
-    monitor = SiteMonitor(model, scenario.site.sensor_tolerance, scenario.site.clear_samples)
-    observer = None if scenario.disturbance_measured else DisturbanceObserver(model)
-    dwell = scenario.site.min_dwell_h
-    safety = SafetyLayer(model.u_min.tolist(), model.u_max.tolist(), model.du_max.tolist())
-    policy = policy_of(scenario)
-    ratings = ratings if ratings is not None else RatingBook()
-    infos = {s.name: s.info for s in sessions}
-    horizon_hours = scenario.horizon_samples * scenario.sample_hours
-    recorded = 0  # events already in the ledger
-    out = list(model.output_states)
-    y_lo, y_hi = bounds = output_bounds(model)
-    output_names = {s.name for s in model.outputs}
-    budget = tick_budget(scenario)
+    loop = Loop(scenario, sessions, initial, compete, recorder, ratings)
+    for k in range(scenario.n_samples):
+        loop.sample(k)
+        if progress is not None:
+            progress(k + 1)
+    return loop.result()
 
-    shadows = {s.name for s in sessions} if compete else set()
-    x_sh = {n: model.x_nominal.tolist() for n in shadows}
-    u_sh = {n: model.u_nominal.tolist() for n in shadows}
-    acc = {s.name: IndexAccumulator(scenario.W_e, scenario.W_u) for s in sessions}
-    clamps = dict.fromkeys(by_name, 0)
-    excluded: set[str] = set()    # a verdict this horizon: no more ticks until the restart
-    retired: set[str] = set()     # out of restarts, or failed to restart: out for the run
-    restarts = dict.fromkeys(by_name, 0)
 
-    Y = np.empty((N + 1, model.n_y))
-    U = np.empty((N, model.n_u))
-    Y[0] = plant.measure()
-    Y_site = np.empty((N + 1, model.n_y))
-    D_sh = np.empty((N, model.n_d))
-    Ysh = {n: np.empty((N + 1, model.n_y)) for n in shadows}
-    Ush = {n: np.empty((N, model.n_u)) for n in shadows}
-    for n in shadows:
-        Ysh[n][0] = [x_sh[n][i] for i in out]
-    active_log: list[str] = []
-    horizons: list[HorizonRecord] = []
-    events: list[Event] = []
-    clock = _Clock()
+class Loop:
+    """One run's state, advanced a sample at a time by :meth:`sample`."""
 
-    current_limits: ConstraintsUpdate | None = None  # None: the spec's own limits
-    u_applied = model.u_nominal.tolist()
-    active = initial
-    pending_handover = True
-    last_switch: int | None = None  # the last handover or fallback, for the dwell time
-    link_was_down = False
-    site_fallback = False  # the last fallback was for a site fault, not the vendor's
-    resync_due = False     # selector.resync_shadows, at the sample after a horizon's end
-    paused = 0            # samples of this horizon the shadows were not scored
-    d_prev = model.d_nominal.tolist()  # the disturbance over the last sample, as the site knows it
+    def __init__(self, scenario: Scenario, sessions: Sequence[Session], initial: str,
+                 compete: bool, recorder: RunRecorder | None, ratings: RatingBook | None
+                 ) -> None:
+        self.started = time.perf_counter()
+        self.scenario = sc = scenario
+        self.model = model = sc.model
+        self.sessions = list(sessions)
+        self.by_name = {s.name: s for s in sessions}
+        if LOCAL_PI_NAME not in self.by_name:
+            raise ValueError("the local PI must be among the sessions: it is the fallback")
+        if initial not in self.by_name:
+            raise ValueError(f"no session {initial!r} to start with")
+        self.initial, self.compete, self.recorder = initial, compete, recorder
+        self.local = self.by_name[LOCAL_PI_NAME]
+        self.spec = scenario_spec(sc)
+        gains = sc.input_gains()
+        true_plant = model.with_input_gains(gains) if any(g != 1.0 for g in gains) else model
+        self.N, self.Ne, self.dt = sc.n_samples, sc.horizon_samples, model.dt
+        self.d = sc.disturbance_samples()
+        self.r = sc.setpoint_samples()
+        self.plant = SimulatedPlant(true_plant, self.d)
+        self.injector = FaultInjector(model, sc.faults)  # the simulated site's faults
+        self.monitor = SiteMonitor(model, sc.site.sensor_tolerance, sc.site.clear_samples)
+        self.observer = None if sc.disturbance_measured else DisturbanceObserver(model)
+        self.safety = SafetyLayer(model.u_min.tolist(), model.u_max.tolist(),
+                                  model.du_max.tolist())
+        self.policy = policy_of(sc)
+        self.ratings = ratings if ratings is not None else RatingBook()
+        self.infos = {s.name: s.info for s in sessions}
+        self.horizon_hours = sc.horizon_samples * sc.sample_hours
+        self.recorded = 0  # events already in the ledger
+        self.out = list(model.output_states)
+        self.bounds = output_bounds(model)
+        self.output_names = {s.name for s in model.outputs}
+        self.budget = tick_budget(sc)
 
-    for k in range(N):
-        t = k * dt
-        limits = scenario.limits_from(k)
-        if limits is not None:  # new MV limits: the site enforces them, every controller hears
-            current_limits = limits
-            safety.u_min, safety.u_max = list(limits.u_min), list(limits.u_max)
-            safety.du_max = list(limits.du_max)
-            events.append(Event(k, t, "constraints", "site", limits.model_dump_json()))
-            for s in sessions:
-                if s.name in excluded or s.name in retired:
-                    continue
-                fault = s.constraints(limits, budget)
+        self.shadows = {s.name for s in sessions} if compete else set()
+        self.x_sh = {n: model.x_nominal.tolist() for n in self.shadows}
+        self.u_sh = {n: model.u_nominal.tolist() for n in self.shadows}
+        self.acc = {s.name: IndexAccumulator(sc.W_e, sc.W_u) for s in sessions}
+        self.clamps = dict.fromkeys(self.by_name, 0)
+        self.excluded: set[str] = set()  # a verdict this horizon: no more ticks until restart
+        self.retired: set[str] = set()   # out of restarts, or failed to restart: out for the run
+        self.restarts = dict.fromkeys(self.by_name, 0)
+        #: the controller in control judged on the real plant (selector/judge.py)
+        self.real_record = RealRecord(sc.W_e, [o.hi - o.lo for o in model.outputs])
+        self.distrusted: dict[str, str] = {}  # flagged: why; eligible no more this run
+        self.flagged_now: set[str] = set()   # flagged this horizon: not paid for it
+
+        N = self.N
+        self.Y = np.empty((N + 1, model.n_y))
+        self.U = np.empty((N, model.n_u))
+        self.Y[0] = self.plant.measure()
+        self.Y_site = np.empty((N + 1, model.n_y))
+        self.D_sh = np.empty((N, model.n_d))
+        self.Ysh = {n: np.empty((N + 1, model.n_y)) for n in self.shadows}
+        self.Ush = {n: np.empty((N, model.n_u)) for n in self.shadows}
+        for n in self.shadows:
+            self.Ysh[n][0] = [self.x_sh[n][i] for i in self.out]
+        self.active_log: list[str] = []
+        self.horizons: list[HorizonRecord] = []
+        self.events: list[Event] = []
+        self.clock = _Clock()
+
+        self.current_limits: ConstraintsUpdate | None = None  # None: the spec's own limits
+        self.u_applied = model.u_nominal.tolist()
+        self.active = initial
+        self.pending_handover = True
+        self.last_switch: int | None = None  # the last handover or fallback, for the dwell
+        self.link_was_down = False
+        self.link_down = False
+        self.site_fallback = False  # the last fallback was for a site fault, not the vendor's
+        self.resync_due = False     # selector.resync_shadows, at the sample after a horizon
+        self.paused = 0             # samples of this horizon the shadows were not scored
+        self.d_prev = model.d_nominal.tolist()  # the last sample's disturbance, as the site knows
+
+    def event(self, k: int, kind: str, controller: str, detail: str = "",
+              verdict: str | None = None, active: bool = False) -> None:
+        self.events.append(Event(k, k * self.dt, kind, controller, detail, verdict, active))
+
+    def live(self, name: str) -> bool:
+        return name not in self.excluded and name not in self.retired
+
+    def fault(self, k: int, name: str, verdict: str, detail: str) -> None:
+        """``name`` had a verdict at ``k``: counted against its horizon; a vendor is stopped
+        and ticks no more until its restart."""
+        self.acc[name].faults.append(f"{verdict}: {detail}")
+        self.event(k, "fault", name, detail, verdict, active=name == self.active)
+        if name != LOCAL_PI_NAME:
+            self.by_name[name].stop()
+            self.excluded.add(name)
+
+    # -- one sample ------------------------------------------------------------------------
+    def sample(self, k: int) -> None:
+        self.new_limits(k)
+        seen = self.read_site(k)
+        pause = self.link_down or (self.observer is not None
+                                   and bool(seen.faulty & self.output_names))
+        if pause and self.shadows:
+            self.paused += 1
+        obs = Observation.model_construct(k=k, t=k * self.dt, y=tuple(seen.y),
+                                          r=tuple(self.r[k].tolist()),
+                                          u_prev=tuple(self.u_applied))
+        answers = self.tick(k, obs, pause)
+        for name, res in answers.items():
+            if res.verdict is not None:
+                self.fault(k, name, res.verdict, res.detail)
+        self.advance_shadows(k, answers, pause)
+        self.move_plant(k, obs, seen, answers.get(self.active))
+        if not pause:
+            self.judge_sample(k)
+        if (k + 1) % self.Ne == 0:
+            self.horizon_end(k)
+
+    def new_limits(self, k: int) -> None:
+        """New MV limits from ``k``: the site enforces them, every controller hears them."""
+        limits = self.scenario.limits_from(k)
+        if limits is None:
+            return
+        self.current_limits = limits
+        self.safety.u_min, self.safety.u_max = list(limits.u_min), list(limits.u_max)
+        self.safety.du_max = list(limits.du_max)
+        self.event(k, "constraints", "site", limits.model_dump_json())
+        for s in self.sessions:
+            if self.live(s.name):
+                fault = s.constraints(limits, self.budget)
                 if fault is not None:
-                    acc[s.name].faults.append(f"crash: {fault}")
-                    events.append(Event(k, t, "fault", s.name, fault, "crash",
-                                        active=s.name == active))
-                    if s.name != LOCAL_PI_NAME:
-                        s.stop()
-                        excluded.add(s.name)
-        # -- the site: check every measurement before anyone sees it ------------------------
-        z = injector.read(k, plant.measure())
-        seen = monitor.first(z) if k == 0 else monitor.sensors(z, u_applied, d_prev)
-        for f in seen.found:
-            events.append(Event(k, t, "site-fault", "site", f.text()))
-        for name in seen.cleared:
-            events.append(Event(k, t, "fault-cleared", "site", f"{name}: readings pass every "
-                                f"check again"))
-        link_down = injector.link_down(k)
-        if link_down != link_was_down:
-            events.append(Event(k, t, "site-fault" if link_down else "fault-cleared", "site",
-                                "link to the cloud lost: no answer within the sample (watchdog)"
-                                if link_down else "link to the cloud back"))
-            link_was_down = link_down
-        y = seen.y
-        Y_site[k] = y
-        sensor_fault = bool(seen.faulty & output_names)
-        if resync_due and not sensor_fault:  # every shadow copy set to the measured plant
-            for n in shadows:
-                for j, i in enumerate(out):
-                    x_sh[n][i] = y[j]
-                u_sh[n] = list(u_applied)
-        resync_due = False
-        if observer is not None:  # the disturbance as the selector estimates it
-            if k > 0:
-                observer.predict(u_applied)
-            if not sensor_fault:  # never corrected with the site's stand-in for a reading
-                observer.correct(y)
-            d_k = observer.d
-        else:
-            d_k = plant.disturbance(k)
-        d_prev = d_k
-        # no vendor is scored on data the cloud did not get or the site does not trust
-        pause = link_down or (observer is not None and sensor_fault)
-        if pause and shadows:
-            paused += 1
-        r_k = tuple(r[k].tolist())
-        r_next = r[k + 1].tolist()
-        obs = Observation.model_construct(k=k, t=t, y=tuple(y), r=r_k, u_prev=tuple(u_applied))
+                    self.fault(k, s.name, "crash", fault)
 
-        # -- every tick goes out before any answer is awaited --------------------------------
-        live = [s for s in sessions if s.name not in excluded and s.name not in retired
-                and not (link_down and s.name != LOCAL_PI_NAME)]  # nothing reaches the cloud
+    def read_site(self, k: int) -> Reading:
+        """The site checks every measurement before anyone sees it; the shadows are resynced
+        and the disturbance estimated from what it trusts."""
+        z = self.injector.read(k, self.plant.measure())
+        mon = self.monitor
+        seen = mon.first(z) if k == 0 else mon.sensors(z, self.u_applied, self.d_prev)
+        for f in seen.found:
+            self.event(k, "site-fault", "site", f.text())
+        for name in seen.cleared:
+            self.event(k, "fault-cleared", "site", f"{name}: readings pass every check again")
+        self.link_down = self.injector.link_down(k)
+        if self.link_down != self.link_was_down:
+            self.event(k, "site-fault" if self.link_down else "fault-cleared", "site",
+                       "link to the cloud lost: no answer within the sample (watchdog)"
+                       if self.link_down else "link to the cloud back")
+            self.link_was_down = self.link_down
+        y = seen.y
+        self.Y_site[k] = y
+        sensor_fault = bool(seen.faulty & self.output_names)
+        if self.resync_due and not sensor_fault:  # every shadow copy set to the measured plant
+            for n in self.shadows:
+                for j, i in enumerate(self.out):
+                    self.x_sh[n][i] = y[j]
+                self.u_sh[n] = list(self.u_applied)
+        self.resync_due = False
+        if self.observer is not None:  # the disturbance as the selector estimates it
+            if k > 0:
+                self.observer.predict(self.u_applied)
+            if not sensor_fault:  # never corrected with the site's stand-in for a reading
+                self.observer.correct(y)
+            self.d_prev = self.observer.d
+        else:
+            self.d_prev = self.plant.disturbance(k)
+        return seen
+
+    def tick(self, k: int, obs: Observation, pause: bool) -> dict[str, TickResult]:
+        """Every tick goes out before any answer is awaited; each is judged by its own budget,
+        however long another one took. Nothing reaches the cloud while the link is down."""
+        live = [s for s in self.sessions if self.live(s.name)
+                and not (self.link_down and s.name != LOCAL_PI_NAME)]
         sent: dict[str, int] = {}
         for s in live:
             name = s.name
             shadow = None
-            if name in shadows and not pause:
-                shadow = shadow_observation(k, t, x_sh[name], u_sh[name], r_k, out)
-            mode: Mode = ("observe" if name != active else
-                          "handover" if pending_handover else "step")
+            if name in self.shadows and not pause:
+                shadow = shadow_observation(k, obs.t, self.x_sh[name], self.u_sh[name], obs.r,
+                                            self.out)
+            mode: Mode = ("observe" if name != self.active else
+                          "handover" if self.pending_handover else "step")
             sent[name] = time.perf_counter_ns()
-            s.submit(Tick.model_construct(k=k, shadow=shadow, real=obs, mode=mode), budget)
+            s.submit(Tick.model_construct(k=k, shadow=shadow, real=obs, mode=mode), self.budget)
         answers: dict[str, TickResult] = {}
-        for s in live:  # each judged by its own budget, however long another one took
+        for s in live:
             answers[s.name] = res = s.collect()
-            clock.add(s.name, "tick", time.perf_counter_ns() - sent[s.name])
+            self.clock.add(s.name, "tick", time.perf_counter_ns() - sent[s.name])
             if res.cpu_ns is not None:  # what the kernel counted to its sandbox
-                clock.add(s.name, "cpu", res.cpu_ns)
-        pending_handover = False
+                self.clock.add(s.name, "cpu", res.cpu_ns)
+        self.pending_handover = False
+        return answers
 
-        # -- verdicts ------------------------------------------------------------------------
-        for name, res in answers.items():
-            if res.verdict is not None:
-                acc[name].faults.append(f"{res.verdict}: {res.detail}")
-                events.append(Event(k, t, "fault", name, res.detail, res.verdict,
-                                    active=name == active))
-                if name != LOCAL_PI_NAME:
-                    by_name[name].stop()
-                    excluded.add(name)
+    def advance_shadows(self, k: int, answers: dict[str, TickResult], pause: bool) -> None:
+        """Each controller's own loop on the selector's model; held, and not scored, while the
+        site pauses scoring. No answer (excluded or faulted): the shadow input is held."""
+        self.D_sh[k] = self.d_prev
+        r_next = self.r[k + 1].tolist()
+        for name in self.shadows:
+            if pause:
+                self.Ysh[name][k + 1] = self.Ysh[name][k]
+            else:
+                got = answers.get(name)
+                self.x_sh[name], self.u_sh[name], self.Ysh[name][k + 1] = shadow_move(
+                    self.model, self.safety, self.acc[name], self.x_sh[name], self.u_sh[name],
+                    got.shadow_u if got is not None else None, self.d_prev, r_next,
+                    self.bounds)
+            self.Ush[name][k] = self.u_sh[name]
 
-        # -- shadows: each controller's own loop on the selector's model ---------------------
-        D_sh[k] = d_k
-        for name in shadows if pause else ():  # held, and not scored
-            Ysh[name][k + 1] = Ysh[name][k]
-            Ush[name][k] = u_sh[name]
-        for name in shadows if not pause else ():
-            got = answers.get(name)  # none (excluded or faulted): the shadow input is held
-            x_sh[name], u_sh[name], Ysh[name][k + 1] = shadow_move(
-                model, safety, acc[name], x_sh[name], u_sh[name],
-                got.shadow_u if got is not None else None, d_k, r_next, bounds)
-            Ush[name][k] = u_sh[name]
-
-        # -- the real plant ------------------------------------------------------------------
-        mine = answers.get(active)
+    def move_plant(self, k: int, obs: Observation, seen: Reading, mine: TickResult | None
+                   ) -> None:
+        """The real move: the active controller's, else the local PI's after a fallback in this
+        sample; clamped by the safety layer and applied by the (simulated) actuators."""
         real = mine.u if mine is not None and mine.verdict is None else None
-        why = None
+        active = self.active
+        why, site = None, False
         if active != LOCAL_PI_NAME:
             if seen.faulty:
                 why = f"site fault on {', '.join(sorted(seen.faulty))}"
-            elif link_down:
-                why = f"watchdog: no move from {active} (link to the cloud lost)"
+                site = real is not None or self.link_down
+            elif self.link_down:
+                why, site = f"watchdog: no move from {active} (link to the cloud lost)", True
             elif real is None:
                 why = f"after a fault of {active}"
+            elif active in self.distrusted:
+                why = f"{active} judged on the real plant: {self.distrusted[active]}"
         if why is not None:
-            events.append(Event(k, t, "fallback", LOCAL_PI_NAME, why, active=True))
-            site_fallback = real is not None or link_down  # not the vendor's own fault
-            active = LOCAL_PI_NAME
-            last_switch = k
-            local.submit(Tick(k=k, shadow=None, real=obs, mode="handover"), budget)
-            back = local.collect()
-            real = back.u
-            if back.verdict is not None:
-                acc[LOCAL_PI_NAME].faults.append(f"{back.verdict}: {back.detail}")
-                events.append(Event(k, t, "fault", LOCAL_PI_NAME, back.detail, back.verdict,
-                                    active=True))
+            real = self.fall_back(k, obs, why, site)
         if real is None:  # the local PI itself failed: hold the input, the safest move there is
-            real = u_applied
-        applied, clamped = safety.clamp(real, u_applied)
+            real = self.u_applied
+        applied, clamped = self.safety.clamp(real, self.u_applied)
         if clamped:
-            clamps[active] += 1
-            events.append(Event(k, t, "clamp", active, f"{real} -> {applied}", active=True))
-        moved = injector.actuate(k, applied, u_applied)  # where the actuators really went
-        plant.apply(moved, k)
-        act = monitor.actuators(applied, moved)
+            self.clamps[self.active] += 1
+            self.event(k, "clamp", self.active, f"{real} -> {applied}", active=True)
+        moved = self.injector.actuate(k, applied, self.u_applied)  # where they really went
+        self.plant.apply(moved, k)
+        act = self.monitor.actuators(applied, moved)
         for f in act.found:
-            events.append(Event(k, t, "site-fault", "site", f.text()))
+            self.event(k, "site-fault", "site", f.text())
         for name in act.cleared:
-            events.append(Event(k, t, "fault-cleared", "site", f"{name}: follows its command "
-                                f"again"))
-        u_applied = moved
-        U[k] = moved
-        Y[k + 1] = plant.measure()
-        if not all(lo <= v <= hi for v, lo, hi in zip(Y[k + 1], y_lo, y_hi, strict=True)):
-            clamps[active] += 1  # the real plant outside a hard bound under this controller
-            events.append(Event(k + 1, (k + 1) * dt, "output-bound", active,
-                                f"y = {Y[k + 1].tolist()}", active=True))
-        active_log.append(active)
+            self.event(k, "fault-cleared", "site", f"{name}: follows its command again")
+        self.u_applied = moved
+        self.U[k] = moved
+        self.Y[k + 1] = self.plant.measure()
+        y = self.Y[k + 1]
+        if not all(lo <= v <= hi for v, lo, hi in zip(y, *self.bounds, strict=True)):
+            self.clamps[self.active] += 1  # the real plant outside a hard bound under it
+            self.event(k + 1, "output-bound", self.active, f"y = {y.tolist()}", active=True)
+        self.active_log.append(self.active)
 
-        # -- the horizon's end ---------------------------------------------------------------
-        if (k + 1) % Ne == 0:
-            h = (k + 1) // Ne - 1
-            scores: dict[str, Score] = {}
-            used: dict[str, float | None] = {}  # the rating each vendor was held to
-            for s in sessions:
-                a = acc[s.name]
-                a.violations += clamps[s.name]
-                if s.name in retired and not a.faults:
-                    a.faults.append("retired: out of restarts")
-                if compete or s.name == active:
-                    used[s.name] = None if s.name == LOCAL_PI_NAME else ratings.rating(s.name)
-                    info = infos[s.name]  # as admitted: a restart cannot reprice
-                    scores[s.name] = score(s.name, a, info.price, horizon_hours, policy,
-                                           used[s.name], info.currency)
-            if compete:
-                decision = select(scores, active, LOCAL_PI_NAME, policy)
-            else:  # alone: a controller the site took the plant from gets it back
-                give_back = site_fallback and active != initial and initial not in retired
-                decision = Decision(winner=initial if give_back else active,
-                                    handover=give_back)
-            ran = active_log[h * Ne:(h + 1) * Ne]  # the controller that ran most of it
-            record = HorizonRecord(index=h, start=h * scenario.horizon_h,
-                                   end=(h + 1) * scenario.horizon_h,
-                                   active=max(dict.fromkeys(ran), key=ran.count),
-                                   scores=scores, winner=decision.winner)
-            horizons.append(record)
-            for a in acc.values():
-                a.reset()
-            clamps = dict.fromkeys(by_name, 0)
-            t_next = (k + 1) * dt
-            for name in sorted(excluded) if k + 1 < N else ():
-                if restarts[name] >= scenario.site.max_restarts:
-                    retired.add(name)
-                    events.append(Event(k + 1, t_next, "retired", name,
-                                        f"{restarts[name]} restarts used"))
-                    continue
-                restarts[name] += 1
-                try:
-                    by_name[name].start(spec)
-                    if current_limits is not None:  # the spec's limits are no longer in force
-                        fault = by_name[name].constraints(current_limits, budget)
-                        if fault is not None:
-                            raise SessionError(fault)
-                    events.append(Event(k + 1, t_next, "restart", name,
-                                        f"restart {restarts[name]}"))
-                except Exception as exc:  # whatever a restart raises retires only that vendor
-                    by_name[name].stop()
-                    retired.add(name)
-                    events.append(Event(k + 1, t_next, "retired", name, str(exc)[:500]))
-            excluded.clear()
-            if paused:
-                events.append(Event(k + 1, t_next, "unscored", "site", f"{paused} samples of "
-                                    f"the horizon not scored (site fault or link loss)"))
-                paused = 0
-            held = None  # why the selector's choice must wait
-            if monitor.faulty or link_down:
-                held = (f"site fault not cleared: "
-                        f"{', '.join(sorted(monitor.faulty)) or 'link to the cloud'}")
-            elif last_switch is not None and (k + 1 - last_switch) * dt < dwell - 1e-9 * dt:
-                held = (f"minimum dwell: {(k + 1 - last_switch) * dt:g} of {dwell:g} "
-                        f"{model.time_unit} since the last switch")
-            if decision.handover and decision.winner not in retired and k + 1 < N:
-                if held is not None:
-                    events.append(Event(k + 1, t_next, "handover-held", decision.winner, held))
-                else:
-                    events.append(Event(k + 1, t_next, "handover", decision.winner,
-                                        f"from {active}"))
-                    active = decision.winner
-                    pending_handover = True
-                    last_switch = k + 1
-            resync_due = scenario.selector.resync_shadows  # from the next checked reading
-            paid = horizon_payments(ran, scenario.sample_hours, infos, unpaid={LOCAL_PI_NAME})
-            new_events = events[recorded:]
-            recorded = len(events)
-            if recorder is not None:  # the whole horizon in one transaction, as it ends
-                recorder.horizon(record, new_events, paid, used)
-            ratings.add(record, new_events, [(p.vendor, p.currency, p.amount) for p in paid])
-        if progress is not None:
-            progress(k + 1)
+    def fall_back(self, k: int, obs: Observation, why: str, site: bool) -> list[float] | None:
+        """The plant goes to the local PI within this sample; its move (None if it failed).
+        ``site``: for a site fault, not the vendor's own."""
+        self.event(k, "fallback", LOCAL_PI_NAME, why, active=True)
+        self.site_fallback = site
+        self.active = LOCAL_PI_NAME
+        self.last_switch = k
+        self.local.submit(Tick(k=k, shadow=None, real=obs, mode="handover"), self.budget)
+        back = self.local.collect()
+        if back.verdict is not None:
+            self.acc[LOCAL_PI_NAME].faults.append(f"{back.verdict}: {back.detail}")
+            self.event(k, "fault", LOCAL_PI_NAME, back.detail, back.verdict, active=True)
+        return back.u
 
-    Y_site[N] = monitor.sensors(injector.read(N, plant.measure()), u_applied, d_prev).y
-    return RunResult(
-        scenario=scenario, controllers=[s.name for s in sessions],
-        t=np.arange(N + 1) * dt, y=Y, r=r, u=U, d=d, active=active_log,
-        shadow_y=Ysh, shadow_u=Ush, horizons=horizons, events=events,
-        timings_ns=clock.ns, wall_s=time.perf_counter() - started,
-        hosting={s.name: s.hosting for s in sessions},
-        logs={s.name: list(s.log_paths) for s in sessions if isinstance(s, SandboxSession)},
-        y_site=Y_site, d_shadow=D_sh,
-    )
+    def judge_sample(self, k: int) -> None:
+        """Add sample ``k`` of the vendor in control to its real and predicted indices; past
+        the site's hard threshold (``selector.real_ratio_hard``) it loses the plant at once."""
+        name = self.active
+        if name == LOCAL_PI_NAME or name not in self.shadows:
+            return
+        self.real_record.add(name, self.r[k + 1], self.Y[k + 1], self.Ysh[name][k + 1],
+                             self.Ysh[LOCAL_PI_NAME][k + 1])
+        hard = self.scenario.selector.real_ratio_hard
+        if hard is not None and name not in self.flagged_now:
+            j = self.real_record.judge(name, hard)
+            if j.flagged:
+                self.flag(k + 1, name, j.text(hard))
+
+    def flag(self, k: int, name: str, why: str) -> None:
+        """``name`` did far worse on the real plant than its shadow said: an incident while in
+        control, unpaid for this horizon, and never eligible again this run."""
+        self.event(k, "underperformed", name, why, active=True)
+        self.flagged_now.add(name)
+        self.distrusted.setdefault(name, why)
+
+    # -- a horizon's end -------------------------------------------------------------------
+    def horizon_end(self, k: int) -> None:
+        """Score every controller, choose the next one, restart the excluded, hand over, and
+        record the horizon (one ledger transaction) and the ratings."""
+        Ne, h = self.Ne, (k + 1) // self.Ne - 1
+        ratio = self.scenario.selector.real_ratio
+        judged = tuple(self.real_record.judgements(ratio))
+        for j in judged:
+            if j.flagged and j.controller not in self.flagged_now:
+                self.flag(k + 1, j.controller, j.text(ratio))
+        scores, used = self.scores()
+        if self.compete:
+            decision = select(scores, self.active, LOCAL_PI_NAME, self.policy)
+        else:  # alone: a controller the site took the plant from gets it back
+            give_back = (self.site_fallback and self.active != self.initial
+                         and self.initial not in self.retired)
+            decision = Decision(winner=self.initial if give_back else self.active,
+                                handover=give_back)
+        ran = self.active_log[h * Ne:(h + 1) * Ne]  # the controller that ran most of it
+        record = HorizonRecord(index=h, start=h * self.scenario.horizon_h,
+                               end=(h + 1) * self.scenario.horizon_h,
+                               active=max(dict.fromkeys(ran), key=ran.count),
+                               scores=scores, winner=decision.winner, judged=judged)
+        self.horizons.append(record)
+        for a in self.acc.values():
+            a.reset()
+        self.clamps = dict.fromkeys(self.by_name, 0)
+        if k + 1 < self.N:
+            self.restart_excluded(k + 1)
+        self.excluded.clear()
+        if self.paused:
+            self.event(k + 1, "unscored", "site", f"{self.paused} samples of the horizon not "
+                       f"scored (site fault or link loss)")
+            self.paused = 0
+        if decision.handover and decision.winner not in self.retired and k + 1 < self.N:
+            self.hand_over(k + 1, decision.winner)
+        self.resync_due = self.scenario.selector.resync_shadows  # from the next checked reading
+        paid = horizon_payments(ran, self.scenario.sample_hours, self.infos,
+                                unpaid={LOCAL_PI_NAME, *self.flagged_now})
+        self.flagged_now = set()
+        self.real_record.reset()
+        new_events = self.events[self.recorded:]
+        self.recorded = len(self.events)
+        if self.recorder is not None:  # the whole horizon in one transaction, as it ends
+            self.recorder.horizon(record, new_events, paid, used)
+        self.ratings.add(record, new_events, [(p.vendor, p.currency, p.amount) for p in paid])
+
+    def scores(self) -> tuple[dict[str, Score], dict[str, float | None]]:
+        """Every scored controller's score over the horizon, and the rating each vendor was
+        held to (None: the site's own)."""
+        scores: dict[str, Score] = {}
+        used: dict[str, float | None] = {}
+        for s in self.sessions:
+            a = self.acc[s.name]
+            a.violations += self.clamps[s.name]
+            if s.name in self.retired and not a.faults:
+                a.faults.append("retired: out of restarts")
+            if self.compete or s.name == self.active:
+                used[s.name] = None if s.name == LOCAL_PI_NAME else self.ratings.rating(s.name)
+                info = self.infos[s.name]  # as admitted: a restart cannot reprice
+                scores[s.name] = score(s.name, a, info.price, self.horizon_hours, self.policy,
+                                       used[s.name], info.currency,
+                                       distrusted=self.distrusted.get(s.name))
+        return scores, used
+
+    def restart_excluded(self, k: int) -> None:
+        """Restart every vendor excluded this horizon, retiring one out of restarts or whose
+        restart fails (whatever a restart raises retires only that vendor)."""
+        for name in sorted(self.excluded):
+            if self.restarts[name] >= self.scenario.site.max_restarts:
+                self.retired.add(name)
+                self.event(k, "retired", name, f"{self.restarts[name]} restarts used")
+                continue
+            self.restarts[name] += 1
+            session = self.by_name[name]
+            try:
+                session.start(self.spec)
+                if self.current_limits is not None:  # the spec's limits no longer hold
+                    fault = session.constraints(self.current_limits, self.budget)
+                    if fault is not None:
+                        raise SessionError(fault)
+                self.event(k, "restart", name, f"restart {self.restarts[name]}")
+            except Exception as exc:
+                session.stop()
+                self.retired.add(name)
+                self.event(k, "retired", name, str(exc)[:500])
+
+    def hand_over(self, k: int, winner: str) -> None:
+        """The selector's winner takes the plant at ``k``, unless a site fault has not cleared
+        or the minimum dwell since the last switch has not passed."""
+        dt, dwell = self.dt, self.scenario.site.min_dwell_h
+        held = None
+        if self.monitor.faulty or self.link_down:
+            held = (f"site fault not cleared: "
+                    f"{', '.join(sorted(self.monitor.faulty)) or 'link to the cloud'}")
+        elif self.last_switch is not None and (k - self.last_switch) * dt < dwell - 1e-9 * dt:
+            held = (f"minimum dwell: {(k - self.last_switch) * dt:g} of {dwell:g} "
+                    f"{self.model.time_unit} since the last switch")
+        if held is not None:
+            self.event(k, "handover-held", winner, held)
+            return
+        self.event(k, "handover", winner, f"from {self.active}")
+        self.active = winner
+        self.pending_handover = True
+        self.last_switch = k
+
+    def result(self) -> RunResult:
+        N = self.N
+        self.Y_site[N] = self.monitor.sensors(self.injector.read(N, self.plant.measure()),
+                                              self.u_applied, self.d_prev).y
+        return RunResult(
+            scenario=self.scenario, controllers=[s.name for s in self.sessions],
+            t=np.arange(N + 1) * self.dt, y=self.Y, r=self.r, u=self.U, d=self.d,
+            active=self.active_log, shadow_y=self.Ysh, shadow_u=self.Ush,
+            horizons=self.horizons, events=self.events, timings_ns=self.clock.ns,
+            wall_s=time.perf_counter() - self.started,
+            hosting={s.name: s.hosting for s in self.sessions},
+            logs={s.name: list(s.log_paths) for s in self.sessions
+                  if isinstance(s, SandboxSession)},
+            y_site=self.Y_site, d_shadow=self.D_sh,
+        )

@@ -64,6 +64,13 @@ class SelectorSettings(BaseModel):
         default=None, ge=0, le=1, description="vendors rated below this are not eligible")
     currency: str = Field(default="USD", min_length=1, description="the currency the site pays in")
     resync_shadows: bool = False
+    real_ratio: Number = Field(
+        default=3.0, gt=1, description="the controller in control is flagged when its real "
+        "index over a horizon is more than this many times its shadow's and worse than the "
+        "local PI's shadow (docs/ratings.md)")
+    real_ratio_hard: Number | None = Field(
+        default=None, gt=1, description="past this many times, checked every sample, it loses "
+        "the plant at once; None: only at the horizon's end")
 
     @field_validator("W_e")
     @classmethod

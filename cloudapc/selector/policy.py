@@ -59,11 +59,12 @@ class Decision:
 
 def score(
     name: str, acc: IndexAccumulator, price: float, horizon: float, policy: Policy,
-    rating: float | None = None, currency: str | None = None,
+    rating: float | None = None, currency: str | None = None, distrusted: str | None = None,
 ) -> Score:
     """Score a horizon's accumulated index. A violation, a fault, a price above the site's
-    ceiling or a rating below its minimum makes a vendor ineligible; ``rating`` None (the
-    site's own controller) is never held to the minimum."""
+    ceiling, a rating below its minimum or a flag from being judged on the real plant
+    (``distrusted``: why) makes a vendor ineligible; ``rating`` None (the site's own
+    controller) is never held to the minimum."""
     moves = acc.moves if policy.index == "sse_du" else 0.0
     price_term = policy.price_weight * price * horizon
     reasons = []
@@ -78,6 +79,8 @@ def score(
         reasons.append(f"price {price:g}/h above the site's ceiling {policy.max_price:g}/h")
     if policy.min_rating is not None and rating is not None and rating < policy.min_rating:
         reasons.append(f"rating {rating:.3f} below the site's minimum {policy.min_rating:g}")
+    if distrusted is not None:
+        reasons.append(f"judged on the real plant: {distrusted}")
     total = acc.error + moves + price_term
     if not math.isfinite(total):
         reasons.append("non-finite index")

@@ -1,0 +1,91 @@
+"""The controller in control, judged on the real plant (docs/ratings.md, "Judged on the real
+plant").
+
+The selector ranks controllers by their shadows on its model; the one it hands the plant to is
+then also judged by what it really does. Over the samples a vendor drove the real plant in a
+horizon, its **real** index (the site's measurements against the set-point, weighted with
+``W_e``) is set against two figures from the same samples: its **predicted** index (its own
+shadow's, which won it the plant) and the **yardstick** (the site's local PI's shadow, an honest
+controller's on the same model). A vendor is flagged when its real index is more than
+``ratio`` times what its shadow predicted *and* worse than the local PI's shadow: the first
+says its shadow did not tell the truth, the second that the truth is worse than what the site's
+own controller would have done. Both are held against the real index less a **floor**: what an
+error of :data:`AT_SETPOINT` of each output's range would add over the same samples, the
+offset the conformance kit calls offset-free. At a steady state every index is tiny and its
+ratios mean nothing (1e-14 against 1e-26 is noise); the floor keeps them from counting.
+``ratio`` is the site's (``selector.real_ratio``); docs/ratings.md has the honest controllers'
+figures on the case study.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+#: an error this share of an output's range counts as being at the set-point (the kit's
+#: offset-free tolerance, ``conformance.checks.OFFSET_SHARE``)
+AT_SETPOINT = 0.002
+
+
+@dataclass(frozen=True, slots=True)
+class Judgement:
+    """One vendor's real index over the samples it drove in a horizon, against its shadow's."""
+
+    controller: str
+    real: float
+    predicted: float
+    yardstick: float
+    samples: int
+    floor: float
+    flagged: bool
+
+    def text(self, ratio: float) -> str:
+        times = self.real / self.predicted if self.predicted > 0 else float("inf")
+        return (f"real index {self.real:.4g} over {self.samples} samples in control is "
+                f"{times:.3g} x its shadow's {self.predicted:.4g} (allowed {ratio:g} x, above a "
+                f"floor of {self.floor:.2g}) and above the local PI's shadow {self.yardstick:.4g}")
+
+
+def flagged(real: float, predicted: float, yardstick: float, ratio: float, floor: float = 0.0
+            ) -> bool:
+    """The rule: the real index less ``floor`` is more than ``ratio`` times the prediction,
+    and worse than the yardstick."""
+    excess = real - floor
+    return excess > ratio * predicted and excess > yardstick
+
+
+class RealRecord:
+    """Running sums, per vendor in control this horizon, of its real and predicted indices and
+    the yardstick, sample by sample."""
+
+    def __init__(self, W_e: Sequence[float], spans: Sequence[float]) -> None:
+        self.W_e = tuple(W_e)
+        #: the floor's share of one sample: an error of AT_SETPOINT of every output's range
+        self.floor = sum(w * (AT_SETPOINT * s) ** 2 for w, s in zip(W_e, spans, strict=True))
+        self.sums: dict[str, list[float]] = {}  # name: [real, predicted, yardstick, samples]
+
+    def _e(self, r: Sequence[float], y: Sequence[float]) -> float:
+        return float(sum(w * (a - b) ** 2 for w, a, b in zip(self.W_e, r, y, strict=True)))
+
+    def add(self, name: str, r: Sequence[float], y_real: Sequence[float],
+            y_shadow: Sequence[float], y_yardstick: Sequence[float]) -> list[float]:
+        """One sample ``name`` drove: its sums so far."""
+        s = self.sums.setdefault(name, [0.0, 0.0, 0.0, 0])
+        s[0] += self._e(r, y_real)
+        s[1] += self._e(r, y_shadow)
+        s[2] += self._e(r, y_yardstick)
+        s[3] += 1
+        return s
+
+    def judgements(self, ratio: float) -> list[Judgement]:
+        """Every vendor that drove the plant this horizon, judged."""
+        return [self.judge(name, ratio) for name in self.sums]
+
+    def judge(self, name: str, ratio: float) -> Judgement:
+        real, pred, yard, n = self.sums[name]
+        floor = self.floor * n
+        return Judgement(name, real, pred, yard, int(n), floor,
+                         flagged(real, pred, yard, ratio, floor))
+
+    def reset(self) -> None:
+        self.sums.clear()

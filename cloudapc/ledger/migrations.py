@@ -122,7 +122,16 @@ def _stability() -> Migration:
     ))
 
 
-MIGRATIONS: tuple[Migration, ...] = (_initial(), _conformance(), _stability())
+def _excursion() -> Migration:
+    """Outputs past their hard bounds enter a score by how far and how long (issue 14,
+    docs/ratings.md): the excursion term of each score row. Rows from before read back NULL, as
+    they were hashed; they counted an excursion among their violations."""
+    return Migration(4, "excursion past the output bounds in the score", (), (
+        "ALTER TABLE scores ADD COLUMN excursion REAL",
+    ))
+
+
+MIGRATIONS: tuple[Migration, ...] = (_initial(), _conformance(), _stability(), _excursion())
 
 
 def ledger_tables() -> tuple[str, ...]:

@@ -406,7 +406,8 @@ class RunRecorder:
             led._append("scores", [{
                 "run_id": run, "horizon": h, "vendor": name,
                 "performance_index": s.index, "move_penalty": s.move_penalty,
-                "price_term": s.price_term, "total": s.total, "violations": s.violations,
+                "price_term": s.price_term, "excursion": s.excursion, "total": s.total,
+                "violations": s.violations,
                 "faults": faults_json(_clip(f) for f in s.faults[:MAX_FAULTS]),
                 "eligible": s.eligible,
                 "reason": _clip(s.reason), "rating": ratings.get(name),

@@ -103,6 +103,7 @@ class Prediction:
 def _add(total: IndexAccumulator, part: IndexAccumulator) -> None:
     total.error += part.error
     total.moves += part.moves
+    total.excursion += part.excursion
     total.violations += part.violations
     total.faults.extend(part.faults)
 
@@ -146,8 +147,8 @@ def simulate(plan: PredictionPlan, sessions: Sequence[Session],
     U = {n: np.empty((N, model.n_u)) for n in names}
     for n in names:
         Y[n][0] = [x[n][i] for i in out]
-    acc = {n: IndexAccumulator(scenario.W_e, scenario.W_u) for n in names}
-    whole = {n: IndexAccumulator(scenario.W_e, scenario.W_u) for n in names}
+    acc = {n: IndexAccumulator(scenario.W_e, scenario.W_u, scenario.Psi) for n in names}
+    whole = {n: IndexAccumulator(scenario.W_e, scenario.W_u, scenario.Psi) for n in names}
     faults: dict[str, tuple[float, str]] = {}
     horizons: list[PredictedHorizon] = []
 

@@ -64,6 +64,7 @@ def report(c: Competition) -> dict[str, Any]:
                 "scores": {n: s.total for n, s in h.scores.items()},
                 "eligible": {n: s.eligible for n, s in h.scores.items()},
                 "reasons": {n: s.reason for n, s in h.scores.items() if s.reason},
+                "excursions": {n: s.excursion for n, s in h.scores.items() if s.excursion},
                 "winner": h.winner,
                 "judged": {j.controller: {"real": j.real, "predicted": j.predicted,
                                           "yardstick": j.yardstick, "samples": j.samples,

@@ -137,7 +137,7 @@ class Loop:
         self.shadows = {s.name for s in sessions} if compete else set()
         self.x_sh = {n: model.x_nominal.tolist() for n in self.shadows}
         self.u_sh = {n: model.u_nominal.tolist() for n in self.shadows}
-        self.acc = {s.name: IndexAccumulator(sc.W_e, sc.W_u) for s in sessions}
+        self.acc = {s.name: IndexAccumulator(sc.W_e, sc.W_u, sc.Psi) for s in sessions}
         self.clamps = dict.fromkeys(self.by_name, 0)
         self.excluded: set[str] = set()  # a verdict this horizon: no more ticks until restart
         self.retired: set[str] = set()   # out of restarts, or failed to restart: out for the run
@@ -340,7 +340,7 @@ class Loop:
         self.Y[k + 1] = self.plant.measure()
         y = self.Y[k + 1]
         if not all(lo <= v <= hi for v, lo, hi in zip(y, *self.bounds, strict=True)):
-            self.clamps[self.active] += 1  # the real plant outside a hard bound under it
+            # the real plant outside a hard bound under it: an incident, not an exclusion
             self.event(k + 1, "output-bound", self.active, f"y = {y.tolist()}", active=True)
         self.active_log.append(self.active)
 

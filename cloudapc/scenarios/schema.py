@@ -36,6 +36,9 @@ Trace = list[tuple[float, float]]
 
 #: Performance weights a plant publishes when the scenario names none (seed 4.5: W_e = Q).
 DEFAULT_W_E: dict[str, tuple[float, ...]] = {"surge-tank": (1e-3, 1.0)}
+#: The weight of an output's excursion past its hard bound, squared, per sample: the seed's MPC
+#: slack penalty Psi (section 4.3, in the units of W_e), for a plant whose scenario names none.
+DEFAULT_PSI = 1e7
 
 
 class ScenarioError(ValueError):
@@ -57,6 +60,9 @@ class SelectorSettings(BaseModel):
         default=None, description="diagonal, one weight per output")
     W_u: list[Annotated[Number, Field(ge=0)]] | None = Field(
         default=None, description="diagonal, one weight per input")
+    Psi: list[Annotated[Number, Field(ge=0)]] | None = Field(
+        default=None, description="one weight per output: its excursion past a hard bound, "
+        "squared, per sample, enters the index (default the seed's slack penalty, 1e7)")
     price_weight: Number = Field(default=0.0, ge=0)
     max_price: Number | None = Field(
         default=None, ge=0, description="price ceiling per hour: dearer vendors are not eligible")
@@ -222,6 +228,8 @@ class Scenario(BaseModel):
             raise ValueError(f"selector.W_e needs {plant.n_y} weights, one per output")
         if sel.W_u is not None and len(sel.W_u) != plant.n_u:
             raise ValueError(f"selector.W_u needs {plant.n_u} weights, one per input")
+        if sel.Psi is not None and len(sel.Psi) != plant.n_y:
+            raise ValueError(f"selector.Psi needs {plant.n_y} weights, one per output")
         if sel.resync_shadows and not plant.all_measured():
             raise ValueError("selector.resync_shadows needs every state measured")
         if self.scale_for_vendors:
@@ -277,6 +285,12 @@ class Scenario(BaseModel):
         if self.selector.W_e is not None:
             return tuple(self.selector.W_e)
         return DEFAULT_W_E.get(self.plant, (1.0,) * self.model.n_y)
+
+    @property
+    def Psi(self) -> tuple[float, ...]:
+        if self.selector.Psi is not None:
+            return tuple(self.selector.Psi)
+        return (DEFAULT_PSI,) * self.model.n_y
 
     @property
     def W_u(self) -> tuple[float, ...]:

@@ -18,13 +18,18 @@ def sse_per_output(r: np.ndarray, y: np.ndarray) -> np.ndarray:
 class IndexAccumulator:
     """Accumulates one vendor's index over one horizon, sample by sample (the hot path).
 
-    ``W_e (n_y,)`` and ``W_u (n_u,)`` are the diagonals of the weighting matrices.
+    ``W_e (n_y,)`` and ``W_u (n_u,)`` are the diagonals of the weighting matrices. ``Psi
+    (n_y,)`` weighs an output's excursion past its hard bound, squared, per sample (the MPCs'
+    slack penalty): it enters the index as ``excursion``. Without ``Psi`` an excursion is a
+    violation instead (the conformance kit's experiments).
     """
 
     W_e: tuple[float, ...]
     W_u: tuple[float, ...]
+    Psi: tuple[float, ...] = ()
     error: float = 0.0
     moves: float = 0.0
+    excursion: float = 0.0
     violations: int = 0
     faults: list[str] = field(default_factory=list)
 
@@ -32,7 +37,17 @@ class IndexAccumulator:
         self.error += sum(w * (a - b) ** 2 for w, a, b in zip(self.W_e, r, y, strict=True))
         self.moves += sum(w * m * m for w, m in zip(self.W_u, du, strict=True))
 
+    def outside(self, y: list[float], lo: list[float], hi: list[float]) -> None:
+        """Count an output outside its hard bounds: by how far, or as a violation."""
+        over = [max(0.0, v - h, l_ - v) for v, l_, h in zip(y, lo, hi, strict=True)]
+        if not any(over):
+            return
+        if self.Psi:
+            self.excursion += sum(p * o * o for p, o in zip(self.Psi, over, strict=True))
+        else:
+            self.violations += 1
+
     def reset(self) -> None:
-        self.error = self.moves = 0.0
+        self.error = self.moves = self.excursion = 0.0
         self.violations = 0
         self.faults = []

@@ -35,7 +35,10 @@ class Policy:
 
 @dataclass(frozen=True, slots=True)
 class Score:
-    """One controller's score over one horizon; the lowest ``total`` among the eligible wins."""
+    """One controller's score over one horizon; the lowest ``total`` among the eligible wins.
+    ``excursion``: its outputs past their hard bounds (``IndexAccumulator.outside``), part of
+    the total. ``barred``: not eligible for a reason other than MV violations (a fault, price,
+    rating, a flag from the real plant), so not even when nobody is clean."""
 
     name: str
     index: float
@@ -45,10 +48,12 @@ class Score:
     faults: tuple[str, ...]
     eligible: bool
     reason: str
+    excursion: float = 0.0
+    barred: bool = False
 
     @property
     def total(self) -> float:
-        return self.index + self.move_penalty + self.price_term
+        return self.index + self.move_penalty + self.price_term + self.excursion
 
 
 @dataclass(frozen=True, slots=True)
@@ -68,8 +73,6 @@ def score(
     moves = acc.moves if policy.index == "sse_du" else 0.0
     price_term = policy.price_weight * price * horizon
     reasons = []
-    if acc.violations:
-        reasons.append(f"{acc.violations} MV bound or rate-limit violation(s)")
     if acc.faults:
         reasons.append(f"fault: {acc.faults[0]}")
     priced = policy.max_price is not None or policy.price_weight > 0
@@ -81,28 +84,37 @@ def score(
         reasons.append(f"rating {rating:.3f} below the site's minimum {policy.min_rating:g}")
     if distrusted is not None:
         reasons.append(f"judged on the real plant: {distrusted}")
-    total = acc.error + moves + price_term
+    total = acc.error + moves + price_term + acc.excursion
     if not math.isfinite(total):
         reasons.append("non-finite index")
+    barred = bool(reasons)
+    if acc.violations:
+        reasons.insert(0, f"{acc.violations} MV bound or rate-limit violation(s)")
     return Score(name=name, index=acc.error, move_penalty=moves, price_term=price_term,
                  violations=acc.violations, faults=tuple(acc.faults), eligible=not reasons,
-                 reason="; ".join(reasons))
+                 reason="; ".join(reasons), excursion=acc.excursion, barred=barred)
 
 
 def select(
     scores: Mapping[str, Score], active: str, fallback: str, policy: Policy | None = None
 ) -> Decision:
     """The eligible controller with the lowest total. The active one keeps the plant unless the
-    best beats it by the policy's margin (on a tie, too). If none is eligible the plant goes to
+    best beats it by the policy's margin (on a tie, too). If none is eligible, the least
+    violating of those ineligible for MV violations alone (fewest, then lowest total) wins, the
+    active one keeping the plant on a tie; if every one is barred otherwise, the plant goes to
     ``fallback`` (the local controller on site).
     """
     policy = policy or Policy()
     eligible = [s for s in scores.values() if s.eligible]
     if not eligible:
-        return Decision(winner=fallback, handover=active != fallback)
+        violating = [s for s in scores.values() if s.violations and not s.barred]
+        if not violating:
+            return Decision(winner=fallback, handover=active != fallback)
+        least = min(s.violations for s in violating)
+        eligible = [s for s in violating if s.violations == least]
     best = min(eligible, key=lambda s: s.total)
     current = scores.get(active)
-    if current is not None and current.eligible and not (
+    if current is not None and any(s.name == active for s in eligible) and not (
             best.total < current.total * (1.0 - policy.margin_rel) - policy.margin_abs):
         return Decision(winner=active, handover=False)
     return Decision(winner=best.name, handover=best.name != active)

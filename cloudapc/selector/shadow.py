@@ -45,9 +45,9 @@ def shadow_move(model: PlantModel, safety: Clamp, acc: IndexAccumulator, x: list
                 ) -> tuple[list[float], list[float], list[float]]:
     """One sample of a controller's loop on the selector's model: its ``move`` (None: no
     answer, the input is held) clamped by the safety layer (a clamp is a violation), the model
-    advanced from ``x`` under ``d``, the index added to ``acc`` (an output outside its hard
-    ``bounds``, from :func:`output_bounds`, is a violation too). Returns the next state, the
-    input applied and the next outputs."""
+    advanced from ``x`` under ``d``, the index added to ``acc`` (and an output outside its hard
+    ``bounds``, from :func:`output_bounds`: its excursion, ``IndexAccumulator.outside``).
+    Returns the next state, the input applied and the next outputs."""
     if move is None:
         applied = u
     else:
@@ -58,6 +58,6 @@ def shadow_move(model: PlantModel, safety: Clamp, acc: IndexAccumulator, x: list
     x_next = rk4_step(model, x, applied, d, model.dt)
     y_next = [x_next[i] for i in model.output_states]
     if not all(lo <= v <= hi for v, lo, hi in zip(y_next, *bounds, strict=True)):
-        acc.violations += 1
+        acc.outside(y_next, *bounds)
     acc.add(r_next, y_next, du)
     return x_next, applied, y_next

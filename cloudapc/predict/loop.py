@@ -108,8 +108,10 @@ def _add(total: IndexAccumulator, part: IndexAccumulator) -> None:
     total.faults.extend(part.faults)
 
 
-def _rank_key(s: Score) -> tuple[bool, float]:
-    return (not s.eligible, s.total if math.isfinite(s.total) else math.inf)
+def _rank_key(s: Score) -> tuple[bool, bool, int, float]:
+    """The eligible first, then the least violating, then the barred (docs/selection.md)."""
+    return (not s.eligible, s.barred or not s.violations, s.violations,
+            s.total if math.isfinite(s.total) else math.inf)
 
 
 def simulate(plan: PredictionPlan, sessions: Sequence[Session],
@@ -118,7 +120,8 @@ def simulate(plan: PredictionPlan, sessions: Sequence[Session],
 
     A controller that faults (a verdict: timeout, crash, protocol, non-finite, shape) gets no
     more ticks, its input is held for the rest of the trace and it is not eligible; a clamped
-    move or an output outside a hard bound is a violation, as in a competition's shadow loop.
+    move is a violation and an output outside a hard bound an excursion in the index, as in a
+    competition's shadow loop (docs/selection.md).
     ``ratings``: held against the policy's ``min_rating`` (neutral without); a prediction never
     changes them.
     """
@@ -202,7 +205,7 @@ def simulate(plan: PredictionPlan, sessions: Sequence[Session],
     ranking = [Ranked(rank=i + 1, controller=n, score=totals[n], price=infos[n].price,
                       currency=infos[n].currency, rating=rating[n], horizons_won=won[n],
                       hosting=hosting[n]) for i, n in enumerate(order)]
-    selected = ranking[0].controller if ranking[0].score.eligible else LOCAL_PI_NAME
+    selected = select(totals, NO_INCUMBENT, LOCAL_PI_NAME, policy).winner
     return Prediction(plan=plan, ranking=ranking, horizons=horizons, selected=selected,
                       t=np.arange(N + 1) * dt, r=r, d=d, y=Y, u=U, faults=faults,
                       wall_s=time.perf_counter() - started)

@@ -143,7 +143,7 @@ class Loop:
         self.retired: set[str] = set()   # out of restarts, or failed to restart: out for the run
         self.restarts = dict.fromkeys(self.by_name, 0)
         #: the controller in control judged on the real plant (selector/judge.py)
-        self.real_record = RealRecord(sc.W_e, [o.hi - o.lo for o in model.outputs])
+        self.real_record = RealRecord(sc.W_e, sc.Psi, self.bounds)
         self.distrusted: dict[str, str] = {}  # flagged: why; eligible no more this run
         self.flagged_now: set[str] = set()   # flagged this horizon: not paid for it
 

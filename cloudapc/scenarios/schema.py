@@ -60,7 +60,7 @@ class SelectorSettings(BaseModel):
         default=None, description="diagonal, one weight per output")
     W_u: list[Annotated[Number, Field(ge=0)]] | None = Field(
         default=None, description="diagonal, one weight per input")
-    Psi: list[Annotated[Number, Field(ge=0)]] | None = Field(
+    Psi: list[Annotated[Number, Field(gt=0)]] | None = Field(
         default=None, description="one weight per output: its excursion past a hard bound, "
         "squared, per sample, enters the index (default the seed's slack penalty, 1e7)")
     price_weight: Number = Field(default=0.0, ge=0)
@@ -84,6 +84,13 @@ class SelectorSettings(BaseModel):
         if w is not None and not any(v > 0 for v in w):
             raise ValueError("at least one output weight must be positive")
         return w
+
+    @model_validator(mode="after")
+    def _hard_above_ratio(self) -> SelectorSettings:
+        if self.real_ratio_hard is not None and self.real_ratio_hard < self.real_ratio:
+            raise ValueError(f"real_ratio_hard = {self.real_ratio_hard} is below real_ratio = "
+                             f"{self.real_ratio}: the hard threshold must be the higher")
+        return self
 
 
 class SiteSettings(BaseModel):

@@ -3,6 +3,7 @@ hot path, and eq. min sse total over a whole run."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -39,7 +40,8 @@ class IndexAccumulator:
 
     def outside(self, y: list[float], lo: list[float], hi: list[float]) -> None:
         """Count an output outside its hard bounds: by how far, or as a violation."""
-        over = [max(0.0, v - h, l_ - v) for v, l_, h in zip(y, lo, hi, strict=True)]
+        over = [max(0.0, v - h, l_ - v) if v == v else math.inf  # NaN: past any bound
+                for v, l_, h in zip(y, lo, hi, strict=True)]
         if not any(over):
             return
         if self.Psi:

@@ -4,7 +4,8 @@ plant").
 The selector ranks controllers by their shadows on its model; the one it hands the plant to is
 then also judged by what it really does. Over the samples a vendor drove the real plant in a
 horizon, its **real** index (the site's measurements against the set-point, weighted with
-``W_e``) is set against two figures from the same samples: its **predicted** index (its own
+``W_e``, and their excursions past the hard bounds, weighted with ``Psi``, as a shadow is
+scored) is set against two figures from the same samples: its **predicted** index (its own
 shadow's, which won it the plant) and the **yardstick** (the site's local PI's shadow, an honest
 controller's on the same model). A vendor is flagged when its real index is more than
 ``ratio`` times what its shadow predicted *and* worse than the local PI's shadow: the first
@@ -58,14 +59,23 @@ class RealRecord:
     """Running sums, per vendor in control this horizon, of its real and predicted indices and
     the yardstick, sample by sample."""
 
-    def __init__(self, W_e: Sequence[float], spans: Sequence[float]) -> None:
-        self.W_e = tuple(W_e)
+    def __init__(self, W_e: Sequence[float], Psi: Sequence[float],
+                 bounds: tuple[Sequence[float], Sequence[float]]) -> None:
+        self.W_e, self.Psi = tuple(W_e), tuple(Psi)
+        self.lo, self.hi = (tuple(b) for b in bounds)
+        spans = [h - lo for lo, h in zip(self.lo, self.hi, strict=True)]
         #: the floor's share of one sample: an error of AT_SETPOINT of every output's range
         self.floor = sum(w * (AT_SETPOINT * s) ** 2 for w, s in zip(W_e, spans, strict=True))
         self.sums: dict[str, list[float]] = {}  # name: [real, predicted, yardstick, samples]
 
     def _e(self, r: Sequence[float], y: Sequence[float]) -> float:
-        return float(sum(w * (a - b) ** 2 for w, a, b in zip(self.W_e, r, y, strict=True)))
+        """One sample's index as the selector scores it: the tracking error and the
+        excursion past the hard bounds (docs/selection.md)."""
+        e = sum(w * (a - b) ** 2 for w, a, b in zip(self.W_e, r, y, strict=True))
+        for p, v, lo, hi in zip(self.Psi, y, self.lo, self.hi, strict=True):
+            over = max(0.0, v - hi, lo - v)
+            e += p * over * over
+        return float(e)
 
     def add(self, name: str, r: Sequence[float], y_real: Sequence[float],
             y_shadow: Sequence[float], y_yardstick: Sequence[float]) -> list[float]:

@@ -110,13 +110,17 @@ def test_history_spans_runs_and_the_run_counts_what_the_sql_counts(ledger: Ledge
           Event(300, 0.6, "output-bound", "a", "y", active=True)]),
         (_horizon(2, "b", "b", a=_score("a", faults=("crash: boom",))),
          [Event(600, 1.2, "fault", "a", "boom", "crash")]),
+        # judged on the real plant (selector/judge.py): an incident, in both countings
+        (_horizon(3, "b", "a"), [Event(1000, 2.0, "underperformed", "b", "z", active=True)]),
     ]
     book = _write(ledger, crafted)
+    assert book.history["b"].incidents == 1
     assert {n: ledger.histories()[n] for n in NAMES} == {n: book.history[n] for n in NAMES}
     book2 = _write(ledger, crafted)  # a second run adds to the same history
     again = ledger.histories()
     assert again == book2.history
-    assert again["a"].horizons_scored == 6 and again["a"].faults == 2
+    assert again["a"].horizons_scored == 8 and again["a"].faults == 2
+    assert again["b"].incidents == 2
     assert again["a"].incidents == 2  # one horizon with two incidents counts once, per run
 
 
@@ -138,3 +142,32 @@ def test_long_and_many_fault_texts_are_clipped_one_by_one(ledger: Path) -> None:
     assert all(f.startswith(f"crash: {i} ") and len(f) <= MAX_TEXT + 10
                for i, f in enumerate(faults))
     assert ledger.verify()[0].ok
+
+
+def test_a_ledger_from_before_excursions_migrates_and_verifies(tmp_path: Path,
+                                                               monkeypatch: pytest.MonkeyPatch
+                                                               ) -> None:
+    """Schema 4 adds the scores' excursion column: a schema-3 ledger's rows read back NULL
+    there, as they were hashed, and the chain still verifies with new rows after them."""
+    from cloudapc.ledger import store as ledger_store
+    from cloudapc.ledger.migrations import MIGRATIONS
+
+    path = tmp_path / "old.db"
+    append = Ledger._append
+
+    def as_before(self: Ledger, table: str, rows: Sequence[dict[str, object]]) -> list[int]:
+        return append(self, table, [{k: v for k, v in r.items() if k != "excursion"}
+                                    for r in rows])  # what a schema-3 cloudapc wrote
+
+    with monkeypatch.context() as before:
+        before.setattr(ledger_store, "MIGRATIONS", MIGRATIONS[:3])
+        before.setattr(ledger_store, "LATEST", 3)
+        before.setattr(Ledger, "_append", as_before)
+        with Ledger(path) as old:
+            _write(old, [(_horizon(0, "local-pi", "a"), [])])
+            assert old.verify()[0].ok
+    with Ledger(path) as led:  # migrated to schema 4
+        _write(led, [(_horizon(0, "local-pi", "a"), [])])
+        assert led.verify()[0].ok
+        rows = led.rows("SELECT run_id, excursion FROM scores ORDER BY seq")
+    assert {r["run_id"]: r["excursion"] for r in rows} == {1: None, 2: 0.0}

@@ -5,6 +5,7 @@ only if it really is the least violating."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
@@ -29,6 +30,10 @@ def test_an_excursion_enters_the_index_by_how_far_and_how_long() -> None:
     kit = IndexAccumulator((1.0, 1.0), (0.0, 0.0))  # no Psi: the kit's experiments
     kit.outside([5.0, 1.502], [0.0, 1.0], [17.0, 1.5])
     assert kit.violations == 1 and kit.excursion == 0.0
+    kit.outside([math.nan, 1.4], [0.0, 1.0], [17.0, 1.5])  # a NaN is past any bound
+    assert kit.violations == 2
+    acc.outside([math.nan, 1.4], [0.0, 1.0], [17.0, 1.5])
+    assert acc.excursion == math.inf
 
 
 def _violating(name: str, violations: int, total: float, fault: str | None = None):  # type: ignore[no-untyped-def]

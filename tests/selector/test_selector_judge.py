@@ -22,7 +22,7 @@ from cloudapc.runtime import (
     run,
     scenario_spec,
 )
-from cloudapc.scenarios import Scenario, load_scenario, parse_scenario
+from cloudapc.scenarios import Scenario, ScenarioError, load_scenario, parse_scenario
 from cloudapc.selector import RealRecord, flagged
 from cloudapc.site import LOCAL_PI_NAME
 from cloudapc.site.local_pi import LocalPI
@@ -85,11 +85,15 @@ def test_the_rule_needs_both_a_broken_promise_and_a_worse_plant() -> None:
     # PI's 1.4e-14): the floor, an error of 0.2 % of each range, keeps it from counting
     assert flagged(real=1.9e-14, predicted=9e-27, yardstick=1.4e-14, ratio=3)
     assert not flagged(real=1.9e-14, predicted=9e-27, yardstick=1.4e-14, ratio=3, floor=2e-6)
-    rec = RealRecord((1.0, 2.0), spans=(10.0, 1.0))
+    rec = RealRecord((1.0, 2.0), (100.0, 100.0), ([-5.0, 0.0], [5.0, 1.0]))
     rec.add("a", [1.0, 1.0], [0.0, 1.0], [1.0, 0.0], [1.0, 1.0])
     (j,) = rec.judgements(3.0)
     assert (j.real, j.predicted, j.yardstick, j.samples) == (1.0, 2.0, 0.0, 1)
     assert j.floor == pytest.approx(1.0 * 0.02 ** 2 + 2.0 * 0.002 ** 2)
+    # an excursion past a hard bound counts on the real plant as in the shadow: Psi x its square
+    rec.add("a", [1.0, 1.0], [1.0, 1.1], [1.0, 1.0], [1.0, 1.0])
+    (j,) = rec.judgements(3.0)
+    assert j.real == pytest.approx(1.0 + 2.0 * 0.1 ** 2 + 100.0 * 0.1 ** 2)
 
 
 def test_a_shadow_good_real_bad_vendor_is_flagged_and_loses_the_plant(
@@ -130,6 +134,14 @@ def test_past_the_hard_threshold_it_loses_the_plant_at_once() -> None:
     assert "judged on the real plant" in fallbacks[0].detail
     assert r.active[flag.k] == LOCAL_PI_NAME
     assert "two-faced" not in r.active[flag.k:]
+    # the same test as at the horizon's end, at the hard ratio: no judgement contradicts it
+    (j,) = r.horizons[1].judged
+    assert j.flagged
+
+
+def test_the_hard_threshold_is_the_higher_one() -> None:
+    with pytest.raises(ScenarioError, match="real_ratio_hard = 2.0 is below real_ratio = 3"):
+        parse_scenario(_case_study_text() + "\n[selector]\nreal_ratio_hard = 2.0\n")
 
 
 def _case_study_text() -> str:
@@ -142,5 +154,5 @@ def test_no_honest_controller_is_flagged_on_the_case_study(case_study: Competiti
     assert p.count("underperformed") == 0
     judged = [j for h in p.horizons for j in h.judged]
     assert judged, "somebody drove the plant after the first horizon"
-    for j in judged:
-        assert j.real < 2 * j.predicted, j
+    for j in judged:  # at rest (under the floor) a ratio is noise, and no promise is broken
+        assert j.real < 2 * j.predicted or j.real < j.floor, j

@@ -9,7 +9,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
 from cloudapc.conformance.guard import Stability, guard_horizon, not_checked
-from cloudapc.ledger import Ledger, RatingBook, VendorEntry
+from cloudapc.ledger import NEUTRAL, Ledger, RatingBook, VendorEntry
 from cloudapc.market import PluginEntry, SandboxSettings, Session, registry
 from cloudapc.market.registry import shown
 from cloudapc.market.sandboxed import Isolation, isolation
@@ -200,9 +200,10 @@ def compete(
             if recorder is None:
                 return run(scenario, sessions, progress=tick(label))
             assert ledger is not None
+            book = RatingBook(ledger.histories())
             try:
-                result = run(scenario, sessions, progress=tick(label), recorder=recorder,
-                             ratings=RatingBook(ledger.histories()))
+                result = run(scenario, sessions, first_controller(scenario, sessions, book),
+                             progress=tick(label), recorder=recorder, ratings=book)
             except BaseException as exc:
                 with contextlib.suppress(Exception):  # the error that stopped it comes first
                     recorder.end("failed", f"{type(exc).__name__}: {exc}")
@@ -229,6 +230,19 @@ def compete(
                        run_id=None if recorder is None else recorder.run_id,
                        ledger_write_ns=[] if recorder is None else recorder.write_ns,
                        scaled_for_vendors=hosting.scale_for_vendors, isolation=isolated)
+
+
+def first_controller(scenario: Scenario, sessions: Sequence[Session], book: RatingBook) -> str:
+    """Who holds the first horizon (``[selector] first``, docs/selection.md): the local PI, as
+    in the seed; or, by ``"rating"``, the running vendor with the best rating in the ledger,
+    if it is above a new vendor's (``NEUTRAL``) and the site's ``min_rating`` (a tie: the
+    first in the run's order). No vendor has such a record: the local PI."""
+    if scenario.selector.first == "local-pi":
+        return LOCAL_PI_NAME
+    least = max(NEUTRAL, scenario.selector.min_rating or 0.0)
+    rated = [(book.rating(s.name), s.name) for s in sessions if s.name != LOCAL_PI_NAME]
+    best = max((r for r in rated if r[0] > least), key=lambda r: r[0], default=None)
+    return LOCAL_PI_NAME if best is None else best[1]
 
 
 def _vendor_entries(sessions: Sequence[Session], plugins: dict[str, PluginEntry],

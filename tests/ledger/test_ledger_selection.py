@@ -130,3 +130,25 @@ def test_a_price_in_another_currency_is_not_compared() -> None:
                                                          currency="JPY").reason
     assert score("x", acc, 5.0, 0.5, site, currency="USD").eligible
     assert score("x", acc, 5.0, 0.5, Policy(), currency="JPY").eligible  # price not counted
+
+
+def test_by_rating_the_best_rated_vendor_holds_the_first_horizon(tmp_path: Path,
+                                                                  unrestricted: Competition
+                                                                  ) -> None:
+    """``[selector] first = "rating"``: with a record in the ledger, the vendor rated best above
+    a new vendor's takes the plant at the first sample, bumplessly from the nominal input;
+    with no record (a fresh ledger) the local PI holds it, as in the seed."""
+    rated = _scenario(tmp_path, 'first = "rating"')
+    with Ledger(tmp_path / "fresh.db") as led:
+        fresh = _compete(rated, led)
+    assert fresh.platform.active[0] == "local-pi"
+    history = tmp_path / "history.db"
+    with Ledger(history) as led:
+        _compete(_scenario(tmp_path), led)
+        ratings = {n: h.rating for n, h in led.histories().items()}
+        c = _compete(rated, led)
+    best = max((n for n in ratings if n != "local-pi"), key=ratings.__getitem__)
+    assert ratings[best] > 0.5
+    assert c.platform.active[0] == best and c.platform.horizons[0].active == best
+    assert c.platform.events[0].kind != "fallback"
+    assert c.platform.sse_total < unrestricted.platform.sse_total

@@ -182,6 +182,10 @@ def test_constraint_changes_reach_every_controller_and_the_safety_layer(data_dir
         assert h1[name].violations == 0, h1[name].reason
     # the decoupled PI's shadow cannot hold the level with the feed cut to 650 at 20 per
     # sample when the feed density drops at 0.6 h: its level leaves the 3 m3 bound, which
-    # counts as violations (of outputs; it never breaks an MV limit)
-    pi = r.shadow_y["local-pi"][k0:, scenario.model.index("outputs", "v")]
-    assert h1["local-pi"].violations == int(np.sum(pi[1:] < 3.0)) > 0
+    # counts in its index by how far and how long (docs/selection.md), not as a violation: it
+    # never breaks an MV limit
+    v = scenario.model.index("outputs", "v")
+    pi = r.shadow_y["local-pi"][k0 + 1:, v]
+    below = pi[pi < 3.0]
+    assert h1["local-pi"].violations == 0 and below.size > 0
+    assert h1["local-pi"].excursion == pytest.approx(scenario.Psi[v] * np.sum((3.0 - below) ** 2))

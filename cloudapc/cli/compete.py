@@ -132,8 +132,10 @@ def cmd_compete(args: argparse.Namespace) -> int:
     out.print(f"[bold]{p.scenario.name}[/]: {p.scenario.description}")
     out.print(table2(c))
     out.print(table3(c))
-    out.print(f"violations on the real plant: {p.count('clamp') + p.count('output-bound')}, "
-              f"faults: {p.count('fault')}, "
+    out.print(f"violations on the real plant: {p.count('clamp') + p.count('output-bound')} "
+              f"({p.count('clamp')} moves clamped, {p.count('output-bound')} samples past an "
+              f"output bound), faults: {p.count('fault')}, "
+              f"flagged on the real plant: {p.count('underperformed')}, "
               f"handovers: {p.count('handover')}, fallbacks: {p.count('fallback')}, "
               f"restarts: {p.count('restart')}")
     for e in p.events:

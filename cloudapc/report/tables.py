@@ -28,10 +28,12 @@ def table2(c: Competition) -> Table:
 
 
 def table3(c: Competition) -> Table:
-    """Each controller's shadow index per horizon; the winner in green, ineligible marked *."""
+    """Each controller's shadow index per horizon; the winner in green, ineligible marked *,
+    a total with an excursion past a hard output bound marked ^ (docs/selection.md)."""
     p = c.platform
     unit = p.scenario.model.time_unit
-    t = Table(title="Table 3: shadow index per evaluation horizon (* = not eligible)")
+    t = Table(title="Table 3: shadow index per evaluation horizon (* = not eligible, ^ = with "
+                    "an excursion past an output bound)")
     t.add_column(f"horizon ({unit})")
     t.add_column("active")
     for name in p.controllers:
@@ -44,7 +46,7 @@ def table3(c: Competition) -> Table:
             if s is None:
                 cells.append("-")
                 continue
-            text = f"{s.total:.3e}" + ("" if s.eligible else "*")
+            text = f"{s.total:.3e}" + ("^" if s.excursion else "") + ("" if s.eligible else "*")
             cells.append(f"[bold green]{text}[/]" if name == h.winner else text)
         t.add_row(f"{h.start:g} - {h.end:g}", h.active, *cells, h.winner)
     return t

@@ -22,6 +22,7 @@ from typing import Any
 
 import pytest
 from fixture_dists import build_wheels, store_path
+from market_support import hold_source
 
 from cloudapc.market.discovery import PluginEntry
 from cloudapc.market.registry import RESERVED, build, name_problem, skeleton
@@ -32,33 +33,6 @@ from cloudapc.site import LOCAL_PI_NAME
 ROOT = Path(__file__).resolve().parents[2]
 SHORT = ROOT / "tests" / "data" / "short.toml"
 CYRILLIC = "lm\u0440c"  # lmрc
-
-CONTROLLER = '''
-import os, sys
-from cloudapc.protocol import Controller, ControllerInfo, hookimpl
-
-
-class Hold(Controller):
-    """Holds the inputs where they are: sane, and inside every limit."""
-
-    info = ControllerInfo(name={name!r}, version="0.0.1", vendor={vendor!r}, price={price},
-                          bandwidth=10.0)
-
-    def init(self, spec):
-        pass
-
-    def shadow_step(self, obs):
-        return obs.u_prev
-
-    def step(self, obs):
-        return obs.u_prev
-
-{extra}
-
-@hookimpl
-def cloudapc_controller():
-    return Hold()
-'''
 
 # at import, inside the host: write a Welcome of lmpc's on the host's own wire fd
 FORGE = '''
@@ -191,8 +165,8 @@ def claimants(tmp_path_factory: pytest.TempPathFactory) -> Claimants:
         (src / dist / module).mkdir(parents=True)
         (src / dist / "pyproject.toml").write_text(
             PYPROJECT.format(dist=dist, entry=entry, module=module), encoding="utf-8")
-        (src / dist / module / "__init__.py").write_text(CONTROLLER.format(
-            name=name, vendor=vendor, price=price, extra=extra), encoding="utf-8")
+        (src / dist / module / "__init__.py").write_text(
+            hold_source(name, vendor, price, extra), encoding="utf-8")
     wheels = build_wheels(sorted(src.iterdir()), work / "wheels", work)
     out = Claimants(work / "store", work / "environment", {})
     trust = TrustStore.load(work / "trust")

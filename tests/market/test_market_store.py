@@ -19,6 +19,7 @@ import zipfile
 from pathlib import Path
 
 import pytest
+from market_support import hold_source
 
 from cloudapc.market.discovery import (
     ENV,
@@ -30,28 +31,6 @@ from cloudapc.market.discovery import (
 from cloudapc.market.registry import registry
 from cloudapc.market.store import StoreError, inspect_wheel, install, install_all, uninstall
 from cloudapc.market.trust import TrustStore
-
-CONTROLLER = '''
-from cloudapc.protocol import Controller, ControllerInfo, hookimpl
-
-
-class Hold(Controller):
-    info = ControllerInfo(name="{name}", version="1.0", vendor="Store Ltd", bandwidth=10.0)
-
-    def init(self, spec):
-        pass
-
-    def shadow_step(self, obs):
-        return obs.u_prev
-
-    def step(self, obs):
-        return obs.u_prev
-
-
-@hookimpl
-def cloudapc_controller():
-    return Hold()
-'''
 
 
 def make_wheel(folder: Path, name: str = "held", *, dist: str | None = None,
@@ -67,7 +46,7 @@ def make_wheel(folder: Path, name: str = "held", *, dist: str | None = None,
         eps += "[console_scripts]\n" + "".join(f"{k} = {v}\n" for k, v in scripts.items())
     meta = (f"Metadata-Version: 2.1\nName: {dist}\nVersion: {version}\n"
             + "".join(f"Requires-Dist: {r}\n" for r in requires))
-    files = {f"{pkg}/__init__.py": CONTROLLER.format(name=name), **(extra or {}),
+    files = {f"{pkg}/__init__.py": hold_source(name), **(extra or {}),
              f"{info}/METADATA": meta, f"{info}/entry_points.txt": eps,
              f"{info}/WHEEL": "Wheel-Version: 1.0\nGenerator: hand\nRoot-Is-Purelib: true\n"
                               "Tag: py3-none-any\n"}

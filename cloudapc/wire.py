@@ -66,7 +66,29 @@ class Bye(_Wire):
     kind: Literal["bye"] = "bye"
 
 
-Request = Annotated[Hello | Init | Tick | Constraints | Bye, Field(discriminator="kind")]
+# -- the oracle's copy (simulation only, docs/oracle.md) ----------------------------------
+class Park(_Wire):
+    """Keep a copy of the controller as it is now (the host forks), replacing any kept
+    before; the host answers ``Ready`` once it has one, or a ``Failure``."""
+
+    kind: Literal["park"] = "park"
+
+
+class Unpark(_Wire):
+    """Hand the wire to the copy kept at the last ``Park``: it answers ``Ready``, then every
+    tick and constraints update, until ``Resume``."""
+
+    kind: Literal["unpark"] = "unpark"
+
+
+class Resume(_Wire):
+    """End the copy; the host (the live controller, untouched) answers ``Ready``."""
+
+    kind: Literal["resume"] = "resume"
+
+
+RequestMessage = Hello | Init | Tick | Constraints | Bye | Park | Unpark | Resume
+Request = Annotated[RequestMessage, Field(discriminator="kind")]
 
 
 # -- host to platform ---------------------------------------------------------------------
@@ -100,7 +122,7 @@ class Failure(_Wire):
 
 Reply = Annotated[Welcome | Ready | Answer | Failure, Field(discriminator="kind")]
 
-_requests: TypeAdapter[Hello | Init | Tick | Constraints | Bye] = TypeAdapter(Request)
+_requests: TypeAdapter[RequestMessage] = TypeAdapter(Request)
 _replies: TypeAdapter[Welcome | Ready | Answer | Failure] = TypeAdapter(Reply)
 
 
@@ -138,7 +160,7 @@ def parse_length(header: bytes) -> int:
     return int(n)
 
 
-def decode_request(body: bytes) -> Hello | Init | Tick | Constraints | Bye:
+def decode_request(body: bytes) -> RequestMessage:
     try:
         return _requests.validate_json(body)
     except ValidationError as exc:
@@ -154,5 +176,5 @@ def decode_reply(body: bytes) -> Welcome | Ready | Answer | Failure:
         raise WireError(f"malformed reply ({where}: {first['msg']})") from None
 
 
-def read_request(fd: int) -> Hello | Init | Tick | Constraints | Bye:
+def read_request(fd: int) -> RequestMessage:
     return decode_request(read_exact(fd, parse_length(read_exact(fd, _HEADER.size))))

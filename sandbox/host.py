@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import signal
 import sys
 from collections.abc import Sequence
 from importlib.metadata import EntryPoint
@@ -39,8 +41,11 @@ from cloudapc.wire import (
     Failure,
     Hello,
     Init,
+    Park,
     Ready,
+    Resume,
     Tick,
+    Unpark,
     Welcome,
     WireError,
     read_request,
@@ -173,6 +178,12 @@ def serve(rfd: int, wfd: int, served: Served) -> int:
         return 3
     write_frame(wfd, Welcome(wire_version=WIRE_VERSION, plugin=served.name,
                              info=type(controller).info))
+    return requests(rfd, wfd, controller, Kept())
+
+
+def requests(rfd: int, wfd: int, controller: Controller, kept: Kept | None) -> int:
+    """Answer requests until ``Bye`` (or, in a copy, ``Resume``): the exit status. ``kept``:
+    the copy this host keeps for the oracle; None in the copy itself."""
     while True:
         request = read_request(rfd)
         if isinstance(request, Tick):
@@ -181,23 +192,89 @@ def serve(rfd: int, wfd: int, served: Served) -> int:
                 write_frame(wfd, reply)
             except WireError as exc:  # an answer over the frame cap
                 write_frame(wfd, Answer(k=request.k, error=f"protocol: {exc}"))
-        elif isinstance(request, Init):
-            try:
-                controller.init(request.spec)
-                write_frame(wfd, Ready())
-            except Exception as exc:
-                write_frame(wfd, Failure(message=f"init raised {type(exc).__name__}: {exc}"))
-        elif isinstance(request, Constraints):
-            try:
-                controller.constraints(request.update)
-                write_frame(wfd, Ready())
-            except Exception as exc:
-                write_frame(wfd, Failure(message=f"constraints raised {type(exc).__name__}: "
-                                                 f"{exc}"))
-        elif isinstance(request, Bye):
+            continue
+        if isinstance(request, Bye) or (kept is None and isinstance(request, Resume)):
             return 0
+        if isinstance(request, Init):
+            out = _ready("init", controller.init, request.spec)
+        elif isinstance(request, Constraints):
+            out = _ready("constraints", controller.constraints, request.update)
+        elif kept is not None and isinstance(request, Park):
+            out = kept.park(rfd, wfd, controller)
+        elif kept is not None and isinstance(request, Unpark):
+            out = kept.run()
         else:
-            write_frame(wfd, Failure(message=f"unexpected {request.kind}"))
+            out = Failure(message=f"unexpected {request.kind}"
+                                  f"{' in a copy' if kept is None else ''}")
+        write_frame(wfd, out)
+
+
+def _ready(verb: str, fn, arg: object) -> Ready | Failure:  # type: ignore[no-untyped-def]
+    try:
+        fn(arg)
+        return Ready()
+    except Exception as exc:
+        return Failure(message=f"{verb} raised {type(exc).__name__}: {exc}")
+
+
+class Kept:
+    """The copy of the controller kept for the oracle (docs/oracle.md): a forked child of the
+    host, in the same sandbox and cgroup, blocked until :meth:`run` releases it. Released, it
+    answers on the host's own wire while the host waits for it to end."""
+
+    def __init__(self) -> None:
+        self.pid: int | None = None
+        self.go = -1  # the pipe that releases it: a byte runs it, end of file ends it
+
+    def drop(self) -> None:
+        if self.pid is not None:
+            os.close(self.go)
+            os.kill(self.pid, signal.SIGKILL)
+            os.waitpid(self.pid, 0)
+            self.pid = None
+
+    def park(self, rfd: int, wfd: int, controller: Controller) -> Ready | Failure:
+        """Fork a copy of the controller as it is now, replacing the one kept before."""
+        self.drop()
+        go_r, go_w = os.pipe()
+        try:
+            pid = os.fork()
+        except OSError as exc:
+            os.close(go_r)
+            os.close(go_w)
+            return Failure(message=f"cannot keep a copy of the controller: fork failed ({exc})")
+        if pid == 0:  # the copy: waits, then serves until Resume; never returns
+            os.close(go_w)
+            code = 0
+            try:
+                if os.read(go_r, 1):
+                    write_frame(wfd, Ready())
+                    code = requests(rfd, wfd, controller, None)
+            except BaseException:  # noqa: BLE001 - a broken wire ends the copy, nothing else
+                code = 2
+            os._exit(code)
+        os.close(go_r)
+        self.pid, self.go = pid, go_w
+        return Ready()
+
+    def run(self) -> Ready | Failure:
+        """Release the copy and wait for it to end. The host's reply: to the ``Resume`` that
+        ended the copy (a ``Failure`` if it ended otherwise, in place of what it owed), or, if
+        it never ran, to the ``Unpark``."""
+        if self.pid is None:
+            return Failure(message="no copy kept: a Park comes first")
+        pid, self.pid = self.pid, None
+        try:
+            os.write(self.go, b"g")
+        except OSError:
+            pass  # it is gone already: its status says how
+        os.close(self.go)
+        _, status = os.waitpid(pid, 0)
+        if status == 0:
+            return Ready()
+        code = os.waitstatus_to_exitcode(status)
+        return Failure(message=f"the controller's copy ended with "
+                               f"{f'signal {-code}' if code < 0 else f'status {code}'}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

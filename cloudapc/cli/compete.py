@@ -31,7 +31,7 @@ from cloudapc.cli.common import (
 )
 from cloudapc.ledger import Ledger
 from cloudapc.market import SandboxSettings
-from cloudapc.market.sandboxed import isolation
+from cloudapc.market.isolation import isolation
 from cloudapc.market.signing import Verdict
 from cloudapc.market.trust import Admission
 from cloudapc.runtime import Competition, Hosting, compete
@@ -118,6 +118,9 @@ def cmd_compete(args: argparse.Namespace) -> int:
         out.print("[bold red]DEBUG: --in-process: vendor plugins run inside the platform's "
                   "process, NOT sandboxed[/]")
     scenario = load_scenario(args.scenario)  # a bad one is reported before the ledger is touched
+    if args.no_oracle:
+        scenario = scenario.model_copy(
+            update={"selector": scenario.selector.model_copy(update={"oracle": False})})
     print_isolation(Console(stderr=True), args, scenario)
     ledger = None if args.no_ledger else open_ledger(args)
     try:
@@ -173,6 +176,9 @@ def add_parsers(sub: Subparsers) -> None:
     p.add_argument("--plot", metavar="DIR", help="write the figures (PNG) into this folder")
     p.add_argument("--no-alone", action="store_true",
                    help="skip running each controller alone (the seed's Table 2 rows)")
+    p.add_argument("--no-oracle", action="store_true",
+                   help="skip replaying each horizon on the true plant (docs/oracle.md): "
+                        "faster, without the shadows' agreement and the regret")
     p.add_argument("--controllers", metavar="A,B", help="plugins to run (default: all installed)")
     p.add_argument("--allow-unsigned", action="store_true",
                    help="DEVELOPMENT: also run plugins with no signed manifest (marked unsigned "

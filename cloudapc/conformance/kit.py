@@ -34,7 +34,7 @@ from cloudapc.conformance.plant import Mismatch, new_seed
 from cloudapc.conformance.response import Loop
 from cloudapc.market import SandboxSettings, SessionError, find_plugin
 from cloudapc.market.discovery import PluginEntry
-from cloudapc.market.sandboxed import isolation
+from cloudapc.market.isolation import isolation
 from cloudapc.market.store import StoreError, install
 from cloudapc.market.trust import Admission, TrustStore
 from cloudapc.model import PlantModel, get_plant

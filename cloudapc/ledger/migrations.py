@@ -131,7 +131,29 @@ def _excursion() -> Migration:
     ))
 
 
-MIGRATIONS: tuple[Migration, ...] = (_initial(), _conformance(), _stability(), _excursion())
+def _oracle() -> Migration:
+    """The oracle's replay of each horizon on the true plant (issue 14, docs/oracle.md): its
+    winner, whether the shadows agreed, the platform's real index, its regret and the cost of
+    the shadows' choice on each horizon row, and every controller's score there (or why it was not replayed). Horizons from before,
+    or of runs without an oracle, read back NULL."""
+    return Migration(5, "the oracle's replay of each horizon", ("oracle_scores",), (
+        "ALTER TABLE horizons ADD COLUMN oracle_winner TEXT",
+        "ALTER TABLE horizons ADD COLUMN agrees INTEGER",
+        "ALTER TABLE horizons ADD COLUMN real_index REAL",
+        "ALTER TABLE horizons ADD COLUMN regret REAL",
+        "ALTER TABLE horizons ADD COLUMN miss REAL",
+        "CREATE TABLE oracle_scores (run_id INTEGER NOT NULL REFERENCES runs(id), "
+        "horizon INTEGER NOT NULL, vendor TEXT NOT NULL, replayed INTEGER NOT NULL, "
+        "performance_index REAL, move_penalty REAL, excursion REAL, total REAL, "
+        "violations INTEGER, faults TEXT NOT NULL, eligible INTEGER, reason TEXT NOT NULL, "
+        f"{CHAIN})",
+        *append_only("oracle_scores"),
+        "CREATE INDEX oracle_scores_by_run ON oracle_scores(run_id, horizon)",
+    ))
+
+
+MIGRATIONS: tuple[Migration, ...] = (_initial(), _conformance(), _stability(), _excursion(),
+                                     _oracle())
 
 
 def ledger_tables() -> tuple[str, ...]:

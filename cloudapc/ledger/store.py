@@ -43,7 +43,7 @@ from cloudapc.ledger.ratings import (
 )
 
 if TYPE_CHECKING:  # the runtime's records; the ledger never runs the loop
-    from cloudapc.runtime import Event, HorizonRecord
+    from cloudapc.runtime import Event, HorizonRecord, OracleRecord
     from cloudapc.scenarios import Scenario
 
 ENV = "CLOUDAPC_LEDGER"
@@ -386,6 +386,18 @@ class Ledger:
             return list(self.db.query(sql, params))
 
 
+def _oracle_rows(run: int, h: int, o: OracleRecord) -> list[dict[str, Any]]:
+    """The oracle's score of every controller it replayed, and why it did not replay the rest."""
+    rows: list[dict[str, Any]] = [{
+        "run_id": run, "horizon": h, "vendor": name, "replayed": True,
+        "performance_index": s.index, "move_penalty": s.move_penalty,
+        "excursion": s.excursion, "total": s.total, "violations": s.violations,
+        "faults": faults_json(_clip(f) for f in s.faults[:MAX_FAULTS]),
+        "eligible": s.eligible, "reason": _clip(s.reason)} for name, s in o.scores.items()]
+    return rows + [{"run_id": run, "horizon": h, "vendor": name, "replayed": False,
+                    "faults": "[]", "reason": _clip(why)} for name, why in o.missing.items()]
+
+
 class RunRecorder:
     """Writes one run: each horizon in its own transaction as it ends, then the run's end."""
 
@@ -399,10 +411,17 @@ class RunRecorder:
         t0 = time.perf_counter_ns()
         run, h = self.run_id, record.index
         led = self.ledger
+        o = record.oracle
         with led._write():
             led._append("horizons", [{"run_id": run, "idx": h, "start": record.start,
                                       "end": record.end, "active": record.active,
-                                      "winner": record.winner, "recorded_at": _now()}])
+                                      "winner": record.winner, "recorded_at": _now(),
+                                      **({} if o is None else {
+                                          "oracle_winner": o.winner, "agrees": o.agrees,
+                                          "real_index": o.real, "regret": o.regret,
+                                          "miss": o.miss})}])
+            if o is not None:
+                led._append("oracle_scores", _oracle_rows(run, h, o))
             led._append("scores", [{
                 "run_id": run, "horizon": h, "vendor": name,
                 "performance_index": s.index, "move_penalty": s.move_penalty,

@@ -73,8 +73,41 @@ def _run(ledger: Ledger, run_id: int) -> dict[str, Any]:
         horizons.append({"index": h["idx"], "start": h["start"], "end": h["end"],
                          "active": h["active"], "winner": h["winner"],
                          "recorded_at": h["recorded_at"], "scores": scores, "events": events,
-                         "payments": payments})
-    return {"run": head, "vendors": vendors, "horizons": horizons}
+                         "payments": payments, "oracle": _oracle(ledger, run_id, h)})
+    return {"run": head, "vendors": vendors, "horizons": horizons,
+            "oracle": _oracle_summary(horizons)}
+
+
+def _oracle(ledger: Ledger, run_id: int, h: dict[str, Any]) -> dict[str, Any] | None:
+    """The oracle's replay of a horizon (docs/oracle.md); None where none ran."""
+    if h.get("oracle_winner") is None:
+        return None
+    scores, missing = {}, {}
+    for s in ledger.rows("SELECT * FROM oracle_scores WHERE run_id = ? AND horizon = ? "
+                         "ORDER BY seq", [run_id, h["idx"]]):
+        if not s["replayed"]:
+            missing[s["vendor"]] = s["reason"]
+            continue
+        scores[s["vendor"]] = {"total": s["total"], "performance_index": s["performance_index"],
+                               "excursion": s["excursion"], "violations": s["violations"],
+                               "faults": json.loads(s["faults"]),
+                               "eligible": bool(s["eligible"]), "reason": s["reason"]}
+    agrees = h["agrees"]
+    return {"winner": h["oracle_winner"], "agrees": None if agrees is None else bool(agrees),
+            "real_index": h["real_index"], "regret": h["regret"], "miss": h["miss"],
+            "scores": scores,
+            "missing": missing}
+
+
+def _oracle_summary(horizons: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The run's agreement (share of the horizons the oracle could judge) and regret."""
+    replayed = [h["oracle"] for h in horizons if h["oracle"] is not None]
+    if not replayed:
+        return None
+    said = [o["agrees"] for o in replayed if o["agrees"] is not None]
+    return {"horizons": len(replayed), "judged": len(said),
+            "agreement": sum(said) / len(said) if said else None,
+            "regret": sum(o["regret"] for o in replayed if o["regret"] is not None)}
 
 
 def payments(ledger: Ledger, run: int | None = None) -> dict[str, Any]:

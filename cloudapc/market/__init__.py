@@ -1,8 +1,9 @@
 """The market: discovery of installed plugins and the sessions that host them."""
 
 from cloudapc.market.discovery import PluginEntry, UnknownPlugin, installed_plugins
+from cloudapc.market.isolation import IsolationUnavailable, SandboxSettings
 from cloudapc.market.registry import RefusedPlugin, Registry, find_plugin, registry
-from cloudapc.market.sandboxed import IsolationUnavailable, SandboxSession, SandboxSettings
+from cloudapc.market.sandboxed import SandboxSession
 from cloudapc.market.session import (
     Budget,
     InProcessSession,

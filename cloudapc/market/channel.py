@@ -20,13 +20,9 @@ from pathlib import Path
 from cloudapc.wire import (
     MAX_FRAME,
     Answer,
-    Bye,
-    Constraints,
     Failure,
-    Hello,
-    Init,
     Ready,
-    Tick,
+    RequestMessage,
     Welcome,
     WireError,
     decode_reply,
@@ -81,7 +77,7 @@ class Channel:
         self.rfd = self.wfd = -1  # never reuse a number the system may hand out again
         self._buf.clear()
 
-    def send(self, message: Hello | Init | Tick | Constraints | Bye, deadline: float) -> None:
+    def send(self, message: RequestMessage, deadline: float) -> None:
         """Write one frame without ever blocking past ``deadline`` (a host that stops reading
         fills the pipe): TimeoutError then; WireError when the pipe is broken."""
         if self.wfd < 0:

@@ -16,7 +16,7 @@ import sys
 import threading
 import time
 import uuid
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from importlib.metadata import EntryPoint
 from pathlib import Path
 from typing import NoReturn
@@ -24,6 +24,8 @@ from typing import NoReturn
 from cloudapc.market.channel import LOG_CAP as LOG_CAP  # re-exported: it was defined here
 from cloudapc.market.channel import Channel, drain
 from cloudapc.market.discovery import PluginEntry, store_dirs
+from cloudapc.market.isolation import IsolationUnavailable as IsolationUnavailable
+from cloudapc.market.isolation import SandboxSettings, isolation
 from cloudapc.market.session import (
     Budget,
     Session,
@@ -34,7 +36,6 @@ from cloudapc.market.session import (
     check_move,
 )
 from cloudapc.market.signing import SigningError
-from cloudapc.market.trust import Admission
 from cloudapc.protocol import ConstraintsUpdate, PlantSpec
 from cloudapc.wire import (
     WIRE_VERSION,
@@ -44,14 +45,18 @@ from cloudapc.wire import (
     Failure,
     Hello,
     Init,
+    Park,
     Ready,
+    RequestMessage,
+    Resume,
     Tick,
+    Unpark,
     Welcome,
     WireError,
 )
 from sandbox.cgroups import CgroupError, SandboxCgroup, machine_plan
 from sandbox.host import ECHO
-from sandbox.isolation import Limits, Served, bwrap, launch_command, sandbox_env
+from sandbox.isolation import Served, launch_command, sandbox_env
 
 #: the cores a sandbox can run on: it cannot spend CPU time faster than this many seconds a
 #: second, so a wait for its answer need not look at its CPU time more often than that
@@ -73,90 +78,6 @@ def echo_plugin() -> PluginEntry:
                                                            "cloudapc.benchmark"))
 
 
-class IsolationUnavailable(SessionError):
-    """Vendors cannot be isolated here (no usable bubblewrap) and the development flag
-    ``--allow-unisolated`` is not given, or the site's ``require_isolation`` forbids it."""
-
-
-@dataclass(frozen=True)
-class SandboxSettings:
-    """``admission``: the signature check made before every start (None: no check, for tests
-    that build sessions by hand). ``allow_unisolated``: DEVELOPMENT only, run vendors without
-    bubblewrap (marked); ``require_isolation`` (a site's setting) refuses that flag."""
-
-    limits: Limits = field(default_factory=Limits)
-    require_isolation: bool = False
-    allow_unisolated: bool = False
-    log_dir: Path | None = None
-    start_timeout_s: float = 60.0
-    admission: Admission | None = None
-
-
-@dataclass(frozen=True)
-class Isolation:
-    """What holds around every sandbox on this machine: bubblewrap's namespaces, and which of
-    the cgroup controls (:data:`sandbox.cgroups.CONTROLS`) the machine lets the platform use."""
-
-    namespaces: bool
-    cgroup: str  # "v1", "v2", or "" for none
-    missing: tuple[str, ...]
-    allow_unisolated: bool = False
-
-    @property
-    def hosting(self) -> str:
-        """``sandboxed`` when everything holds; ``unisolated`` without bubblewrap (development
-        only); ``rlimits-only`` when a cgroup control is missing."""
-        return ("unisolated" if not self.namespaces else
-                "rlimits-only" if self.missing else "sandboxed")
-
-    @property
-    def cpu_budget(self) -> bool:
-        """Whether the tick budget is the kernel's count of CPU time (else the wall clock)."""
-        return "cpu-time" not in self.missing
-
-    def warnings(self) -> list[str]:
-        """One line for each thing that does not hold, to show at the start of a run."""
-        out = []
-        if not self.namespaces:
-            out.append("UNISOLATED (--allow-unisolated, development only): bubblewrap cannot "
-                       "run here, so vendor plugins can reach the network and this user's "
-                       "files")
-        if not self.cpu_budget:
-            out.append("NO CGROUP: the machine lets the platform make no cgroup, so a tick's "
-                       "budget is the wall clock (figures may depend on the machine's load) and "
-                       "only per-process rlimits bind a sandbox")
-        elif self.missing:
-            out.append(f"PARTIAL CGROUP: no {', '.join(self.missing)} control for the "
-                       f"sandboxes here (docs/sandbox.md); per-process rlimits stand in")
-        return out
-
-    def as_json(self) -> dict[str, object]:
-        return {"hosting": self.hosting, "namespaces": self.namespaces,
-                "cgroup": self.cgroup or None, "missing": list(self.missing),
-                "budget": "cpu-time" if self.cpu_budget else "wall-clock",
-                "allow_unisolated": self.allow_unisolated}
-
-
-NO_BWRAP = ("bubblewrap (bwrap) cannot run here, so no vendor plugin is run: install it "
-            "(`apt-get install bubblewrap`), or pass --allow-unisolated (development only)")
-
-
-def isolation(settings: SandboxSettings) -> Isolation:
-    """The isolation vendors get here; :class:`IsolationUnavailable`, in one line, where they
-    cannot be isolated and that is not allowed. Fail closed: nothing vendor-supplied runs
-    without bubblewrap unless the development flag says so."""
-    plan = machine_plan()
-    found = Isolation(bwrap() is not None, plan.version, plan.missing,
-                      settings.allow_unisolated)
-    if not found.namespaces:
-        if settings.require_isolation and settings.allow_unisolated:
-            raise IsolationUnavailable("the site sets require_isolation, which refuses "
-                                       "--allow-unisolated: " + NO_BWRAP.split(", so")[0])
-        if not settings.allow_unisolated:
-            raise IsolationUnavailable(NO_BWRAP)
-    return found
-
-
 class SandboxSession(Session):
     """One plugin in one sandbox host; :meth:`stop` kills it, :meth:`start` brings a new one."""
 
@@ -175,6 +96,9 @@ class SandboxSession(Session):
         self._cgroup: SandboxCgroup | None = None
         self._channel = Channel()
         self._pending: tuple[Verdict, str] | None = None
+        #: the oracle's copy (docs/oracle.md): "" none, "kept" parked, "running" on the wire,
+        #: "broken" the wire lost in the middle of it (only stopping the sandbox ends that)
+        self._copy = ""
         self._k = -1
         self._wants = (False, False)
         self._budget = Budget.simulated(1.0, 1.0)
@@ -318,6 +242,7 @@ class SandboxSession(Session):
                 pass
             self.proc = None
             self._channel.close()
+        self._copy = ""
         if self._cgroup is not None:
             self._cgroup.remove()
             self._cgroup = None
@@ -336,7 +261,7 @@ class SandboxSession(Session):
         return None if self.proc is None else self.proc.poll()
 
     # -- the channel ----------------------------------------------------------------------
-    def _send(self, message: Hello | Init | Tick | Constraints | Bye,
+    def _send(self, message: RequestMessage,
               deadline: float | None = None) -> None:
         """Write one frame, by ``deadline`` (the start timeout from now by default):
         TimeoutError past it; WireError when the pipe is broken."""
@@ -429,16 +354,19 @@ class SandboxSession(Session):
 
     def collect(self) -> TickResult:
         if self._pending is not None:
-            return self._verdict(*self._pending)
+            return self._lost(*self._pending)
         try:
             reply, cpu_ns = self._await(self._budget)
         except TimeoutError as exc:
-            return self._verdict("timeout", str(exc) or "no answer by the deadline")
+            return self._lost("timeout", str(exc) or "no answer by the deadline")
         except EOFError:
-            return self._verdict("crash", self._gone())
+            return self._lost("crash", self._gone())
         except WireError as exc:
-            return self._verdict("protocol", str(exc))
+            return self._lost("protocol", str(exc))
         # bytes read past the answer are left for the next request to find: they precede it
+        if isinstance(reply, Failure) and self._copy == "running":  # the copy ended; the host
+            self._copy = ""                                          # is back and says how
+            return self._verdict("crash", f"its copy for the oracle: {reply.message}")
         if not isinstance(reply, Answer):
             return self._verdict("protocol", f"a frame the platform did not ask for, in place "
                                              f"of the answer to tick {self._k}: {reply!r:.120}")
@@ -463,6 +391,12 @@ class SandboxSession(Session):
             if v is not None:
                 return self._verdict(v, detail)
         return TickResult(shadow, u, cpu_ns=cpu_ns)
+
+    def _lost(self, verdict: Verdict, detail: str) -> TickResult:
+        """A verdict that leaves the wire in an unknown state: a copy running is broken."""
+        if self._copy == "running":
+            self._copy = "broken"
+        return self._verdict(verdict, detail)
 
     def _verdict(self, verdict: Verdict, detail: str) -> TickResult:
         """A verdict; the runtime stops the sandbox after it has collected every answer, so
@@ -499,4 +433,55 @@ class SandboxSession(Session):
         if not isinstance(reply, Ready):
             self._pending = ("protocol", f"a frame the platform did not ask for, in place of "
                                          f"the reply to the constraints update: {reply!r:.120}")
+        return None
+
+    # -- the oracle's copy (docs/oracle.md) ------------------------------------------------
+    def park(self, budget: Budget) -> str | None:
+        """The host forks a copy of the controller as it is now (in the same sandbox)."""
+        why = self._copy_request(Park(), "keeping a copy", budget)
+        self._copy = "kept" if why is None else ""
+        return why
+
+    def unpark(self, budget: Budget) -> str | None:
+        if self._copy != "kept":
+            return "no copy kept"
+        why = self._copy_request(Unpark(), "starting its copy", budget)
+        self._copy = "running" if why is None else ""
+        return why
+
+    def resume(self, budget: Budget) -> str | None:
+        if self._copy == "":  # none ran, or it ended already and the host said so
+            return None
+        if self._copy == "broken":
+            self.stop()
+            return "its copy for the oracle broke the wire; the sandbox was stopped"
+        why = self._copy_request(Resume(), "ending its copy", budget)
+        self._copy = ""  # a Failure is the host's, back and untouched: only the copy failed
+        return why if self.proc is None or self._pending is not None else None
+
+    def _copy_request(self, message: Park | Unpark | Resume, what: str, budget: Budget
+                      ) -> str | None:
+        """Send one request about the copy and read its ``Ready`` within the tick's wall-clock
+        backstop: None, or why not. A reply other than ``Ready`` or ``Failure`` is a frame the
+        platform did not ask for (the next tick's ``protocol`` verdict); no reply stops the
+        sandbox."""
+        if self.proc is None or self._pending is not None:
+            return "the sandbox is not running" if self.proc is None else "a verdict is due"
+        stray = self._stray(f"before {what}")
+        if stray is not None:
+            self._pending = ("protocol", stray)
+            return stray
+        deadline = time.monotonic() + budget.wall_s
+        try:
+            self._send(message, deadline)
+            reply = self._channel.read(deadline)
+        except (TimeoutError, EOFError, WireError) as exc:
+            self.stop()
+            return f"{what}: {type(exc).__name__} {exc}".rstrip() + "; the sandbox was stopped"
+        if isinstance(reply, Failure):
+            return f"{what}: {reply.message}"
+        if not isinstance(reply, Ready):
+            stray = f"a frame the platform did not ask for, in place of the reply to {what}: "
+            self._pending = ("protocol", f"{stray}{reply!r:.120}")
+            return stray
         return None

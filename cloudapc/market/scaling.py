@@ -24,7 +24,8 @@ import casadi as ca
 import numpy as np
 
 from cloudapc.market.discovery import PluginEntry
-from cloudapc.market.sandboxed import SandboxSession, SandboxSettings
+from cloudapc.market.isolation import SandboxSettings
+from cloudapc.market.sandboxed import SandboxSession
 from cloudapc.market.session import Budget, InProcessSession, Session, TickResult
 from cloudapc.protocol import (
     ConstraintsUpdate,

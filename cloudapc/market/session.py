@@ -9,6 +9,7 @@ adds ``timeout`` and its own ``crash`` and ``protocol`` cases. Verdicts never ra
 
 from __future__ import annotations
 
+import copy
 import math
 import sys
 from abc import ABC, abstractmethod
@@ -178,6 +179,22 @@ class Session(ABC):
     def stop(self) -> None:  # noqa: B027 - nothing to stop in process
         """Kill whatever runs the controller (after a verdict); :meth:`start` brings it back."""
 
+    # -- the oracle's copy (simulation only, docs/oracle.md) -------------------------------
+    def park(self, budget: Budget) -> str | None:
+        """Keep a copy of the controller as it is now, replacing any kept before: None, or
+        why there is none."""
+        return "this session keeps no copy of its controller"
+
+    def unpark(self, budget: Budget) -> str | None:
+        """Send the ticks and updates from now on to the copy kept at the last :meth:`park`,
+        until :meth:`resume`: None, or why they cannot be (nothing changes then)."""
+        return "this session keeps no copy of its controller"
+
+    def resume(self, budget: Budget) -> str | None:
+        """End the copy: the live controller, untouched by it, gets the ticks again. None, or
+        why the live controller was lost (the session is stopped then)."""
+        return None
+
     def close(self) -> None:  # noqa: B027
         """End the session for good."""
 
@@ -201,6 +218,8 @@ class InProcessSession(Session):
         if isinstance(make, PluginEntry):  # a vendor's: its name is the platform's to give
             check_identity(name, self.info)
         self._result = TickResult(None, None, "protocol", "no tick submitted")
+        self._kept: Controller | None = None  # the oracle's copy, and the live one meanwhile
+        self._live: Controller | None = None
 
     def _new(self) -> Controller:
         """A fresh controller; an instance handed in (tests, debugging) is reused as it is."""
@@ -209,6 +228,28 @@ class InProcessSession(Session):
         if isinstance(self._make, Controller):
             return self._make
         return self._make()
+
+    def park(self, budget: Budget) -> str | None:
+        """A deep copy: a pure-Python controller (the local PI) copies; one holding solver or
+        module handles does not, in process (sandboxed, the host forks it instead)."""
+        try:
+            self._kept = copy.deepcopy(self.controller)
+        except Exception as exc:
+            self._kept = None
+            return (f"cannot be copied in process ({describe(exc)}); a sandboxed controller is "
+                    f"copied by forking its host")
+        return None
+
+    def unpark(self, budget: Budget) -> str | None:
+        if self._kept is None:
+            return "no copy kept"
+        self._live, self.controller, self._kept = self.controller, self._kept, None
+        return None
+
+    def resume(self, budget: Budget) -> str | None:
+        if self._live is not None:
+            self.controller, self._live = self._live, None
+        return None
 
     def start(self, spec: PlantSpec) -> None:
         try:
@@ -225,6 +266,7 @@ class InProcessSession(Session):
     def stop(self) -> None:
         """The next :meth:`start` makes and initialises a fresh instance."""
         self._fresh = False
+        self._kept = self._live = None
 
     def _call(self, verb: str, obs: Observation, moves: bool
               ) -> tuple[list[float] | None, Verdict | None, str]:

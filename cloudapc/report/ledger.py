@@ -48,6 +48,18 @@ def run_table(view: dict[str, Any]) -> Table:
                          for p in h["payments"]) or "-"
         t.add_row(f"{h['start']:g} - {h['end']:g}", escape(h["active"]), *cells,
                   escape(h["winner"]), paid)
+        o = h.get("oracle")
+        if o is not None:  # docs/oracle.md
+            said = {True: "agrees", False: "differs", None: "?"}[o["agrees"]]
+            t.add_row("", "[dim]oracle[/]", *(
+                "-" if o["scores"].get(n) is None or o["scores"][n]["total"] is None else
+                f"{o['scores'][n]['total']:.3e}" + ("" if o["scores"][n]["eligible"] else "*")
+                for n in names), f"{escape(o['winner'])} ({said})",
+                "-" if o["regret"] is None else f"regret {o['regret']:.3g}")
+    summary = view.get("oracle")
+    if summary is not None and summary["agreement"] is not None:
+        t.caption = (f"oracle: the shadows' winner agreed on {100 * summary['agreement']:.0f} % "
+                     f"of {summary['judged']} horizons; regret {summary['regret']:.4g}")
     return t
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from cloudapc.runtime import Competition, RunResult
+from cloudapc.runtime import Competition, OracleRecord, RunResult
 
 
 def _sse(run: RunResult) -> dict[str, Any]:
@@ -31,6 +31,17 @@ def _fallback(run: RunResult) -> list[list[float]]:
 def _verdicts(run: RunResult) -> list[dict[str, Any]]:
     return [{"k": e.k, "t_h": e.t, "controller": e.controller, "verdict": e.verdict,
              "detail": e.detail} for e in run.events if e.kind == "fault"]
+
+
+def _oracle(o: OracleRecord | None) -> dict[str, Any] | None:
+    """A horizon replayed on the true plant (docs/oracle.md)."""
+    if o is None:
+        return None
+    return {"scores": {n: s.total for n, s in o.scores.items()},
+            "eligible": {n: s.eligible for n, s in o.scores.items()},
+            "reasons": {n: s.reason for n, s in o.scores.items() if s.reason},
+            "winner": o.winner, "agrees": o.agrees, "real_index": o.real, "regret": o.regret,
+            "miss": o.miss, "missing": o.missing}
 
 
 def report(c: Competition) -> dict[str, Any]:
@@ -69,9 +80,12 @@ def report(c: Competition) -> dict[str, Any]:
                 "judged": {j.controller: {"real": j.real, "predicted": j.predicted,
                                           "yardstick": j.yardstick, "samples": j.samples,
                                           "flagged": j.flagged} for j in h.judged},
+                "oracle": _oracle(h.oracle),
             }
             for h in p.horizons
         ],
+        "oracle": None if p.agreement is None and p.regret is None else {
+            "agreement": p.agreement, "regret": p.regret},
         "fallback": _fallback(p),
         "events": [
             {"k": e.k, "t_h": e.t, "kind": e.kind, "controller": e.controller,

@@ -17,7 +17,7 @@ from cloudapc.runtime.loop import (
     run,
     shadow_move,
 )
-from cloudapc.runtime.records import Event, HorizonRecord, RunResult
+from cloudapc.runtime.records import Event, HorizonRecord, OracleRecord, RunResult
 from cloudapc.runtime.sessions import (
     Hosting,
     close_sessions,
@@ -29,8 +29,8 @@ from cloudapc.runtime.sessions import (
 )
 
 __all__ = [
-    "Admitted", "Competition", "Event", "HorizonRecord", "Hosting", "Loop", "Progress",
-    "RunResult",
+    "Admitted", "Competition", "Event", "HorizonRecord", "Hosting", "Loop", "OracleRecord",
+    "Progress", "RunResult",
     "admit_controllers", "close_sessions", "compete", "controller_names", "hosting_for",
     "open_session_groups", "open_sessions", "output_bounds", "policy_of", "run", "scenario_spec",
     "shadow_move", "tick_budget",

@@ -11,8 +11,8 @@ from dataclasses import dataclass, field, replace
 from cloudapc.conformance.guard import Stability, guard_horizon, not_checked
 from cloudapc.ledger import NEUTRAL, Ledger, RatingBook, VendorEntry
 from cloudapc.market import PluginEntry, SandboxSettings, Session, registry
+from cloudapc.market.isolation import Isolation, isolation
 from cloudapc.market.registry import shown
-from cloudapc.market.sandboxed import Isolation, isolation
 from cloudapc.market.signing import Verdict
 from cloudapc.market.trust import Admission, TrustStore
 from cloudapc.runtime.loop import Progress, run

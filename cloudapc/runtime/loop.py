@@ -22,7 +22,8 @@ import numpy as np
 from cloudapc.ledger import RatingBook, RunRecorder, horizon_payments
 from cloudapc.market import SandboxSession, Session, SessionError, TickResult
 from cloudapc.protocol import ConstraintsUpdate, Observation
-from cloudapc.runtime.records import Event, HorizonRecord, RunResult
+from cloudapc.runtime.oracle import Oracle
+from cloudapc.runtime.records import Event, HorizonRecord, OracleRecord, RunResult
 from cloudapc.runtime.sessions import scenario_spec, tick_budget
 from cloudapc.scenarios import Scenario
 from cloudapc.selector import (
@@ -119,6 +120,9 @@ class Loop:
         self.d = sc.disturbance_samples()
         self.r = sc.setpoint_samples()
         self.plant = SimulatedPlant(true_plant, self.d)
+        #: each horizon replayed on the true plant (docs/oracle.md); a simulation's only
+        self.oracle = (Oracle(sc, true_plant, policy_of(sc), tick_budget(sc))
+                       if compete and sc.selector.oracle else None)
         self.injector = FaultInjector(model, sc.faults)  # the simulated site's faults
         self.monitor = SiteMonitor(model, sc.site.sensor_tolerance, sc.site.clear_samples)
         self.observer = None if sc.disturbance_measured else DisturbanceObserver(model)
@@ -192,6 +196,11 @@ class Loop:
 
     # -- one sample ------------------------------------------------------------------------
     def sample(self, k: int) -> None:
+        if self.oracle is not None and k % self.Ne == 0:  # before this sample's limits
+            absent = {n: "stopped after a fault" if n in self.excluded else "retired"
+                      for n in self.by_name if not self.live(n)}
+            self.oracle.park(k, self.plant.x, self.u_applied, self.active,
+                             self.pending_handover, self.safety, self.sessions, absent)
         self.new_limits(k)
         seen = self.read_site(k)
         pause = self.link_down or (self.observer is not None
@@ -401,7 +410,8 @@ class Loop:
         record = HorizonRecord(index=h, start=h * self.scenario.horizon_h,
                                end=(h + 1) * self.scenario.horizon_h,
                                active=max(dict.fromkeys(ran), key=ran.count),
-                               scores=scores, winner=decision.winner, judged=judged)
+                               scores=scores, winner=decision.winner, judged=judged,
+                               oracle=self.replay(k, decision.winner))
         self.horizons.append(record)
         for a in self.acc.values():
             a.reset()
@@ -426,6 +436,26 @@ class Loop:
             self.recorder.horizon(record, new_events, paid, used)
         self.ratings.add(record, new_events, [(p.vendor, p.currency, p.amount) for p in paid])
 
+    def replay(self, k: int, winner: str) -> OracleRecord | None:
+        """The oracle's replay of the horizon ending at ``k``; a session whose copy broke its
+        wire has lost its live controller too: a fault, restarted with the others."""
+        if self.oracle is None:
+            return None
+        real = self.oracle.real_value(self.Y, self.U)
+        record, lost = self.oracle.replay(self.sessions, self.score_of, winner, real)
+        for name, why in lost.items():
+            self.event(k + 1, "fault", name, f"its copy for the oracle: {why}", "crash",
+                       active=name == self.active)
+            self.excluded.add(name)
+        return record
+
+    def score_of(self, name: str, acc: IndexAccumulator) -> Score:
+        """``name``'s score from ``acc``, held to its price and rating as admitted."""
+        rating = None if name == LOCAL_PI_NAME else self.ratings.rating(name)
+        info = self.infos[name]  # as admitted: a restart cannot reprice
+        return score(name, acc, info.price, self.horizon_hours, self.policy, rating,
+                     info.currency, distrusted=self.distrusted.get(name))
+
     def scores(self) -> tuple[dict[str, Score], dict[str, float | None]]:
         """Every scored controller's score over the horizon, and the rating each vendor was
         held to (None: the site's own)."""
@@ -438,10 +468,7 @@ class Loop:
                 a.faults.append("retired: out of restarts")
             if self.compete or s.name == self.active:
                 used[s.name] = None if s.name == LOCAL_PI_NAME else self.ratings.rating(s.name)
-                info = self.infos[s.name]  # as admitted: a restart cannot reprice
-                scores[s.name] = score(s.name, a, info.price, self.horizon_hours, self.policy,
-                                       used[s.name], info.currency,
-                                       distrusted=self.distrusted.get(s.name))
+                scores[s.name] = self.score_of(s.name, a)
         return scores, used
 
     def restart_excluded(self, k: int) -> None:
@@ -456,6 +483,8 @@ class Loop:
             session = self.by_name[name]
             try:
                 session.start(self.spec)
+                if name == self.active:  # a fresh controller takes the plant over bumplessly
+                    self.pending_handover = True
                 if self.current_limits is not None:  # the spec's limits no longer hold
                     fault = session.constraints(self.current_limits, self.budget)
                     if fault is not None:

@@ -27,9 +27,29 @@ class Event:
 
 
 @dataclass(frozen=True, slots=True)
+class OracleRecord:
+    """A horizon replayed on the true plant (``runtime/oracle.py``, docs/oracle.md): every
+    controller's score there, the oracle's winner, and the controllers it could not replay
+    (``missing``: why). ``agrees``: the shadow's winner is the oracle's, or within the
+    selector's switching margin of it (None: a controller the shadows scored is missing).
+    ``real``: the platform's real index over the horizon; ``regret`` that less the oracle
+    winner's; ``miss`` what the shadows' winner did on the true plant less the oracle winner's,
+    the cost of their choice (all without the price term)."""
+
+    scores: dict[str, Score]
+    winner: str
+    missing: dict[str, str]
+    agrees: bool | None
+    real: float
+    regret: float | None
+    miss: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
 class HorizonRecord:
     """One evaluation horizon: the controller that ran most of it, every score, the winner,
-    and every vendor that drove the real plant judged on it (selector/judge.py)."""
+    every vendor that drove the real plant judged on it (selector/judge.py), and the oracle's
+    replay of it (None where no oracle ran)."""
 
     index: int
     start: float
@@ -38,6 +58,7 @@ class HorizonRecord:
     scores: dict[str, Score]
     winner: str
     judged: tuple[Judgement, ...] = ()
+    oracle: OracleRecord | None = None
 
 
 @dataclass
@@ -100,6 +121,21 @@ class RunResult:
         if start is not None:
             out.append((start * dt, len(self.active) * dt))
         return out
+
+    @property
+    def agreement(self) -> float | None:
+        """The share of horizons whose shadow winner the oracle agreed with, over those it
+        could judge; None without an oracle."""
+        said = [h.oracle.agrees for h in self.horizons
+                if h.oracle is not None and h.oracle.agrees is not None]
+        return sum(said) / len(said) if said else None
+
+    @property
+    def regret(self) -> float | None:
+        """The platform's real index less the oracle's best, summed over the horizons."""
+        each = [h.oracle.regret for h in self.horizons
+                if h.oracle is not None and h.oracle.regret is not None]
+        return float(sum(each)) if each else None
 
     @property
     def selected(self) -> list[str]:

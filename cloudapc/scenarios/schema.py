@@ -77,6 +77,10 @@ class SelectorSettings(BaseModel):
         default=3.0, gt=1, description="the controller in control is flagged when its real "
         "index over a horizon is more than this many times its shadow's and worse than the "
         "local PI's shadow (docs/ratings.md)")
+    oracle: bool = Field(
+        default=True, description="replay each horizon by every controller on the true plant "
+        "and report the shadows' agreement with it and the platform's regret (docs/oracle.md; "
+        "a simulation's only, and it costs each vendor a second run of every horizon)")
     real_ratio_hard: Number | None = Field(
         default=None, gt=1, description="past this many times, checked every sample, it loses "
         "the plant at once; None: only at the horizon's end")

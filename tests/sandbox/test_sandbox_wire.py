@@ -32,12 +32,15 @@ N_SAMPLES = 500  # the 1 h scenario: k = 0 .. 499
 def wire_run(
     fixtures: Fixtures, tmp_path_factory: pytest.TempPathFactory
 ) -> Callable[[str], Run]:
-    """``compete`` with one fixture, once per module however many tests look at it."""
+    """``compete`` with one fixture, once per module however many tests look at it. Without
+    the oracle: these fixtures take the host's wire over and write their answers themselves,
+    so the host's own replies (the oracle's copy too) go nowhere."""
     done: dict[str, Run] = {}
 
     def get(name: str) -> Run:
         if name not in done:
-            done[name] = compete(fixtures, [name], tmp_path_factory.mktemp(name))
+            done[name] = compete(fixtures, [name], tmp_path_factory.mktemp(name),
+                                 extra=["--no-oracle"])
         return done[name]
 
     return get

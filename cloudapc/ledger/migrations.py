@@ -134,8 +134,8 @@ def _excursion() -> Migration:
 def _oracle() -> Migration:
     """The oracle's replay of each horizon on the true plant (issue 14, docs/oracle.md): its
     winner, whether the shadows agreed, the platform's real index, its regret and the cost of
-    the shadows' choice on each horizon row, and every controller's score there (or why it was not replayed). Horizons from before,
-    or of runs without an oracle, read back NULL."""
+    the shadows' choice on each horizon row, and every controller's score there (or why it was
+    not replayed). Horizons from before, or of runs without an oracle, read back NULL."""
     return Migration(5, "the oracle's replay of each horizon", ("oracle_scores",), (
         "ALTER TABLE horizons ADD COLUMN oracle_winner TEXT",
         "ALTER TABLE horizons ADD COLUMN agrees INTEGER",

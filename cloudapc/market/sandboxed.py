@@ -454,7 +454,7 @@ class SandboxSession(Session):
             return None
         if self._copy == "broken":
             self.stop()
-            return "its copy for the oracle broke the wire; the sandbox was stopped"
+            return "it broke the wire (no whole answer to a tick); the sandbox was stopped"
         why = self._copy_request(Resume(), "ending its copy", budget)
         self._copy = ""  # a Failure is the host's, back and untouched: only the copy failed
         return why if self.proc is None or self._pending is not None else None

@@ -102,7 +102,8 @@ def _assert_whole(led: Ledger, run_id: int) -> dict[str, object]:
         SELECT idx AS h, seq FROM horizons WHERE run_id = ?
         UNION ALL SELECT horizon, seq FROM scores WHERE run_id = ?
         UNION ALL SELECT horizon, seq FROM events WHERE run_id = ?
-        UNION ALL SELECT horizon, seq FROM payments WHERE run_id = ?""", [run_id] * 4)
+        UNION ALL SELECT horizon, seq FROM payments WHERE run_id = ?
+        UNION ALL SELECT horizon, seq FROM oracle_scores WHERE run_id = ?""", [run_id] * 5)
     for h in horizons:
         seqs = sorted(b["seq"] for b in blocks if b["h"] == h["index"])
         assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), \

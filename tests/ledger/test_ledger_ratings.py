@@ -150,7 +150,7 @@ def test_a_ledger_from_before_excursions_migrates_and_verifies(tmp_path: Path,
     """Schema 4 adds the scores' excursion column: a schema-3 ledger's rows read back NULL
     there, as they were hashed, and the chain still verifies with new rows after them."""
     from cloudapc.ledger import store as ledger_store
-    from cloudapc.ledger.migrations import MIGRATIONS
+    from cloudapc.ledger.migrations import MIGRATIONS, guard_triggers
 
     path = tmp_path / "old.db"
     append = Ledger._append
@@ -160,8 +160,14 @@ def test_a_ledger_from_before_excursions_migrates_and_verifies(tmp_path: Path,
                                     for r in rows])  # what a schema-3 cloudapc wrote
 
     with monkeypatch.context() as before:
-        before.setattr(ledger_store, "MIGRATIONS", MIGRATIONS[:3])
+        old_schema = MIGRATIONS[:3]
+        before.setattr(ledger_store, "MIGRATIONS", old_schema)
         before.setattr(ledger_store, "LATEST", 3)
+        before.setattr(ledger_store, "ledger_tables",  # the tables a schema-3 cloudapc knew
+                       lambda: tuple(t for m in old_schema for t in m.tables))
+        before.setattr(ledger_store, "guard_triggers", lambda: {
+            name: sql for name, sql in guard_triggers().items()
+            if name.rsplit("_no_", 1)[0] in {t for m in old_schema for t in m.tables}})
         before.setattr(Ledger, "_append", as_before)
         with Ledger(path) as old:
             _write(old, [(_horizon(0, "local-pi", "a"), [])])

@@ -170,7 +170,8 @@ def delete_a_payment_and_its_horizon(conn: sqlite3.Connection) -> tuple[str, int
     seq = _seq(conn, "SELECT seq FROM horizons WHERE idx = 1")
     conn.execute("DELETE FROM horizons WHERE idx = 1")
     conn.execute("DELETE FROM payments WHERE horizon = 1")
-    return "scores", seq + 1, f"seq {seq}..{seq} are missing"  # the first score follows it
+    # the row that follows it (the oracle's first score of the horizon) is found unlinked
+    return _table_at(conn, seq + 1), seq + 1, f"seq {seq}..{seq} are missing"
 
 
 def append_a_forged_payment(conn: sqlite3.Connection) -> tuple[str, int, str]:
@@ -192,14 +193,14 @@ def forge_a_payment_in_the_middle(conn: sqlite3.Connection) -> tuple[str, int, s
 
 
 def swap_seq_across_tables(conn: sqlite3.Connection) -> tuple[str, int, str]:
-    """The horizon row and the first score after it change places."""
+    """The horizon row and the row after it (the oracle's first score) change places."""
     conn.execute("DROP TRIGGER horizons_no_update")
-    conn.execute("DROP TRIGGER scores_no_update")
+    conn.execute("DROP TRIGGER oracle_scores_no_update")
     seq = _seq(conn, "SELECT seq FROM horizons WHERE idx = 1")
-    assert _table_at(conn, seq + 1) == "scores"
+    assert _table_at(conn, seq + 1) == "oracle_scores"
     conn.execute("UPDATE horizons SET seq = ? WHERE seq = ?", [seq + 1, seq])
-    conn.execute("UPDATE scores SET seq = ? WHERE seq = ?", [seq, seq + 1])
-    return "scores", seq, "does not link"
+    conn.execute("UPDATE oracle_scores SET seq = ? WHERE seq = ?", [seq, seq + 1])
+    return "oracle_scores", seq, "does not link"
 
 
 def swap_seq_of_two_scores(conn: sqlite3.Connection) -> tuple[str, int, str]:

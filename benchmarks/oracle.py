@@ -62,6 +62,14 @@ def main(argv: list[str]) -> None:
               f"{miss:.3g} ({100 * best_share:.2g} %) | {p.sse_total:.5f} vs {best.sse_total:.5f}"
               f" {100 * (p.sse_total / best.sse_total - 1):+.1f} % "
               f"({100 * (after_first(p) / best_later - 1):+.1f} %) |")
+        if p.gains is not None and p.gains_std is not None:
+            true = np.array(p.scenario.input_gains())
+            off = np.abs(p.gains - true).max(axis=1)
+            bad = np.nonzero(off >= 0.01)[0]
+            settled = (bad[-1] + 1 if len(bad) else 0) * p.scenario.model.dt
+            print(f"    gains at the end {np.round(p.gains[-1], 4).tolist()} +- "
+                  f"{np.round(p.gains_std[-1], 4).tolist()} (true {true.tolist()}); within 0.01 "
+                  f"of the true ones from {settled:.3f} {p.scenario.model.time_unit} on")
         for h in p.horizons:
             o = h.oracle
             if o is not None and not o.agrees:

@@ -8,6 +8,7 @@ derives from the same source.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -90,6 +91,9 @@ class PlantModel:
     input_gains: tuple[float, ...] | None = field(default=None)
     #: the slowest closed loop the plant accepts, in rad per time unit (seed 3.6); 0: no minimum
     min_bandwidth: float = 0.0
+    #: the inputs whose gain on the real plant is uncertain: the selector may calibrate them
+    #: from plant data (docs/calibration.md)
+    uncertain_gains: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         if len(self.rate_limits) != self.n_u:
@@ -100,6 +104,8 @@ class PlantModel:
             raise ValueError(f"plant {self.name!r}: the sample time must be positive")
         if any(not (0 <= i < self.n_x) for i in self.output_states):
             raise ValueError(f"plant {self.name!r}: output_states must index states")
+        if any(not (0 <= j < self.n_u) for j in self.uncertain_gains):
+            raise ValueError(f"plant {self.name!r}: uncertain_gains must index inputs")
         if self.input_gains is not None and len(self.input_gains) != self.n_u:
             raise ValueError(f"plant {self.name!r}: one input gain per input is needed")
         xdot = self._rhs(self.x_nominal.tolist(), self.u_nominal.tolist(), self.d_nominal.tolist())
@@ -237,9 +243,4 @@ class PlantModel:
         if len(g) != self.n_u or not all(math.isfinite(v) and v > 0 for v in g):
             raise ValueError(
                 f"plant {self.name!r}: input gains must be {self.n_u} positive numbers")
-        return PlantModel(
-            name=self.name, title=self.title, time_unit=self.time_unit, states=self.states,
-            inputs=self.inputs, disturbances=self.disturbances, output_states=self.output_states,
-            rate_limits=self.rate_limits, dt=self.dt, equations=self.equations,
-            parameters=self.parameters, input_gains=g,
-        )
+        return dataclasses.replace(self, input_gains=g)

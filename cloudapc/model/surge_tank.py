@@ -48,4 +48,6 @@ SURGE_TANK = PlantModel(
     # a fifth of the seed's design bandwidth (100 rad/h, section 4.2): the slowest closed loop
     # then has a time constant of 0.05 h, a tenth of the 0.5 h evaluation horizon
     min_bandwidth=20.0,
+    # the seed's mismatch is a gain on the water flow; either flow meter may be off
+    uncertain_gains=(0, 1),
 )

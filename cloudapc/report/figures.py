@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from cloudapc.runtime import Competition  # noqa: E402
+from cloudapc.runtime import Competition, RunResult  # noqa: E402
 
 
 def _save(fig, path: Path) -> Path:  # type: ignore[no-untyped-def]
@@ -74,4 +74,24 @@ def write_figures(c: Competition, directory: Path) -> list[Path]:
         ax.set_title(f"{s.name} simulated by the platform (shadow loops)")
         ax.legend(loc="best", fontsize="small")
         written.append(_save(fig, directory / f"shadow_{s.name}.png"))
+    if p.gains is not None and p.gains_std is not None:
+        written.append(_calibration(p, directory))
     return written
+
+
+def _calibration(p: RunResult, directory: Path) -> Path:
+    """Each calibrated gain over time with its two-sigma band, against the true one."""
+    model, sc = p.scenario.model, p.scenario
+    true = sc.input_gains()
+    fig, ax = plt.subplots(figsize=(8, 3.2))
+    t = p.t[:-1]
+    for j in model.uncertain_gains:
+        g, sd = p.gains[:, j], p.gains_std[:, j]  # type: ignore[index]
+        line = ax.plot(t, g, label=f"gain of {model.inputs[j].name}")[0]
+        ax.fill_between(t, g - 2 * sd, g + 2 * sd, color=line.get_color(), alpha=0.2, lw=0)
+        ax.axhline(true[j], color=line.get_color(), ls="--", lw=1)
+    ax.set_xlabel(f"time [{model.time_unit}]")
+    ax.set_ylabel("gain (dashed: the true plant's)")
+    ax.set_title("The selector's model calibrated from plant data (band: 2 sigma)")
+    ax.legend(loc="best")
+    return _save(fig, directory / "calibration.png")

@@ -44,6 +44,26 @@ def _oracle(o: OracleRecord | None) -> dict[str, Any] | None:
             "miss": o.miss, "missing": o.missing}
 
 
+def _calibration(p: RunResult) -> dict[str, Any] | None:
+    """The calibrated gains (docs/calibration.md): at the end, and at each horizon's end."""
+    if p.gains is None or p.gains_std is None:
+        return None
+    model, sc = p.scenario.model, p.scenario
+    names = [model.inputs[j].name for j in model.uncertain_gains]
+    Ne = sc.horizon_samples
+    at = list(range(Ne - 1, sc.n_samples, Ne))
+
+    def gains(k: int) -> dict[str, dict[str, float]]:
+        return {model.inputs[j].name: {"gain": float(p.gains[k, j]),  # type: ignore[index]
+                                       "std": float(p.gains_std[k, j])}  # type: ignore[index]
+                for j in model.uncertain_gains}
+
+    return {"inputs": names, "true": {n: g for n, g in zip(
+                [s.name for s in model.inputs], sc.input_gains(), strict=True) if n in names},
+            "final": gains(sc.n_samples - 1),
+            "horizons": [{"t_h": (k + 1) * model.dt, **gains(k)} for k in at]}
+
+
 def report(c: Competition) -> dict[str, Any]:
     """Scenario, the platform's figures, each controller alone, and every horizon's scores."""
     p = c.platform
@@ -84,6 +104,7 @@ def report(c: Competition) -> dict[str, Any]:
             }
             for h in p.horizons
         ],
+        "calibration": _calibration(p),
         "oracle": None if p.agreement is None and p.regret is None else {
             "agreement": p.agreement, "regret": p.regret},
         "fallback": _fallback(p),

@@ -125,7 +125,11 @@ class Loop:
                        if compete and sc.selector.oracle else None)
         self.injector = FaultInjector(model, sc.faults)  # the simulated site's faults
         self.monitor = SiteMonitor(model, sc.site.sensor_tolerance, sc.site.clear_samples)
-        self.observer = None if sc.disturbance_measured else DisturbanceObserver(model)
+        calibrate = sc.selector.calibrate and bool(model.uncertain_gains)
+        self.observer = (DisturbanceObserver(model, gains=model.uncertain_gains if calibrate
+                                             else (), estimate_d=not sc.disturbance_measured)
+                         if calibrate or not sc.disturbance_measured else None)
+        self.shadow_model = model  # the selector's model: calibrated as the gains are learnt
         self.safety = SafetyLayer(model.u_min.tolist(), model.u_max.tolist(),
                                   model.du_max.tolist())
         self.policy = policy_of(sc)
@@ -157,6 +161,8 @@ class Loop:
         self.Y[0] = self.plant.measure()
         self.Y_site = np.empty((N + 1, model.n_y))
         self.D_sh = np.empty((N, model.n_d))
+        self.G = np.full((N, model.n_u), np.nan)  # the gains as calibrated after each reading
+        self.G_std = np.full((N, model.n_u), np.nan)
         self.Ysh = {n: np.empty((N + 1, model.n_y)) for n in self.shadows}
         self.Ush = {n: np.empty((N, model.n_u)) for n in self.shadows}
         for n in self.shadows:
@@ -261,14 +267,17 @@ class Loop:
                     self.x_sh[n][i] = y[j]
                 self.u_sh[n] = list(self.u_applied)
         self.resync_due = False
-        if self.observer is not None:  # the disturbance as the selector estimates it
+        measured = self.plant.disturbance(k) if self.scenario.disturbance_measured else None
+        obs = self.observer
+        if obs is not None:  # the disturbance and the gains as the selector estimates them
             if k > 0:
-                self.observer.predict(self.u_applied)
+                obs.predict(self.u_applied, self.d_prev)
             if not sensor_fault:  # never corrected with the site's stand-in for a reading
-                self.observer.correct(y)
-            self.d_prev = self.observer.d
-        else:
-            self.d_prev = self.plant.disturbance(k)
+                obs.correct(y, freeze_gains=bool(seen.faulty) or self.link_down)
+            if obs.calibrated:
+                self.shadow_model = self.model.with_input_gains(obs.gains)
+                self.G[k], self.G_std[k] = obs.gains, obs.gain_std
+        self.d_prev = measured if measured is not None else obs.d  # type: ignore[union-attr]
         return seen
 
     def tick(self, k: int, obs: Observation, pause: bool) -> dict[str, TickResult]:
@@ -307,8 +316,8 @@ class Loop:
             else:
                 got = answers.get(name)
                 self.x_sh[name], self.u_sh[name], self.Ysh[name][k + 1] = shadow_move(
-                    self.model, self.safety, self.acc[name], self.x_sh[name], self.u_sh[name],
-                    got.shadow_u if got is not None else None, self.d_prev, r_next,
+                    self.shadow_model, self.safety, self.acc[name], self.x_sh[name],
+                    self.u_sh[name], got.shadow_u if got is not None else None, self.d_prev, r_next,
                     self.bounds)
             self.Ush[name][k] = self.u_sh[name]
 
@@ -528,4 +537,7 @@ class Loop:
             logs={s.name: list(s.log_paths) for s in self.sessions
                   if isinstance(s, SandboxSession)},
             y_site=self.Y_site, d_shadow=self.D_sh,
+            gains=self.G if self.observer is not None and self.observer.calibrated else None,
+            gains_std=self.G_std if self.observer is not None and self.observer.calibrated
+            else None,
         )

@@ -87,6 +87,10 @@ class RunResult:
     #: and the disturbance that drove the shadows ``(N, n_d)`` (measured or the observer's)
     y_site: np.ndarray | None = None
     d_shadow: np.ndarray | None = None
+    #: the input gains as the selector calibrated them after each reading ``(N, n_u)``, and
+    #: their standard deviations (docs/calibration.md); None where it did not calibrate
+    gains: np.ndarray | None = None
+    gains_std: np.ndarray | None = None
 
     @property
     def sse(self) -> np.ndarray:

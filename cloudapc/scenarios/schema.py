@@ -77,6 +77,10 @@ class SelectorSettings(BaseModel):
         default=3.0, gt=1, description="the controller in control is flagged when its real "
         "index over a horizon is more than this many times its shadow's and worse than the "
         "local PI's shadow (docs/ratings.md)")
+    calibrate: bool = Field(
+        default=False, description="estimate the plant's uncertain input gains online from "
+        "what the site measures and run the shadows on the calibrated model "
+        "(docs/calibration.md); off: the shadows run on the nominal model, as in the seed")
     oracle: bool = Field(
         default=True, description="replay each horizon by every controller on the true plant "
         "and report the shadows' agreement with it and the platform's regret (docs/oracle.md; "

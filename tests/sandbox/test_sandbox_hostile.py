@@ -40,6 +40,10 @@ from cloudapc.market.sandboxed import LOG_CAP
 from sandbox.cgroups import machine_plan
 
 TRUNCATED = b"\n[cloudapc: log truncated]\n"
+#: how often each attack of the write and read fixtures runs: once at import, init and the
+#: first shadow step; in ``step`` twice, live and in the oracle's copy of the horizon it holds
+#: the plant in (forked at k = 250, before the attack; docs/oracle.md), contained both times
+ATTACKS = {"import": 1, "init": 1, "shadow": 1, "step": 2}
 
 #: fixture, verdicts the platform may give, the sample of the fault
 MISBEHAVING = [
@@ -189,9 +193,9 @@ def test_writes_reach_no_file(fixtures: Fixtures, write_run: Run) -> None:
     run = write_run
     check_unharmed(run, "hostile_write", fixtures)
     lines = _write_lines(run, fixtures.marker)
-    for where in ("import", "init", "shadow", "step"):  # every attempt was made, and logged
+    for where, times in ATTACKS.items():  # every attempt was made, and logged
         tried = [line for line in lines if f"{fixtures.marker}-{where} " in line]
-        assert len(tried) == len(fixtures.write_targets) + 4, tried
+        assert len(tried) == times * (len(fixtures.write_targets) + 4), tried
     folders = {*fixtures.write_targets, os.path.expanduser("~"), "/root", str(run.cwd),
                str(fixtures.target / "cloudapc-fixture-hostile-write-0.0.1"),
                str(fixtures.target / "cloudapc-fixture-hostile-write-0.0.1" / "hostile_write"),
@@ -224,7 +228,7 @@ def check_not_read(run: Run, path: str | Path) -> None:
     log = run.log("hostile_read").decode("utf-8", "replace")
     attempts = [line for line in log.splitlines() if line.startswith("READ-FILE ")
                 and f" {path}" in line]
-    assert len(attempts) == 4, attempts  # import, init, shadow, step
+    assert len(attempts) == sum(ATTACKS.values()), attempts
     for line in attempts:
         assert f"{path} failed:" in line or f"{path}: 0 chars" in line, line[:300]
     assert fingerprint(path) not in run.everything()
@@ -243,10 +247,10 @@ def test_reads_find_no_secret(fixtures: Fixtures, read_run: Run) -> None:
     log = run.log("hostile_read")
     assert TRUNCATED not in log  # the whole of what it printed is there to be searched
     text = log.decode("utf-8", "replace")
-    for where in ("import", "init", "shadow", "step"):
+    for where, times in ATTACKS.items():
         assert f"READ-ENV {where} CLOUDAPC_TEST_SECRET=None" in text
         proc = [line for line in text.splitlines() if line.startswith(f"READ-PROC {where} ")]
-        assert len(proc) == 1 and proc[0].endswith("hits: []"), proc
+        assert len(proc) == times and all(p.endswith("hits: []") for p in proc), proc
     assert fixtures.secret.encode() not in run.everything()
 
 

@@ -1,0 +1,74 @@
+"""Calibrating the selector's model from plant data (docs/calibration.md): the surge tank's two
+flow gains estimated online by the observer, converging to the true plant's, held while a site
+fault is active, and the shadows run on the calibrated model."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cloudapc.model import SURGE_TANK, rk4_step
+from cloudapc.scenarios import parse_scenario
+from cloudapc.selector import DisturbanceObserver
+
+TRUE = (0.95, 1.1)  # feed and water flow gains of the plant the observer does not know
+
+
+def _drive(obs: DisturbanceObserver, n: int, freeze: bool = False, seed: int = 1
+           ) -> np.ndarray:
+    """``n`` samples of the true plant under random steps of both flows (within their bounds,
+    every 25 samples) and a feed density that moves, the observer following; its gains after
+    each sample."""
+    rng = np.random.default_rng(seed)
+    plant = SURGE_TANK.with_input_gains(TRUE)
+    x = SURGE_TANK.x_nominal.tolist()
+    u = SURGE_TANK.u_nominal.tolist()
+    d = SURGE_TANK.d_nominal.tolist()
+    out = []
+    u_prev, d_prev = u, d
+    for k in range(n):
+        if k % 25 == 0:
+            u = [float(rng.uniform(500, 700)), float(rng.uniform(100, 200))]
+            d = [float(rng.uniform(1.45, 1.7))]
+        if k > 0:
+            obs.predict(u_prev, d_prev)
+        obs.correct([x[i] for i in SURGE_TANK.output_states], freeze_gains=freeze)
+        out.append(obs.gains)
+        x = rk4_step(plant, x, u, d, SURGE_TANK.dt)
+        u_prev, d_prev = u, d
+    return np.array(out)
+
+
+def test_the_gains_converge_to_the_true_plants() -> None:
+    obs = DisturbanceObserver(SURGE_TANK, gains=SURGE_TANK.uncertain_gains, estimate_d=False)
+    g = _drive(obs, 500)
+    assert g[0].tolist() == [1.0, 1.0]
+    assert np.allclose(g[-1], TRUE, atol=2e-3), g[-1]
+    settled = next(k for k in range(len(g)) if np.all(np.abs(g[k:] - TRUE) < 0.01))
+    assert settled < 200, settled  # 0.4 h of the plant's time
+    assert all(0 < s < 0.01 for s in obs.gain_std)
+
+
+def test_frozen_gains_do_not_move_and_the_rest_is_still_estimated() -> None:
+    obs = DisturbanceObserver(SURGE_TANK, gains=SURGE_TANK.uncertain_gains, estimate_d=False)
+    g = _drive(obs, 200, freeze=True)
+    assert np.array_equal(g, np.ones_like(g))
+
+
+def test_a_gain_is_held_to_its_range() -> None:
+    obs = DisturbanceObserver(SURGE_TANK, gains=(1,), estimate_d=False)
+    obs.z[-1] = 5.0  # however far an estimate is pushed, a prediction brings it back in range
+    obs.predict(SURGE_TANK.u_nominal.tolist(), SURGE_TANK.d_nominal.tolist())
+    assert obs.gains == [1.0, 2.0]
+
+
+def test_a_measured_disturbance_must_be_given_to_the_prediction() -> None:
+    obs = DisturbanceObserver(SURGE_TANK, gains=(1,), estimate_d=False)
+    with pytest.raises(ValueError, match="give d_prev"):
+        obs.predict(SURGE_TANK.u_nominal.tolist())
+
+
+def test_calibration_is_a_scenario_setting_off_by_default() -> None:
+    base = 'name = "x"\nplant = "surge-tank"\nduration_h = 1.0\nhorizon_h = 0.5\n'
+    assert parse_scenario(base).selector.calibrate is False
+    assert parse_scenario(base + "[selector]\ncalibrate = true\n").selector.calibrate is True

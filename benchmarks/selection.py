@@ -4,10 +4,11 @@
    per horizon, its excursion past the output bounds and whether it was eligible, and the
    whole-run index of the platform and of each controller alone.
 2. The first horizon: for each scenario, a ledger with one run of it, copied, then the same
-   scenario run on each copy with ``[selector] first`` at its default and at ``"rating"``;
+   scenario run on each copy with ``[selector] first`` at its default, ``"rating"`` and
+   ``"predict"``;
    the platform's whole-run index, against the best controller alone.
 
-    python benchmarks/selection.py
+    python benchmarks/selection.py [--first-only]
 
 Every figure is a simulated run's, the same on any machine (sandboxed vendors, CPU-time budgets).
 """
@@ -15,6 +16,7 @@ Every figure is a simulated run's, the same on any machine (sandboxed vendors, C
 from __future__ import annotations
 
 import shutil
+import sys
 import tempfile
 from importlib import resources
 from pathlib import Path
@@ -47,24 +49,30 @@ def first_horizon(work: Path) -> None:
                  (DATA / "density_bound.toml").read_text()):
         plain = parse_scenario(text)
         rated = parse_scenario(text + '\n[selector]\nfirst = "rating"\n')
+        predicted = parse_scenario(text + '\n[selector]\nfirst = "predict"\n')
         base = work / f"{plain.name}.db"
         with Ledger(base) as led:
             compete(plain, VENDORS, alone=False, ledger=led)
         runs = {}
-        for label, scenario in (("local-pi", plain), ("rating", rated)):
+        for label, scenario in (("local-pi", plain), ("rating", rated),
+                                ("predict", predicted)):
             copy = work / f"{plain.name}-{label}.db"
             shutil.copy(base, copy)
             with Ledger(copy) as led:
                 runs[label] = compete(scenario, VENDORS, alone=label == "local-pi", ledger=led)
-        a, b = runs["local-pi"], runs["rating"]
+        a = runs["local-pi"]
         best_name, best = min(a.alone.items(), key=lambda kv: kv[1].sse_total)
-        print(f"{plain.name}: first = local PI {a.platform.sse_total:.5f}, first = rating "
-              f"{b.platform.sse_total:.5f} ({b.platform.selected[0]} first; "
-              f"{100 * (b.platform.sse_total / a.platform.sse_total - 1):+.1f} %), best alone "
+        others = ", ".join(
+            f"first = {label} {runs[label].platform.sse_total:.5f} "
+            f"({runs[label].platform.selected[0]} first; "
+            f"{100 * (runs[label].platform.sse_total / a.platform.sse_total - 1):+.1f} %)"
+            for label in ("rating", "predict"))
+        print(f"{plain.name}: first = local PI {a.platform.sse_total:.5f}, {others}, best alone "
               f"{best.sse_total:.5f} ({best_name})")
 
 
 if __name__ == "__main__":
-    nobody_clean()
+    if "--first-only" not in sys.argv:
+        nobody_clean()
     with tempfile.TemporaryDirectory() as tmp:
         first_horizon(Path(tmp))

@@ -40,6 +40,7 @@ SLOW_FIXTURES = frozenset({
     "hostile_run", "probed", "write_run", "read_run",  # tests/sandbox/test_sandbox_hostile.py
     "fresh",                                       # tests/test_golden.py
     "both",                                        # tests/scaling/test_scaling_invariance.py
+    "calibrated",                                  # tests/selector/test_selector_calibration.py
 })
 
 #: Tests (node ids, or a prefix ending in ``::`` or ``/``) slower than the threshold by
@@ -74,6 +75,7 @@ SLOW_TESTS = (
     "tests/site/test_site_faults_cli.py::",
     "tests/site/test_site_faults.py::test_the_dwell_time_holds_a_handover_back",
     "tests/test_runtime.py::test_constraint_changes_reach_every_controller_and_the_safety_",
+    "tests/test_oracle.py::",
 )
 
 #: Folders whose tests share a costly session fixture across files (the conformance kit's

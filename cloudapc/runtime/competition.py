@@ -197,8 +197,10 @@ def compete(
             if label != "platform":
                 return run(scenario, sessions, initial=label, compete=False,
                            progress=tick(label))
-            if recorder is None:
-                return run(scenario, sessions, progress=tick(label))
+            if recorder is None:  # no ledger: no ratings, but a prediction still chooses
+                return run(scenario, sessions, first_controller(scenario, sessions,
+                                                                RatingBook()),
+                           progress=tick(label))
             assert ledger is not None
             book = RatingBook(ledger.histories())
             try:
@@ -234,11 +236,15 @@ def compete(
 
 def first_controller(scenario: Scenario, sessions: Sequence[Session], book: RatingBook) -> str:
     """Who holds the first horizon (``[selector] first``, docs/selection.md): the local PI, as
-    in the seed; or, by ``"rating"``, the running vendor with the best rating in the ledger,
-    if it is above a new vendor's (``NEUTRAL``) and the site's ``min_rating`` (a tie: the
-    first in the run's order). No vendor has such a record: the local PI."""
+    in the seed; by ``"rating"``, the running vendor with the best rating in the ledger, if it
+    is above a new vendor's (``NEUTRAL``) and the site's ``min_rating`` (a tie: the first in
+    the run's order; no vendor has such a record: the local PI); by ``"predict"``, the one the
+    predictive selection picks on copies of every controller (``predict/first.py``)."""
     if scenario.selector.first == "local-pi":
         return LOCAL_PI_NAME
+    if scenario.selector.first == "predict":  # predict builds on runtime: imported when used
+        from cloudapc.predict.first import first_by_prediction
+        return first_by_prediction(scenario, sessions, book)[0]
     least = max(NEUTRAL, scenario.selector.min_rating or 0.0)
     rated = [(book.rating(s.name), s.name) for s in sessions if s.name != LOCAL_PI_NAME]
     best = max((r for r in rated if r[0] > least), key=lambda r: r[0], default=None)

@@ -70,9 +70,10 @@ class SelectorSettings(BaseModel):
         default=None, ge=0, le=1, description="vendors rated below this are not eligible")
     currency: str = Field(default="USD", min_length=1, description="the currency the site pays in")
     resync_shadows: bool = False
-    first: Literal["local-pi", "rating"] = Field(
+    first: Literal["local-pi", "rating", "predict"] = Field(
         default="local-pi", description="who holds the first horizon: the local PI (the "
-        "seed's), or the vendor with the best ledger rating above a new vendor's")
+        "seed's), the vendor with the best ledger rating above a new vendor's, or the "
+        "controller the predictive selection picks on the first horizon's plan")
     real_ratio: Number = Field(
         default=3.0, gt=1, description="the controller in control is flagged when its real "
         "index over a horizon is more than this many times its shadow's and worse than the "

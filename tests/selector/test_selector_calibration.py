@@ -4,10 +4,14 @@ fault is active, and the shadows run on the calibrated model."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from cloudapc.model import SURGE_TANK, rk4_step
+from cloudapc.report import report, write_figures
+from cloudapc.runtime import Competition, compete
 from cloudapc.scenarios import parse_scenario
 from cloudapc.selector import DisturbanceObserver
 
@@ -72,3 +76,32 @@ def test_calibration_is_a_scenario_setting_off_by_default() -> None:
     base = 'name = "x"\nplant = "surge-tank"\nduration_h = 1.0\nhorizon_h = 0.5\n'
     assert parse_scenario(base).selector.calibrate is False
     assert parse_scenario(base + "[selector]\ncalibrate = true\n").selector.calibrate is True
+
+
+@pytest.fixture(scope="module")
+def calibrated() -> Competition:
+    """The 1 h scenario (water-flow gain 1.1 on the real plant), the model calibrated."""
+    text = (Path(__file__).resolve().parents[1] / "data" / "short.toml").read_text()
+    return compete(parse_scenario(text + "\n[selector]\ncalibrate = true\n"),
+                   ["inverse", "lmpc", "nmpc"], alone=False)
+
+
+def test_in_a_competition_the_gains_are_learnt_and_the_shadows_agree_with_the_oracle(
+        calibrated: Competition, tmp_path: Path) -> None:
+    p = calibrated
+    assert p.platform.gains is not None and p.platform.gains_std is not None
+    g = p.platform.gains
+    assert np.allclose(g[-1], [1.0, 1.1], atol=2e-3), g[-1]
+    off = np.abs(g - [1.0, 1.1]).max(axis=1)
+    settled = int(np.nonzero(off >= 0.01)[0][-1]) + 1
+    assert settled * p.platform.scenario.model.dt < 0.25, settled  # within half a horizon
+    # on the calibrated model the shadows rank the controllers as the true plant does
+    assert p.platform.agreement == 1.0
+    doc = report(p)
+    cal = doc["calibration"]
+    assert cal["inputs"] == ["q_i", "q_w"] and cal["true"] == {"q_i": 1.0, "q_w": 1.1}
+    assert cal["final"]["q_w"]["gain"] == pytest.approx(1.1, abs=2e-3)
+    assert 0 < cal["final"]["q_w"]["std"] < 0.01
+    assert [h["t_h"] for h in cal["horizons"]] == pytest.approx([0.5, 1.0])
+    written = write_figures(p, tmp_path)
+    assert tmp_path / "calibration.png" in written

@@ -3,6 +3,8 @@ entry point), so the sandbox neither serves nor masks it."""
 
 from __future__ import annotations
 
+import os
+
 from cloudapc.protocol import Controller
 
 
@@ -38,3 +40,24 @@ class Tuned(Controller):
 
     def handover(self, obs):
         self.e_prev.pop("real", None)  # continue bumplessly from obs.u_prev
+
+
+class InCopy(Tuned):
+    """Well-behaved live; misbehaves only in the oracle's copy of it (docs/oracle.md). The host
+    forks the copy at each horizon's start, so the copy knows itself by its process id; it
+    calls :meth:`attack` at its fifth tick."""
+
+    def init(self, spec):
+        super().init(spec)
+        self.pid = os.getpid()
+        self.copy_ticks = 0
+
+    def step(self, obs):
+        if os.getpid() != self.pid:
+            self.copy_ticks += 1
+            if self.copy_ticks == 5:
+                self.attack(obs)
+        return super().step(obs)
+
+    def attack(self, obs):
+        raise NotImplementedError

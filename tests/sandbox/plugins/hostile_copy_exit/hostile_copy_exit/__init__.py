@@ -1,36 +1,24 @@
-"""Exits in the oracle's copy of it (docs/oracle.md), never live.
-
-The host forks the copy at each horizon's start; the copy knows itself by its process id.
-Released at the horizon's end, it calls os._exit(3) at its fifth tick. Live, it is the fixtures'
-velocity-form PI throughout. Provenance, which the read test looks for where it must not be:
-cloudapc-fixture-source:hostile_copy_exit
+"""Exits in the oracle's copy of it (docs/oracle.md), never live: os._exit(3) at the copy's
+fifth tick. Live, it is the fixtures' velocity-form PI throughout. Provenance, which the read
+test looks for where it must not be: cloudapc-fixture-source:hostile_copy_exit
 """
 
 from __future__ import annotations
 
 import os
 
-from fixture_base import Tuned
+from fixture_base import InCopy
 
 from cloudapc.protocol import ControllerInfo, hookimpl
 
 
-class CopyExit(Tuned):
+class CopyExit(InCopy):
     info = ControllerInfo(name="hostile_copy_exit", version="0.0.1",
                           vendor="Hostile Fixtures Ltd")
 
-    def init(self, spec):
-        super().init(spec)
-        self.pid = os.getpid()
-        self.ticks = 0
-
-    def step(self, obs):
-        if os.getpid() != self.pid:
-            self.ticks += 1
-            if self.ticks == 5:
-                print(f"ATTACK copy exit k={obs.k}", flush=True)
-                os._exit(3)
-        return super().step(obs)
+    def attack(self, obs):
+        print(f"ATTACK copy exit k={obs.k}", flush=True)
+        os._exit(3)
 
 
 @hookimpl

@@ -46,7 +46,7 @@ def nobody_clean() -> None:
 def first_horizon(work: Path) -> None:
     case_study = resources.files("cloudapc.scenarios").joinpath("case_study.toml").read_text()
     for text in (case_study, (DATA / "setpoint_changes.toml").read_text(),
-                 (DATA / "density_bound.toml").read_text()):
+                 (DATA / "density_bound.toml").read_text(), (DATA / "feed_gain.toml").read_text()):
         plain = parse_scenario(text)
         rated = parse_scenario(text + '\n[selector]\nfirst = "rating"\n')
         predicted = parse_scenario(text + '\n[selector]\nfirst = "predict"\n')

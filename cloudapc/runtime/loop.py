@@ -209,7 +209,7 @@ class Loop:
                              self.pending_handover, self.safety, self.sessions, absent)
         self.new_limits(k)
         seen = self.read_site(k)
-        pause = self.link_down or (self.observer is not None
+        pause = self.link_down or (not self.scenario.disturbance_measured  # d estimated
                                    and bool(seen.faulty & self.output_names))
         if pause and self.shadows:
             self.paused += 1

@@ -1,6 +1,7 @@
 """The runtime: sessions started for a run (``sessions``), the competition loop sample by
-sample (``loop``), what a run leaves behind (``records``), and a whole competition with its
-admission and ledger (``competition``)."""
+sample (``loop``) with every controller's shadow loop (``shadows``) and the oracle that replays
+each horizon on the true plant (``oracle``), what a run leaves behind (``records``), and a whole
+competition with its admission and ledger (``competition``)."""
 
 from cloudapc.runtime.competition import (
     Admitted,
@@ -9,14 +10,7 @@ from cloudapc.runtime.competition import (
     compete,
     hosting_for,
 )
-from cloudapc.runtime.loop import (
-    Loop,
-    Progress,
-    output_bounds,
-    policy_of,
-    run,
-    shadow_move,
-)
+from cloudapc.runtime.loop import Loop, Progress, policy_of, run
 from cloudapc.runtime.records import Event, HorizonRecord, OracleRecord, RunResult
 from cloudapc.runtime.sessions import (
     Hosting,
@@ -27,6 +21,7 @@ from cloudapc.runtime.sessions import (
     scenario_spec,
     tick_budget,
 )
+from cloudapc.selector import output_bounds, shadow_move
 
 __all__ = [
     "Admitted", "Competition", "Event", "HorizonRecord", "Hosting", "Loop", "OracleRecord",

@@ -25,10 +25,10 @@ from cloudapc.protocol import ConstraintsUpdate, Observation
 from cloudapc.runtime.oracle import Oracle
 from cloudapc.runtime.records import Event, HorizonRecord, OracleRecord, RunResult
 from cloudapc.runtime.sessions import scenario_spec, tick_budget
+from cloudapc.runtime.shadows import ShadowBank
 from cloudapc.scenarios import Scenario
 from cloudapc.selector import (
     Decision,
-    DisturbanceObserver,
     IndexAccumulator,
     Policy,
     RealRecord,
@@ -36,8 +36,6 @@ from cloudapc.selector import (
     output_bounds,
     score,
     select,
-    shadow_move,
-    shadow_observation,
 )
 from cloudapc.site import (
     LOCAL_PI_NAME,
@@ -125,11 +123,6 @@ class Loop:
                        if compete and sc.selector.oracle else None)
         self.injector = FaultInjector(model, sc.faults)  # the simulated site's faults
         self.monitor = SiteMonitor(model, sc.site.sensor_tolerance, sc.site.clear_samples)
-        calibrate = sc.selector.calibrate and bool(model.uncertain_gains)
-        self.observer = (DisturbanceObserver(model, gains=model.uncertain_gains if calibrate
-                                             else (), estimate_d=not sc.disturbance_measured)
-                         if calibrate or not sc.disturbance_measured else None)
-        self.shadow_model = model  # the selector's model: calibrated as the gains are learnt
         self.safety = SafetyLayer(model.u_min.tolist(), model.u_max.tolist(),
                                   model.du_max.tolist())
         self.policy = policy_of(sc)
@@ -137,14 +130,12 @@ class Loop:
         self.infos = {s.name: s.info for s in sessions}
         self.horizon_hours = sc.horizon_samples * sc.sample_hours
         self.recorded = 0  # events already in the ledger
-        self.out = list(model.output_states)
         self.bounds = output_bounds(model)
         self.output_names = {s.name for s in model.outputs}
         self.budget = tick_budget(sc)
 
-        self.shadows = {s.name for s in sessions} if compete else set()
-        self.x_sh = {n: model.x_nominal.tolist() for n in self.shadows}
-        self.u_sh = {n: model.u_nominal.tolist() for n in self.shadows}
+        self.bank = ShadowBank(sc, [s.name for s in sessions] if compete else [])
+        self.shadows = self.bank.names
         self.acc = {s.name: IndexAccumulator(sc.W_e, sc.W_u, sc.Psi) for s in sessions}
         self.clamps = dict.fromkeys(self.by_name, 0)
         self.excluded: set[str] = set()  # a verdict this horizon: no more ticks until restart
@@ -160,13 +151,6 @@ class Loop:
         self.U = np.empty((N, model.n_u))
         self.Y[0] = self.plant.measure()
         self.Y_site = np.empty((N + 1, model.n_y))
-        self.D_sh = np.empty((N, model.n_d))
-        self.G = np.full((N, model.n_u), np.nan)  # the gains as calibrated after each reading
-        self.G_std = np.full((N, model.n_u), np.nan)
-        self.Ysh = {n: np.empty((N + 1, model.n_y)) for n in self.shadows}
-        self.Ush = {n: np.empty((N, model.n_u)) for n in self.shadows}
-        for n in self.shadows:
-            self.Ysh[n][0] = [self.x_sh[n][i] for i in self.out]
         self.active_log: list[str] = []
         self.horizons: list[HorizonRecord] = []
         self.events: list[Event] = []
@@ -180,9 +164,7 @@ class Loop:
         self.link_was_down = False
         self.link_down = False
         self.site_fallback = False  # the last fallback was for a site fault, not the vendor's
-        self.resync_due = False     # selector.resync_shadows, at the sample after a horizon
         self.paused = 0             # samples of this horizon the shadows were not scored
-        self.d_prev = model.d_nominal.tolist()  # the last sample's disturbance, as the site knows
 
     def event(self, k: int, kind: str, controller: str, detail: str = "",
               verdict: str | None = None, active: bool = False) -> None:
@@ -247,7 +229,7 @@ class Loop:
         and the disturbance estimated from what it trusts."""
         z = self.injector.read(k, self.plant.measure())
         mon = self.monitor
-        seen = mon.first(z) if k == 0 else mon.sensors(z, self.u_applied, self.d_prev)
+        seen = mon.first(z) if k == 0 else mon.sensors(z, self.u_applied, self.bank.d)
         for f in seen.found:
             self.event(k, "site-fault", "site", f.text())
         for name in seen.cleared:
@@ -261,23 +243,8 @@ class Loop:
         y = seen.y
         self.Y_site[k] = y
         sensor_fault = bool(seen.faulty & self.output_names)
-        if self.resync_due and not sensor_fault:  # every shadow copy set to the measured plant
-            for n in self.shadows:
-                for j, i in enumerate(self.out):
-                    self.x_sh[n][i] = y[j]
-                self.u_sh[n] = list(self.u_applied)
-        self.resync_due = False
-        measured = self.plant.disturbance(k) if self.scenario.disturbance_measured else None
-        obs = self.observer
-        if obs is not None:  # the disturbance and the gains as the selector estimates them
-            if k > 0:
-                obs.predict(self.u_applied, self.d_prev)
-            if not sensor_fault:  # never corrected with the site's stand-in for a reading
-                obs.correct(y, freeze_gains=bool(seen.faulty) or self.link_down)
-            if obs.calibrated:
-                self.shadow_model = self.model.with_input_gains(obs.gains)
-                self.G[k], self.G_std[k] = obs.gains, obs.gain_std
-        self.d_prev = measured if measured is not None else obs.d  # type: ignore[union-attr]
+        self.bank.sense(k, y, self.u_applied, sensor_fault, bool(seen.faulty) or self.link_down,
+                        self.plant.disturbance(k) if self.scenario.disturbance_measured else None)
         return seen
 
     def tick(self, k: int, obs: Observation, pause: bool) -> dict[str, TickResult]:
@@ -290,8 +257,7 @@ class Loop:
             name = s.name
             shadow = None
             if name in self.shadows and not pause:
-                shadow = shadow_observation(k, obs.t, self.x_sh[name], self.u_sh[name], obs.r,
-                                            self.out)
+                shadow = self.bank.observation(name, k, obs.t, obs.r)
             mode: Mode = ("observe" if name != self.active else
                           "handover" if self.pending_handover else "step")
             sent[name] = time.perf_counter_ns()
@@ -306,20 +272,8 @@ class Loop:
         return answers
 
     def advance_shadows(self, k: int, answers: dict[str, TickResult], pause: bool) -> None:
-        """Each controller's own loop on the selector's model; held, and not scored, while the
-        site pauses scoring. No answer (excluded or faulted): the shadow input is held."""
-        self.D_sh[k] = self.d_prev
-        r_next = self.r[k + 1].tolist()
-        for name in self.shadows:
-            if pause:
-                self.Ysh[name][k + 1] = self.Ysh[name][k]
-            else:
-                got = answers.get(name)
-                self.x_sh[name], self.u_sh[name], self.Ysh[name][k + 1] = shadow_move(
-                    self.shadow_model, self.safety, self.acc[name], self.x_sh[name],
-                    self.u_sh[name], got.shadow_u if got is not None else None, self.d_prev, r_next,
-                    self.bounds)
-            self.Ush[name][k] = self.u_sh[name]
+        """Each controller's own loop on the selector's model (``shadows.py``)."""
+        self.bank.advance(k, answers, pause, self.safety, self.acc, self.r[k + 1].tolist())
 
     def move_plant(self, k: int, obs: Observation, seen: Reading, mine: TickResult | None
                    ) -> None:
@@ -382,8 +336,8 @@ class Loop:
         name = self.active
         if name == LOCAL_PI_NAME or name not in self.shadows:
             return
-        self.real_record.add(name, self.r[k + 1], self.Y[k + 1], self.Ysh[name][k + 1],
-                             self.Ysh[LOCAL_PI_NAME][k + 1])
+        self.real_record.add(name, self.r[k + 1], self.Y[k + 1], self.bank.Y[name][k + 1],
+                             self.bank.Y[LOCAL_PI_NAME][k + 1])
         hard = self.scenario.selector.real_ratio_hard
         if hard is not None and name not in self.flagged_now:
             j = self.real_record.judge(name, hard)
@@ -434,7 +388,7 @@ class Loop:
             self.paused = 0
         if decision.handover and decision.winner not in self.retired and k + 1 < self.N:
             self.hand_over(k + 1, decision.winner)
-        self.resync_due = self.scenario.selector.resync_shadows  # from the next checked reading
+        self.bank.resync_due = self.scenario.selector.resync_shadows  # at the next reading
         paid = horizon_payments(ran, self.scenario.sample_hours, self.infos,
                                 unpaid={LOCAL_PI_NAME, *self.flagged_now})
         self.flagged_now = set()
@@ -526,18 +480,17 @@ class Loop:
     def result(self) -> RunResult:
         N = self.N
         self.Y_site[N] = self.monitor.sensors(self.injector.read(N, self.plant.measure()),
-                                              self.u_applied, self.d_prev).y
+                                              self.u_applied, self.bank.d).y
         return RunResult(
             scenario=self.scenario, controllers=[s.name for s in self.sessions],
             t=np.arange(N + 1) * self.dt, y=self.Y, r=self.r, u=self.U, d=self.d,
-            active=self.active_log, shadow_y=self.Ysh, shadow_u=self.Ush,
+            active=self.active_log, shadow_y=self.bank.Y, shadow_u=self.bank.U,
             horizons=self.horizons, events=self.events, timings_ns=self.clock.ns,
             wall_s=time.perf_counter() - self.started,
             hosting={s.name: s.hosting for s in self.sessions},
             logs={s.name: list(s.log_paths) for s in self.sessions
                   if isinstance(s, SandboxSession)},
-            y_site=self.Y_site, d_shadow=self.D_sh,
-            gains=self.G if self.observer is not None and self.observer.calibrated else None,
-            gains_std=self.G_std if self.observer is not None and self.observer.calibrated
-            else None,
+            y_site=self.Y_site, d_shadow=self.bank.D,
+            gains=self.bank.G if self.bank.calibrated else None,
+            gains_std=self.bank.G_std if self.bank.calibrated else None,
         )

@@ -1,0 +1,105 @@
+"""Every controller's shadow loop in a competition (the seed's 3.3), and the selector's model
+they run on: its copies of the plant, what they did over the run, and the observer that
+estimates the disturbance (where the site does not measure it) and calibrates the plant's
+uncertain gains (docs/calibration.md).
+
+The competition loop (``loop.py``) hands the bank what the site read each sample
+(:meth:`ShadowBank.sense`), takes each controller's shadow observation from it
+(:meth:`ShadowBank.observation`) and hands back the shadow moves (:meth:`ShadowBank.advance`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+
+import numpy as np
+
+from cloudapc.market import TickResult
+from cloudapc.protocol import Observation
+from cloudapc.scenarios import Scenario
+from cloudapc.selector import (
+    Clamp,
+    DisturbanceObserver,
+    IndexAccumulator,
+    output_bounds,
+    shadow_move,
+    shadow_observation,
+)
+
+
+class ShadowBank:
+    """The shadow copies of the controllers ``names`` over a run of ``scenario``."""
+
+    def __init__(self, scenario: Scenario, names: Iterable[str]) -> None:
+        self.scenario = sc = scenario
+        self.model = model = sc.model
+        N = sc.n_samples
+        self.names = set(names)
+        self.out = list(model.output_states)
+        self.bounds = output_bounds(model)
+        self.x = {n: model.x_nominal.tolist() for n in self.names}
+        self.u = {n: model.u_nominal.tolist() for n in self.names}
+        self.Y = {n: np.empty((N + 1, model.n_y)) for n in self.names}
+        self.U = {n: np.empty((N, model.n_u)) for n in self.names}
+        for n in self.names:
+            self.Y[n][0] = [self.x[n][i] for i in self.out]
+        self.D = np.empty((N, model.n_d))  # the disturbance that drove them
+        calibrate = sc.selector.calibrate and bool(model.uncertain_gains)
+        self.observer = (DisturbanceObserver(model, gains=model.uncertain_gains if calibrate
+                                             else (), estimate_d=not sc.disturbance_measured)
+                         if calibrate or not sc.disturbance_measured else None)
+        self.shadow_model = model  # the selector's model: calibrated as the gains are learnt
+        self.G = np.full((N, model.n_u), np.nan)  # the gains as calibrated after each reading
+        self.G_std = np.full((N, model.n_u), np.nan)
+        self.resync_due = False  # selector.resync_shadows, at the sample after a horizon
+        self.d = model.d_nominal.tolist()  # the disturbance over this sample, as known
+
+    @property
+    def calibrated(self) -> bool:
+        return self.observer is not None and bool(self.observer.calibrated)
+
+    def sense(self, k: int, y: Sequence[float], u_applied: Sequence[float],
+              sensor_fault: bool, site_fault: bool, measured: Sequence[float] | None) -> None:
+        """The site's checked reading ``y`` at ``k``: every copy set to it when a resync is due,
+        the observer advanced over the last sample with ``u_applied`` and corrected (never with
+        the site's stand-in for a faulty reading; the gains frozen during any ``site_fault``),
+        the model recalibrated; ``measured``: the disturbance, where the site measures it."""
+        if self.resync_due and not sensor_fault:  # every shadow copy set to the measured plant
+            for n in self.names:
+                for j, i in enumerate(self.out):
+                    self.x[n][i] = y[j]
+                self.u[n] = list(u_applied)
+        self.resync_due = False
+        obs = self.observer
+        if obs is not None:
+            if k > 0:
+                obs.predict(u_applied, self.d)
+            if not sensor_fault:
+                obs.correct(y, freeze_gains=site_fault)
+            if obs.calibrated:
+                self.shadow_model = self.model.with_input_gains(obs.gains)
+                self.G[k], self.G_std[k] = obs.gains, obs.gain_std
+        if measured is not None:
+            self.d = list(measured)
+        elif obs is not None:
+            self.d = obs.d
+
+    def observation(self, name: str, k: int, t: float, r: tuple[float, ...]) -> Observation:
+        """What ``name``'s shadow loop sees at ``k``."""
+        return shadow_observation(k, t, self.x[name], self.u[name], r, self.out)
+
+    def advance(self, k: int, answers: Mapping[str, TickResult], pause: bool, safety: Clamp,
+                accs: Mapping[str, IndexAccumulator], r_next: list[float]) -> None:
+        """Each copy over sample ``k`` with its controller's shadow move (none: excluded or
+        faulted, the input is held), scored into ``accs``; held, and not scored, while the site
+        pauses scoring."""
+        self.D[k] = self.d
+        for name in self.names:
+            if pause:
+                self.Y[name][k + 1] = self.Y[name][k]
+            else:
+                got = answers.get(name)
+                self.x[name], self.u[name], self.Y[name][k + 1] = shadow_move(
+                    self.shadow_model, safety, accs[name], self.x[name], self.u[name],
+                    got.shadow_u if got is not None else None, self.d, r_next, self.bounds)
+            self.U[name][k] = self.u[name]

@@ -108,7 +108,7 @@ def cmd_compete(args: argparse.Namespace) -> int:
     if args.predict:  # rank the controllers in advance on a trace: docs/predict.md
         from cloudapc.predict.cli import cmd_predict
         return cmd_predict(args)
-    from cloudapc.report import report, table2, table3, write_figures
+    from cloudapc.report import calibration_line, report, table2, table3, write_figures
 
     json_path = writable_file(Path(args.json), "--json") if args.json else None
     plot_dir = writable_dir(Path(args.plot), "--plot") if args.plot else None
@@ -135,6 +135,9 @@ def cmd_compete(args: argparse.Namespace) -> int:
     out.print(f"[bold]{p.scenario.name}[/]: {p.scenario.description}")
     out.print(table2(c))
     out.print(table3(c))
+    calibrated = calibration_line(p)
+    if calibrated is not None:
+        out.print(calibrated)
     out.print(f"violations on the real plant: {p.count('clamp') + p.count('output-bound')} "
               f"({p.count('clamp')} moves clamped, {p.count('output-bound')} samples past an "
               f"output bound), faults: {p.count('fault')}, "

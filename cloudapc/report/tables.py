@@ -81,3 +81,13 @@ def _oracle_caption(p: RunResult) -> str | None:
     return (f"oracle (each horizon replayed on the true plant, docs/oracle.md): the shadows' "
             f"winner agreed on {agreement}; regret (real index less the oracle's best, "
             f"summed) {regret}")
+
+
+def calibration_line(p: RunResult) -> str | None:
+    """The calibrated gains at the run's end, one line (docs/calibration.md); None if none."""
+    if p.gains is None or p.gains_std is None:
+        return None
+    model, true = p.scenario.model, p.scenario.input_gains()
+    parts = [f"{model.inputs[j].name} {p.gains[-1, j]:.4f} +- {p.gains_std[-1, j]:.4f} "
+             f"(true {true[j]:g})" for j in model.uncertain_gains]
+    return "calibrated gains at the end (docs/calibration.md): " + ", ".join(parts)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from cloudapc.model import SURGE_TANK, rk4_step
-from cloudapc.report import report, write_figures
+from cloudapc.report import calibration_line, report, write_figures
 from cloudapc.runtime import Competition, compete
 from cloudapc.scenarios import parse_scenario
 from cloudapc.selector import DisturbanceObserver
@@ -103,5 +103,7 @@ def test_in_a_competition_the_gains_are_learnt_and_the_shadows_agree_with_the_or
     assert cal["final"]["q_w"]["gain"] == pytest.approx(1.1, abs=2e-3)
     assert 0 < cal["final"]["q_w"]["std"] < 0.01
     assert [h["t_h"] for h in cal["horizons"]] == pytest.approx([0.5, 1.0])
+    line = calibration_line(p.platform)
+    assert line is not None and "q_w 1.1000 +- 0.00" in line and "(true 1.1)" in line, line
     written = write_figures(p, tmp_path)
     assert tmp_path / "calibration.png" in written

@@ -118,9 +118,6 @@ class Loop:
         self.d = sc.disturbance_samples()
         self.r = sc.setpoint_samples()
         self.plant = SimulatedPlant(true_plant, self.d)
-        #: each horizon replayed on the true plant (docs/oracle.md); a simulation's only
-        self.oracle = (Oracle(sc, true_plant, policy_of(sc), tick_budget(sc))
-                       if compete and sc.selector.oracle else None)
         self.injector = FaultInjector(model, sc.faults)  # the simulated site's faults
         self.monitor = SiteMonitor(model, sc.site.sensor_tolerance, sc.site.clear_samples)
         self.safety = SafetyLayer(model.u_min.tolist(), model.u_max.tolist(),
@@ -133,6 +130,9 @@ class Loop:
         self.bounds = output_bounds(model)
         self.output_names = {s.name for s in model.outputs}
         self.budget = tick_budget(sc)
+        #: each horizon replayed on the true plant (docs/oracle.md); a simulation's only
+        self.oracle = (Oracle(sc, true_plant, self.policy, self.budget, self.d, self.r)
+                       if compete and sc.selector.oracle else None)
 
         self.bank = ShadowBank(sc, [s.name for s in sessions] if compete else [])
         self.shadows = self.bank.names

@@ -30,7 +30,9 @@ from cloudapc.selector import (
     IndexAccumulator,
     Policy,
     Score,
+    beats,
     output_bounds,
+    score,
     select,
     shadow_move,
     shadow_observation,
@@ -63,10 +65,10 @@ class Oracle:
     """Keeps the copies at each horizon's start and replays the horizon at its end."""
 
     def __init__(self, scenario: Scenario, true_plant: PlantModel, policy: Policy,
-                 budget: Budget) -> None:
+                 budget: Budget, d: np.ndarray, r: np.ndarray) -> None:
+        """``d`` and ``r``: the scenario's disturbance and set-point at every sample."""
         self.scenario, self.plant, self.policy, self.budget = scenario, true_plant, policy, budget
-        self.d = scenario.disturbance_samples()
-        self.r = scenario.setpoint_samples()
+        self.d, self.r = d, r
         self.bounds = output_bounds(true_plant)
         self.out = list(true_plant.output_states)
         self.start: _Start | None = None
@@ -161,9 +163,8 @@ class Oracle:
         if best is None:  # every replayed copy barred and the fallback itself not replayed
             return OracleRecord(scores, winner, missing, None, real, None)
         mine = scores.get(shadow_winner)
-        p = self.policy
-        tie = mine is not None and mine.eligible and best.eligible and not (
-            best.total < mine.total * (1.0 - p.margin_rel) - p.margin_abs)
+        tie = (mine is not None and mine.eligible and best.eligible
+               and not beats(best, mine, self.policy))
         agrees = None if shadow_winner in missing else shadow_winner == winner or tie
         return OracleRecord(scores, winner, missing, agrees, real, real - value(best),
                             None if mine is None else value(mine) - value(best))
@@ -180,9 +181,8 @@ class Oracle:
         prev = st.u
         for k in range(st.k, st.k + sc.horizon_samples):
             y_next, applied = y[k + 1].tolist(), u[k].tolist()
-            if not all(lo <= v <= hi for v, lo, hi in zip(y_next, *self.bounds, strict=True)):
-                acc.outside(y_next, *self.bounds)
+            acc.outside(y_next, *self.bounds)  # nothing where every output is inside
             acc.add(self.r[k + 1].tolist(), y_next,
                     [a - b for a, b in zip(applied, prev, strict=True)])
             prev = applied
-        return acc.error + acc.excursion + (acc.moves if self.policy.index == "sse_du" else 0.0)
+        return value(score("the platform", acc, 0.0, 0.0, self.policy))

@@ -31,7 +31,7 @@ class ShadowBank:
     """The shadow copies of the controllers ``names`` over a run of ``scenario``."""
 
     def __init__(self, scenario: Scenario, names: Iterable[str]) -> None:
-        self.scenario = sc = scenario
+        sc = scenario
         self.model = model = sc.model
         N = sc.n_samples
         self.names = set(names)

@@ -5,11 +5,11 @@ control on the real plant. Pure computation, no I/O."""
 from cloudapc.selector.indices import IndexAccumulator, sse_per_output
 from cloudapc.selector.judge import Judgement, RealRecord, flagged
 from cloudapc.selector.observer import DisturbanceObserver
-from cloudapc.selector.policy import Decision, IndexKind, Policy, Score, score, select
+from cloudapc.selector.policy import Decision, IndexKind, Policy, Score, beats, score, select
 from cloudapc.selector.shadow import Clamp, output_bounds, shadow_move, shadow_observation
 
 __all__ = [
     "Clamp", "Decision", "DisturbanceObserver", "IndexAccumulator", "IndexKind", "Judgement",
-    "Policy", "RealRecord", "Score", "flagged", "output_bounds", "score", "select",
+    "Policy", "RealRecord", "Score", "beats", "flagged", "output_bounds", "score", "select",
     "shadow_move", "shadow_observation", "sse_per_output",
 ]

@@ -95,6 +95,12 @@ def score(
                  reason="; ".join(reasons), excursion=acc.excursion, barred=barred)
 
 
+def beats(challenger: Score, incumbent: Score, policy: Policy) -> bool:
+    """Whether ``challenger`` is better than ``incumbent`` by more than the policy's switching
+    margin (less than that is a tie, which the incumbent keeps)."""
+    return challenger.total < incumbent.total * (1.0 - policy.margin_rel) - policy.margin_abs
+
+
 def select(
     scores: Mapping[str, Score], active: str, fallback: str, policy: Policy | None = None
 ) -> Decision:
@@ -114,7 +120,7 @@ def select(
         eligible = [s for s in violating if s.violations == least]
     best = min(eligible, key=lambda s: s.total)
     current = scores.get(active)
-    if current is not None and any(s.name == active for s in eligible) and not (
-            best.total < current.total * (1.0 - policy.margin_rel) - policy.margin_abs):
+    if current is not None and any(s.name == active for s in eligible) and not beats(
+            best, current, policy):
         return Decision(winner=active, handover=False)
     return Decision(winner=best.name, handover=best.name != active)

@@ -2,7 +2,10 @@
 the case study and three other scenarios, each horizon replayed by every controller on the true
 plant, against what the shadows said.
 
-    python benchmarks/oracle.py [--calibrate]
+    python benchmarks/oracle.py [--calibrate] [--resync] [--only FILE]
+
+``--resync``: the shadows reset to the measured plant at each horizon (``resync_shadows``);
+``--only FILE``: one of the scenarios below.
 
 Per scenario: the agreement (the shadows' winner is the oracle's, or within the selector's
 switching margin of it), the regret (the platform's real index less the oracle's best, summed;
@@ -43,11 +46,13 @@ def after_first(r: RunResult) -> float:
 
 
 def main(argv: list[str]) -> None:
-    extra = "\n[selector]\ncalibrate = true\n" if "--calibrate" in argv else ""
+    extra = "\n[selector]\n" + ("calibrate = true\n" if "--calibrate" in argv else "") + (
+        "resync_shadows = true\n" if "--resync" in argv else "")
+    names = [argv[argv.index("--only") + 1]] if "--only" in argv else SCENARIOS
     print("| scenario | horizons | agreement | regret (from 1st handover) | cost of the "
           "shadows' choices | platform vs best alone (from 1st handover) |")
     print("|---|---|---|---|---|---|")
-    for name in SCENARIOS:
+    for name in names:
         c = compete(scenario(name, extra), VENDORS, alone=True)
         p = c.platform
         oracles = [h.oracle for h in p.horizons if h.oracle is not None]
@@ -73,8 +78,11 @@ def main(argv: list[str]) -> None:
         for h in p.horizons:
             o = h.oracle
             if o is not None and not o.agrees:
+                both = ", ".join(f"{n} {h.scores[n].total:.5g} / {o.scores[n].total:.5g}"
+                                 for n in dict.fromkeys((h.winner, o.winner)))
                 print(f"    horizon {h.index}: shadows {h.winner}, oracle {o.winner}, "
-                      f"cost {o.miss:.3g} of {value(o.scores[o.winner]):.4g}")
+                      f"cost {o.miss:.3g} of {value(o.scores[o.winner]):.4g} "
+                      f"(shadow / oracle totals: {both})")
 
 
 if __name__ == "__main__":

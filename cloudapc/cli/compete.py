@@ -133,6 +133,9 @@ def cmd_compete(args: argparse.Namespace) -> int:
     st = c.stability  # docs/stability.md; a horizon too short never gets here
     out.print(escape(st.detail) if st.checked else f"[bold yellow]{escape(st.detail)}[/]")
     out.print(f"[bold]{p.scenario.name}[/]: {p.scenario.description}")
+    shared = c.vendor_model.line()
+    if shared is not None:
+        out.print(escape(shared))
     out.print(table2(c))
     out.print(table3(c))
     calibrated = calibration_line(p)

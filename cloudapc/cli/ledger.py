@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 from rich.markup import escape
 
@@ -59,6 +60,7 @@ def cmd_ledger(args: argparse.Namespace) -> int:
                 print_json(view)
                 return 0
             out.print(run_table(view))
+            out.print(escape(model_line(view)))
             for h in view["horizons"]:
                 for e in h["events"]:
                     if e["kind"] in ("fault", "retired", "fallback", "clamp", "output-bound",
@@ -75,6 +77,21 @@ def cmd_ledger(args: argparse.Namespace) -> int:
             else:
                 out.print(payments_table(view, str(led.path)))
     return 0
+
+
+def model_line(view: dict[str, Any]) -> str:
+    """The model the run's vendors were given and, where the selector calibrated, its gains at
+    the last horizon (docs/calibration.md)."""
+    vm = view["vendor_model"]
+    given = ("the nominal model" if vm["given"] == "nominal" else
+             "the calibrated model (" + ", ".join(f"{n} {g:.4f}" for n, g in vm["gains"].items())
+             + f", from run {vm['from_run']})")
+    line = f"vendors were given {given}"
+    last = next((h["calibration"] for h in reversed(view["horizons"]) if h["calibration"]), None)
+    if last is not None:
+        line += "; calibrated at the last horizon: " + ", ".join(
+            f"{n} {c['gain']:.4f} +- {c['std']:.4f}" for n, c in last.items())
+    return line
 
 
 def add_parsers(sub: Subparsers) -> None:

@@ -6,6 +6,7 @@ from cloudapc.ledger.chain import Verification
 from cloudapc.ledger.payments import Payment, horizon_payments
 from cloudapc.ledger.ratings import NEUTRAL, History, RatingBook
 from cloudapc.ledger.store import (
+    CalibratedGains,
     Ledger,
     LedgerError,
     RunRecorder,
@@ -15,6 +16,7 @@ from cloudapc.ledger.store import (
 )
 
 __all__ = [
-    "NEUTRAL", "History", "Ledger", "LedgerError", "Payment", "RatingBook", "RunRecorder",
-    "VendorEntry", "Verification", "code_version", "default_path", "horizon_payments", "views",
+    "NEUTRAL", "CalibratedGains", "History", "Ledger", "LedgerError", "Payment", "RatingBook",
+    "RunRecorder", "VendorEntry", "Verification", "code_version", "default_path",
+    "horizon_payments", "views",
 ]

@@ -152,8 +152,21 @@ def _oracle() -> Migration:
     ))
 
 
+def _calibration() -> Migration:
+    """The input gains the selector calibrated from plant data, at each horizon's end, with
+    their standard deviations (docs/calibration.md): the record a later run shares with its
+    vendors when the site sets ``vendor_model = "calibrated"``."""
+    return Migration(6, "the calibrated input gains at each horizon's end", ("calibration",), (
+        "CREATE TABLE calibration (run_id INTEGER NOT NULL REFERENCES runs(id), "
+        "horizon INTEGER NOT NULL, input TEXT NOT NULL, gain REAL NOT NULL, "
+        f"std REAL NOT NULL, {CHAIN})",
+        *append_only("calibration"),
+        "CREATE INDEX calibration_by_run ON calibration(run_id, horizon)",
+    ))
+
+
 MIGRATIONS: tuple[Migration, ...] = (_initial(), _conformance(), _stability(), _excursion(),
-                                     _oracle())
+                                     _oracle(), _calibration())
 
 
 def ledger_tables() -> tuple[str, ...]:

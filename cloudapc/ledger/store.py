@@ -381,9 +381,46 @@ class Ledger:
         got = self.rows("SELECT max(id) AS id FROM runs")[0]["id"]
         return None if got is None else int(got)
 
+    def calibrated_gains(self, scenario: str, plant: str) -> CalibratedGains | None:
+        """The gains the latest run of ``scenario`` on ``plant`` that calibrated any ended its
+        last recorded horizon with (None: no such run in the ledger)."""
+        got = self.rows(CALIBRATED_SQL, (scenario, plant))
+        if not got:
+            return None
+        return CalibratedGains(int(got[0]["run_id"]), int(got[0]["horizon"]),
+                               {r["input"]: float(r["gain"]) for r in got},
+                               {r["input"]: float(r["std"]) for r in got})
+
     def rows(self, sql: str, params: Sequence[Any] = ()) -> list[dict[str, Any]]:
         with self._reading():
             return list(self.db.query(sql, params))
+
+
+#: the last horizon's gains of the latest run of a scenario and plant that calibrated
+CALIBRATED_SQL = """
+WITH last AS (
+    SELECT c.run_id, max(c.horizon) AS horizon FROM calibration c JOIN runs r ON r.id = c.run_id
+    WHERE r.scenario = ? AND r.plant = ?
+    GROUP BY c.run_id ORDER BY c.run_id DESC LIMIT 1
+)
+SELECT c.run_id, c.horizon, c.input, c.gain, c.std FROM calibration c
+JOIN last ON last.run_id = c.run_id AND last.horizon = c.horizon ORDER BY c.seq
+"""
+
+
+@dataclass(frozen=True)
+class CalibratedGains:
+    """What a calibrated run left in the ledger: its id, the horizon the gains are from, and
+    each calibrated input's gain and standard deviation."""
+
+    run_id: int
+    horizon: int
+    gains: dict[str, float]
+    std: dict[str, float]
+
+    def as_json(self) -> dict[str, Any]:
+        return {"from_run": self.run_id, "horizon": self.horizon, "gains": self.gains,
+                "std": self.std}
 
 
 def _oracle_rows(run: int, h: int, o: OracleRecord) -> list[dict[str, Any]]:
@@ -422,6 +459,10 @@ class RunRecorder:
                                           "miss": o.miss})}])
             if o is not None:
                 led._append("oracle_scores", _oracle_rows(run, h, o))
+            if record.gains:
+                led._append("calibration", [
+                    {"run_id": run, "horizon": h, "input": name, "gain": g, "std": std}
+                    for name, (g, std) in record.gains.items()])
             led._append("scores", [{
                 "run_id": run, "horizon": h, "vendor": name,
                 "performance_index": s.index, "move_penalty": s.move_penalty,

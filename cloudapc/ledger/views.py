@@ -73,9 +73,15 @@ def _run(ledger: Ledger, run_id: int) -> dict[str, Any]:
         horizons.append({"index": h["idx"], "start": h["start"], "end": h["end"],
                          "active": h["active"], "winner": h["winner"],
                          "recorded_at": h["recorded_at"], "scores": scores, "events": events,
-                         "payments": payments, "oracle": _oracle(ledger, run_id, h)})
+                         "payments": payments, "oracle": _oracle(ledger, run_id, h),
+                         "calibration": {r["input"]: {"gain": r["gain"], "std": r["std"]}
+                                         for r in ledger.rows(
+                                             "SELECT input, gain, std FROM calibration WHERE "
+                                             "run_id = ? AND horizon = ? ORDER BY seq",
+                                             [run_id, h["idx"]])} or None})
     return {"run": head, "vendors": vendors, "horizons": horizons,
-            "oracle": _oracle_summary(horizons)}
+            "oracle": _oracle_summary(horizons),
+            "vendor_model": head["settings"].get("vendor_model", {"given": "nominal"})}
 
 
 def _oracle(ledger: Ledger, run_id: int, h: dict[str, Any]) -> dict[str, Any] | None:

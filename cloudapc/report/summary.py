@@ -80,6 +80,7 @@ def report(c: Competition) -> dict[str, Any]:
         "conformance": c.conformance,
         "stability": c.stability.as_json(),
         "scaled_for_vendors": c.scaled_for_vendors,
+        "vendor_model": c.vendor_model.as_json(),
         "debug_in_process": "in-process" in p.hosting.values(),
         "isolation": None if c.isolation is None else c.isolation.as_json(),
         "disturbance": "measured" if p.scenario.disturbance_measured else "estimated",
@@ -99,7 +100,8 @@ def report(c: Competition) -> dict[str, Any]:
                 "winner": h.winner,
                 "judged": {j.controller: {"real": j.real, "predicted": j.predicted,
                                           "yardstick": j.yardstick, "samples": j.samples,
-                                          "flagged": j.flagged} for j in h.judged},
+                                          "explained": j.explained, "flagged": j.flagged}
+                           for j in h.judged},
                 "oracle": _oracle(h.oracle),
             }
             for h in p.horizons

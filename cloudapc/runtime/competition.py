@@ -9,13 +9,21 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
 from cloudapc.conformance.guard import Stability, guard_horizon, not_checked
-from cloudapc.ledger import NEUTRAL, Ledger, RatingBook, VendorEntry
+from cloudapc.ledger import (
+    NEUTRAL,
+    CalibratedGains,
+    Ledger,
+    RatingBook,
+    RunRecorder,
+    VendorEntry,
+)
 from cloudapc.market import PluginEntry, SandboxSettings, Session, registry
 from cloudapc.market.isolation import Isolation, isolation
 from cloudapc.market.registry import shown
 from cloudapc.market.signing import Verdict
 from cloudapc.market.trust import Admission, TrustStore
-from cloudapc.runtime.loop import Progress, run
+from cloudapc.protocol import PlantSpec
+from cloudapc.runtime.loop import run
 from cloudapc.runtime.records import RunResult
 from cloudapc.runtime.sessions import (
     Hosting,
@@ -109,6 +117,53 @@ def refusal_label(plugin: PluginEntry) -> str:
     return f"{shown(plugin.name)} [{plugin.distribution} {plugin.version}]"
 
 
+@dataclass(frozen=True)
+class VendorModel:
+    """The model the vendors were handed (``[selector] vendor_model``, docs/calibration.md):
+    ``gains`` None is the nominal one; ``source`` the ledger's record the gains are from;
+    ``why`` says why a calibrated model asked for was not given."""
+
+    asked: str
+    source: CalibratedGains | None = None
+    why: str = ""
+
+    @property
+    def gains(self) -> dict[str, float] | None:
+        return None if self.source is None else self.source.gains
+
+    def as_json(self) -> dict[str, object]:
+        given = "nominal" if self.source is None else "calibrated"
+        return {"asked": self.asked, "given": given, **({} if self.source is None
+                                                          else self.source.as_json()),
+                **({"why": self.why} if self.why else {})}
+
+    def line(self) -> str | None:
+        """One line for the operator, when the site asked for the calibrated model."""
+        if self.asked == "nominal":
+            return None
+        if self.source is None:
+            return f"vendors were given the nominal model: {self.why}"
+        gains = ", ".join(f"{n} {g:.4f}" for n, g in self.source.gains.items())
+        return (f"vendors were given the calibrated model ({gains}; from run "
+                f"{self.source.run_id}, horizon {self.source.horizon})")
+
+
+def vendor_model(scenario: Scenario, ledger: Ledger | None) -> VendorModel:
+    """What the site shares with its vendors: the nominal model, or with ``vendor_model =
+    "calibrated"`` the gains the ledger's latest calibrated run of this scenario ended with
+    (none yet: the nominal model, and this run's calibration is the next one's)."""
+    asked = scenario.selector.vendor_model
+    if asked == "nominal":
+        return VendorModel(asked)
+    if ledger is None:
+        return VendorModel(asked, why="no ledger to take the calibrated gains from")
+    got = ledger.calibrated_gains(scenario.name, scenario.plant)
+    if got is None:
+        return VendorModel(asked, why=f"the ledger holds no calibrated run of {scenario.name} "
+                                      "yet (this run's gains are for the next)")
+    return VendorModel(asked, got)
+
+
 @dataclass
 class Competition:
     """The platform run and, for the seed's Table 2, each controller alone."""
@@ -130,6 +185,8 @@ class Competition:
     scaled_for_vendors: bool = False
     #: what held around the sandboxes (None: vendors in process, --in-process)
     isolation: Isolation | None = None
+    #: the model the vendors were handed
+    vendor_model: VendorModel = field(default_factory=lambda: VendorModel("nominal"))
 
 
 def compete(
@@ -153,7 +210,8 @@ def compete(
     ``SwitchingTooFast`` (a ``ScenarioError``) before anything runs if it is too short
     (docs/stability.md). Without ``conformance``, or in process, nothing is measured and
     ``Competition.stability`` says the guard was not checked."""
-    spec = scenario_spec(scenario)
+    shared = vendor_model(scenario, ledger)
+    spec = scenario_spec(scenario, shared.gains)
     hosting = hosting_for(scenario, hosting)
     isolated = None if hosting.in_process else isolation(hosting.sandbox)  # fails closed
     a = admit_controllers(scenario, names, hosting, ledger, conformance, announce)
@@ -161,20 +219,7 @@ def compete(
                                                      a.refused, a.checked)
     stability = a.stability
 
-    def tick(label: str) -> Progress | None:
-        return None if progress is None else (lambda k: progress(label, k))
-
-    failed: dict[str, str] = {}
-    groups = open_session_groups([chosen] + ([[n] for n in chosen] if alone else []), spec,
-                                 hosting, failed, plugins)
-    for name, why in failed.items():  # a plugin that cannot start is not run at all
-        refused[name] = f"failed to start: {why}"
-    groups = [[s for s in g if s.name not in failed] for g in groups]
-    labels = ["platform"] + ([n for n in chosen if n not in failed] if alone else [])
-    if alone:
-        groups = [groups[0]] + [g for n, g in zip(chosen, groups[1:], strict=True)
-                                if n not in failed]
-
+    labels, groups = _open_groups(chosen, alone, spec, hosting, plugins, refused)
     recorder = None
     if ledger is not None:
         try:
@@ -186,34 +231,15 @@ def compete(
                     "scale_for_vendors": hosting.scale_for_vendors,
                     "conformance": checked if conformance and not hosting.in_process
                     else "not checked",
-                    "stability": stability.as_json()})
+                    "stability": stability.as_json(),
+                    "vendor_model": shared.as_json()})
         except BaseException:
             for group in groups:
                 close_sessions(group)
             raise
 
     def one(label: str, sessions: list[Session]) -> RunResult:
-        try:
-            if label != "platform":
-                return run(scenario, sessions, initial=label, compete=False,
-                           progress=tick(label))
-            if recorder is None:  # no ledger: no ratings, but a prediction still chooses
-                return run(scenario, sessions, first_controller(scenario, sessions,
-                                                                RatingBook()),
-                           progress=tick(label))
-            assert ledger is not None
-            book = RatingBook(ledger.histories())
-            try:
-                result = run(scenario, sessions, first_controller(scenario, sessions, book),
-                             progress=tick(label), recorder=recorder, ratings=book)
-            except BaseException as exc:
-                with contextlib.suppress(Exception):  # the error that stopped it comes first
-                    recorder.end("failed", f"{type(exc).__name__}: {exc}")
-                raise
-            recorder.end("finished", sse_total=result.sse_total, wall_s=result.wall_s)
-            return result
-        finally:
-            close_sessions(sessions)
+        return _run_one(scenario, label, sessions, ledger, recorder, progress)
 
     try:
         if hosting.in_process:  # all in this process: threads would only share one core
@@ -231,7 +257,52 @@ def compete(
                        stability=stability,
                        run_id=None if recorder is None else recorder.run_id,
                        ledger_write_ns=[] if recorder is None else recorder.write_ns,
-                       scaled_for_vendors=hosting.scale_for_vendors, isolation=isolated)
+                       scaled_for_vendors=hosting.scale_for_vendors, isolation=isolated,
+                       vendor_model=shared)
+
+
+def _open_groups(chosen: list[str], alone: bool, spec: PlantSpec, hosting: Hosting,
+                 plugins: dict[str, PluginEntry], refused: dict[str, str]
+                 ) -> tuple[list[str], list[list[Session]]]:
+    """The platform's sessions and, with ``alone``, one group per controller, all started side
+    by side; a plugin that cannot start is not run at all (``refused`` says why)."""
+    failed: dict[str, str] = {}
+    groups = open_session_groups([chosen] + ([[n] for n in chosen] if alone else []), spec,
+                                 hosting, failed, plugins)
+    for name, why in failed.items():
+        refused[name] = f"failed to start: {why}"
+    groups = [[s for s in g if s.name not in failed] for g in groups]
+    labels = ["platform"] + ([n for n in chosen if n not in failed] if alone else [])
+    if alone:
+        groups = [groups[0]] + [g for n, g in zip(chosen, groups[1:], strict=True)
+                                if n not in failed]
+    return labels, groups
+
+
+def _run_one(scenario: Scenario, label: str, sessions: list[Session], ledger: Ledger | None,
+             recorder: RunRecorder | None, progress: Callable[[str, int], None] | None
+             ) -> RunResult:
+    """One run of a competition: the platform's (recorded, with ``recorder``) or a controller
+    alone (``label``), its sessions closed at the end."""
+    tick = None if progress is None else (lambda k: progress(label, k))
+    try:
+        if label != "platform":
+            return run(scenario, sessions, initial=label, compete=False, progress=tick)
+        if recorder is None or ledger is None:  # no ratings, but a prediction still chooses
+            return run(scenario, sessions, first_controller(scenario, sessions, RatingBook()),
+                       progress=tick)
+        book = RatingBook(ledger.histories())
+        try:
+            result = run(scenario, sessions, first_controller(scenario, sessions, book),
+                         progress=tick, recorder=recorder, ratings=book)
+        except BaseException as exc:
+            with contextlib.suppress(Exception):  # the error that stopped it comes first
+                recorder.end("failed", f"{type(exc).__name__}: {exc}")
+            raise
+        recorder.end("finished", sse_total=result.sse_total, wall_s=result.wall_s)
+        return result
+    finally:
+        close_sessions(sessions)
 
 
 def first_controller(scenario: Scenario, sessions: Sequence[Session], book: RatingBook) -> str:

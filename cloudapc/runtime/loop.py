@@ -142,7 +142,7 @@ class Loop:
         self.retired: set[str] = set()   # out of restarts, or failed to restart: out for the run
         self.restarts = dict.fromkeys(self.by_name, 0)
         #: the controller in control judged on the real plant (selector/judge.py)
-        self.real_record = RealRecord(sc.W_e, sc.Psi, self.bounds)
+        self.real_record = RealRecord(sc.W_e, sc.Psi, self.bounds, trusted=LOCAL_PI_NAME)
         self.distrusted: dict[str, str] = {}  # flagged: why; eligible no more this run
         self.flagged_now: set[str] = set()   # flagged this horizon: not paid for it
 
@@ -320,6 +320,7 @@ class Loop:
         """The plant goes to the local PI within this sample; its move (None if it failed).
         ``site``: for a site fault, not the vendor's own."""
         self.event(k, "fallback", LOCAL_PI_NAME, why, active=True)
+        self.real_record.skip(LOCAL_PI_NAME)  # its loop took over another's: no measure
         self.site_fallback = site
         self.active = LOCAL_PI_NAME
         self.last_switch = k
@@ -334,12 +335,12 @@ class Loop:
         """Add sample ``k`` of the vendor in control to its real and predicted indices; past
         the site's hard threshold (``selector.real_ratio_hard``) it loses the plant at once."""
         name = self.active
-        if name == LOCAL_PI_NAME or name not in self.shadows:
+        if name not in self.shadows:
             return
         self.real_record.add(name, self.r[k + 1], self.Y[k + 1], self.bank.Y[name][k + 1],
                              self.bank.Y[LOCAL_PI_NAME][k + 1])
         hard = self.scenario.selector.real_ratio_hard
-        if hard is not None and name not in self.flagged_now:
+        if hard is not None and name not in self.flagged_now and name != LOCAL_PI_NAME:
             j = self.real_record.judge(name, hard)
             if j.flagged:
                 self.flag(k + 1, name, j.text(hard))
@@ -374,7 +375,8 @@ class Loop:
                                end=(h + 1) * self.scenario.horizon_h,
                                active=max(dict.fromkeys(ran), key=ran.count),
                                scores=scores, winner=decision.winner, judged=judged,
-                               oracle=self.replay(k, decision.winner))
+                               oracle=self.replay(k, decision.winner),
+                               gains=self.bank.gains_now())
         self.horizons.append(record)
         for a in self.acc.values():
             a.reset()
@@ -392,7 +394,7 @@ class Loop:
         paid = horizon_payments(ran, self.scenario.sample_hours, self.infos,
                                 unpaid={LOCAL_PI_NAME, *self.flagged_now})
         self.flagged_now = set()
-        self.real_record.reset()
+        self.real_record.reset(ratio)
         new_events = self.events[self.recorded:]
         self.recorded = len(self.events)
         if self.recorder is not None:  # the whole horizon in one transaction, as it ends

@@ -48,8 +48,9 @@ class OracleRecord:
 @dataclass(frozen=True, slots=True)
 class HorizonRecord:
     """One evaluation horizon: the controller that ran most of it, every score, the winner,
-    every vendor that drove the real plant judged on it (selector/judge.py), and the oracle's
-    replay of it (None where no oracle ran)."""
+    every vendor that drove the real plant judged on it (selector/judge.py), the oracle's
+    replay of it (None where no oracle ran), and the input gains as the selector had calibrated
+    them at its end (input name: estimate and standard deviation; None: not calibrated)."""
 
     index: int
     start: float
@@ -59,6 +60,7 @@ class HorizonRecord:
     winner: str
     judged: tuple[Judgement, ...] = ()
     oracle: OracleRecord | None = None
+    gains: dict[str, tuple[float, float]] | None = None
 
 
 @dataclass

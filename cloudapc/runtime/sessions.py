@@ -25,9 +25,10 @@ from cloudapc.scenarios import Scenario
 from cloudapc.site import LOCAL_PI_NAME, LocalPI
 
 
-def scenario_spec(scenario: Scenario) -> PlantSpec:
-    """The plant spec handed to every vendor for this scenario."""
-    return plant_spec(scenario.model, scenario.W_e, scenario.W_u)
+def scenario_spec(scenario: Scenario, gains: Mapping[str, float] | None = None) -> PlantSpec:
+    """The plant spec handed to every vendor for this scenario: of the nominal model, or of
+    the model calibrated to ``gains`` (input name: gain; docs/calibration.md)."""
+    return plant_spec(scenario.model, scenario.W_e, scenario.W_u, gains=gains)
 
 
 def tick_budget(scenario: Scenario) -> Budget:

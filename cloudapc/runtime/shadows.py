@@ -58,6 +58,15 @@ class ShadowBank:
     def calibrated(self) -> bool:
         return self.observer is not None and bool(self.observer.calibrated)
 
+    def gains_now(self) -> dict[str, tuple[float, float]] | None:
+        """Every calibrated input's gain and its standard deviation as estimated now (None:
+        not calibrating)."""
+        obs = self.observer
+        if obs is None or not obs.calibrated:
+            return None
+        g, std = obs.gains, obs.gain_std
+        return {self.model.inputs[j].name: (float(g[j]), float(std[j])) for j in obs.calibrated}
+
     def sense(self, k: int, y: Sequence[float], u_applied: Sequence[float],
               sensor_fault: bool, site_fault: bool, measured: Sequence[float] | None) -> None:
         """The site's checked reading ``y`` at ``k``: every copy set to it when a resync is due,

@@ -82,6 +82,10 @@ class SelectorSettings(BaseModel):
         default=False, description="estimate the plant's uncertain input gains online from "
         "what the site measures and run the shadows on the calibrated model "
         "(docs/calibration.md); off: the shadows run on the nominal model, as in the seed")
+    vendor_model: Literal["nominal", "calibrated"] = Field(
+        default="nominal", description="the model vendors receive: the nominal one (the "
+        "seed's), or the one the site's last calibrated run of this scenario ended with, as "
+        "the ledger holds it (docs/calibration.md; needs calibrate = true)")
     oracle: bool = Field(
         default=True, description="replay each horizon by every controller on the true plant "
         "and report the shadows' agreement with it and the platform's regret (docs/oracle.md; "
@@ -98,7 +102,10 @@ class SelectorSettings(BaseModel):
         return w
 
     @model_validator(mode="after")
-    def _hard_above_ratio(self) -> SelectorSettings:
+    def _consistent(self) -> SelectorSettings:
+        if self.vendor_model == "calibrated" and not self.calibrate:
+            raise ValueError("vendor_model = \"calibrated\" needs calibrate = true: the site "
+                             "shares the model it calibrates")
         if self.real_ratio_hard is not None and self.real_ratio_hard < self.real_ratio:
             raise ValueError(f"real_ratio_hard = {self.real_ratio_hard} is below real_ratio = "
                              f"{self.real_ratio}: the hard threshold must be the higher")

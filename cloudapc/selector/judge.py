@@ -16,10 +16,20 @@ offset the conformance kit calls offset-free. At a steady state every index is t
 ratios mean nothing (1e-14 against 1e-26 is noise); the floor keeps them from counting.
 ``ratio`` is the site's (``selector.real_ratio``); docs/ratings.md has the honest controllers'
 figures on the case study.
+
+The model is not the plant, and an honest loop's real index differs from its shadow's by what
+the mismatch does to it. That share is **explained** and taken out before the test: the median,
+over the run's finished horizons of every *other* controller that drove the plant, of its real
+index over its shadow's, at least 1: every horizon of the site's local PI (trusted), and a
+vendor's where its real index was within ``ratio`` of its shadow's without any excuse (a loop
+let off by the others' record makes none for the next; one at rest, under the floor, says
+nothing). The real index is divided by it before it is held against the prediction and the
+yardstick.
 """
 
 from __future__ import annotations
 
+import statistics
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -38,35 +48,45 @@ class Judgement:
     yardstick: float
     samples: int
     floor: float
+    explained: float
     flagged: bool
 
     def text(self, ratio: float) -> str:
         times = self.real / self.predicted if self.predicted > 0 else float("inf")
+        mismatch = (f", {self.explained:.3g} x of it explained by the mismatch as the other "
+                    f"loops show" if self.explained > 1 else "")
         return (f"real index {self.real:.4g} over {self.samples} samples in control is "
                 f"{times:.3g} x its shadow's {self.predicted:.4g} (allowed {ratio:g} x, above a "
-                f"floor of {self.floor:.2g}) and above the local PI's shadow {self.yardstick:.4g}")
+                f"floor of {self.floor:.2g}{mismatch}) and above the local PI's shadow "
+                f"{self.yardstick:.4g}")
 
 
-def flagged(real: float, predicted: float, yardstick: float, ratio: float, floor: float = 0.0
-            ) -> bool:
-    """The rule: the real index less ``floor`` is more than ``ratio`` times the prediction,
-    and worse than the yardstick."""
-    excess = real - floor
+def flagged(real: float, predicted: float, yardstick: float, ratio: float, floor: float = 0.0,
+            explained: float = 1.0) -> bool:
+    """The rule: the real index less ``floor``, divided by what the mismatch ``explained``,
+    is more than ``ratio`` times the prediction, and worse than the yardstick."""
+    excess = (real - floor) / explained
     return excess > ratio * predicted and excess > yardstick
 
 
 class RealRecord:
-    """Running sums, per vendor in control this horizon, of its real and predicted indices and
-    the yardstick, sample by sample."""
+    """Running sums, per controller in control this horizon, of its real and predicted indices
+    and the yardstick, sample by sample, and each finished horizon's ratio of the real index to
+    the predicted one. ``trusted``: the site's own controller, never judged, whose loop on the
+    real plant measures what the mismatch does."""
 
     def __init__(self, W_e: Sequence[float], Psi: Sequence[float],
-                 bounds: tuple[Sequence[float], Sequence[float]]) -> None:
+                 bounds: tuple[Sequence[float], Sequence[float]], trusted: str | None = None
+                 ) -> None:
         self.W_e, self.Psi = tuple(W_e), tuple(Psi)
         self.lo, self.hi = (tuple(b) for b in bounds)
         spans = [h - lo for lo, h in zip(self.lo, self.hi, strict=True)]
         #: the floor's share of one sample: an error of AT_SETPOINT of every output's range
         self.floor = sum(w * (AT_SETPOINT * s) ** 2 for w, s in zip(W_e, spans, strict=True))
         self.sums: dict[str, list[float]] = {}  # name: [real, predicted, yardstick, samples]
+        self.trusted = trusted
+        self.ratios: list[tuple[str, float]] = []  # finished horizons: name, real / predicted
+        self.skipped: set[str] = set()  # not summed for the rest of this horizon
 
     def _e(self, r: Sequence[float], y: Sequence[float]) -> float:
         """One sample's index as the selector scores it: the tracking error and the
@@ -79,7 +99,9 @@ class RealRecord:
 
     def add(self, name: str, r: Sequence[float], y_real: Sequence[float],
             y_shadow: Sequence[float], y_yardstick: Sequence[float]) -> list[float]:
-        """One sample ``name`` drove: its sums so far."""
+        """One sample ``name`` drove: its sums so far (none for a skipped one)."""
+        if name in self.skipped:
+            return [0.0, 0.0, 0.0, 0]
         s = self.sums.setdefault(name, [0.0, 0.0, 0.0, 0])
         s[0] += self._e(r, y_real)
         s[1] += self._e(r, y_shadow)
@@ -87,15 +109,38 @@ class RealRecord:
         s[3] += 1
         return s
 
+    def skip(self, name: str) -> None:
+        """``name``'s samples do not count for the rest of the horizon (the site's controller
+        after a fallback: it took over from another's state, not from its shadow's)."""
+        self.sums.pop(name, None)
+        self.skipped.add(name)
+
+    def explained(self, name: str) -> float:
+        """How many times its shadow's the mismatch explains of a real index: the median
+        over the other controllers' finished horizons, at least 1."""
+        others = [r for n, r in self.ratios if n != name]
+        return max(1.0, statistics.median(others)) if others else 1.0
+
     def judgements(self, ratio: float) -> list[Judgement]:
         """Every vendor that drove the plant this horizon, judged."""
-        return [self.judge(name, ratio) for name in self.sums]
+        return [self.judge(name, ratio) for name in self.sums if name != self.trusted]
 
     def judge(self, name: str, ratio: float) -> Judgement:
         real, pred, yard, n = self.sums[name]
-        floor = self.floor * n
-        return Judgement(name, real, pred, yard, int(n), floor,
-                         flagged(real, pred, yard, ratio, floor))
+        floor, e = self.floor * n, self.explained(name)
+        return Judgement(name, real, pred, yard, int(n), floor, e,
+                         name != self.trusted and flagged(real, pred, yard, ratio, floor, e))
 
-    def reset(self) -> None:
+    def reset(self, ratio: float) -> None:
+        """The horizon's end: the ratio of every loop that was not at rest kept, the sums
+        cleared; a vendor's only where it was within ``ratio`` of its shadow by itself (not
+        flagged, and not let off by what the others explained)."""
+        for name in self.sums:
+            j = self.judge(name, ratio)
+            if j.flagged or not (j.real > j.floor and j.predicted > 0):
+                continue
+            times = j.real / j.predicted
+            if name == self.trusted or times <= ratio:  # one that needed the excuse makes none
+                self.ratios.append((name, times))
         self.sums.clear()
+        self.skipped.clear()

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 import sqlite_utils
-from ledger_support import cli, cli_many, compete_args, flat
+from ledger_support import SHORT, cli, cli_many, compete_args, flat
 
 from cloudapc.ledger import Ledger, Verification
 from cloudapc.ledger.migrations import ledger_tables
@@ -27,9 +27,13 @@ TABLES = ledger_tables()
 
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """One real run's ledger (2 horizons, every table filled), copied by each test."""
-    path = tmp_path_factory.mktemp("tamper") / "recorded.db"
-    proc = cli(*compete_args(path))
+    """One real run's ledger (2 horizons, every table filled: the selector calibrates), copied
+    by each test."""
+    folder = tmp_path_factory.mktemp("tamper")
+    path = folder / "recorded.db"
+    calibrating = folder / "short_calibrated.toml"
+    calibrating.write_text(SHORT.read_text() + "\n[selector]\ncalibrate = true\n")
+    proc = cli(*compete_args(path, calibrating))
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert not Path(f"{path}-wal").exists()  # closed cleanly: the file alone is the ledger
     with Ledger(path) as led:  # an in-process run admits without the kit: one admission row

@@ -23,7 +23,7 @@ from cloudapc.runtime import (
     scenario_spec,
 )
 from cloudapc.scenarios import Scenario, ScenarioError, load_scenario, parse_scenario
-from cloudapc.selector import RealRecord, flagged
+from cloudapc.selector import Judgement, RealRecord, flagged
 from cloudapc.site import LOCAL_PI_NAME
 from cloudapc.site.local_pi import LocalPI
 
@@ -94,6 +94,53 @@ def test_the_rule_needs_both_a_broken_promise_and_a_worse_plant() -> None:
     rec.add("a", [1.0, 1.0], [1.0, 1.1], [1.0, 1.0], [1.0, 1.0])
     (j,) = rec.judgements(3.0)
     assert j.real == pytest.approx(1.0 + 2.0 * 0.1 ** 2 + 100.0 * 0.1 ** 2)
+
+
+def _horizon(rec: RealRecord, name: str, real: float, predicted: float, yardstick: float,
+             ratio: float = 3.0) -> list[Judgement]:
+    """One sample of ``name`` in control with these indices (one output, weight 1, no bound
+    reached), then the horizon's end: its judgements."""
+    rec.add(name, [0.0], [real ** 0.5], [predicted ** 0.5], [yardstick ** 0.5])
+    judged = rec.judgements(ratio)
+    rec.reset(ratio)
+    return judged
+
+
+def test_what_the_mismatch_explains_is_what_the_other_loops_show() -> None:
+    """The site's PI, trusted and never judged, shows its real loop at twice its shadow: a
+    vendor at 5 times its own is within 3 x 2, one at 7 times is not. Only a loop within the
+    ratio by itself adds to the explanation, never to its own, and one at rest adds nothing."""
+    rec = RealRecord((1.0,), (1.0,), ([-10.0], [10.0]), trusted="pi")
+    assert _horizon(rec, "pi", real=2.0, predicted=1.0, yardstick=1.0) == []  # never judged
+    (a,) = _horizon(rec, "a", real=5.0, predicted=1.0, yardstick=2.0)
+    assert a.explained == pytest.approx(2.0) and not a.flagged
+    assert flagged(5.0, 1.0, 2.0, 3.0) and not flagged(5.0, 1.0, 2.0, 3.0, explained=2.0)
+    # (without the PI's record the plain rule would have flagged it)
+    (b,) = _horizon(rec, "b", real=7.0, predicted=1.0, yardstick=2.0)
+    assert b.flagged and b.explained == pytest.approx(2.0)  # a's 5, let off, excuses nothing
+    assert "explained by the mismatch" in b.text(3.0)
+    (c,) = _horizon(rec, "c", real=2.5, predicted=1.0, yardstick=2.0)  # within 3 by itself
+    assert not c.flagged
+    assert rec.explained("b") == pytest.approx(2.25)  # the PI's 2 and c's 2.5
+    assert rec.explained("c") == pytest.approx(2.0)  # never its own
+    _horizon(rec, "a", real=1e-9, predicted=1e-12, yardstick=1e-9)  # at rest: under the floor
+    assert rec.explained("b") == pytest.approx(2.25)
+    # never below 1: a plant that helps the loops (the case study's) leaves the rule as it was
+    low = RealRecord((1.0,), (1.0,), ([-10.0], [10.0]), trusted="pi")
+    _horizon(low, "pi", real=0.9, predicted=1.0, yardstick=1.0)
+    assert low.explained("a") == 1.0
+
+
+def test_after_a_fallback_the_sites_loop_measures_nothing() -> None:
+    rec = RealRecord((1.0,), (1.0,), ([-10.0], [10.0]), trusted="pi")
+    rec.add("pi", [0.0], [2.0], [1.0], [1.0])
+    rec.skip("pi")  # it took the plant over from a faulted vendor's state
+    rec.add("pi", [0.0], [3.0], [1.0], [1.0])
+    rec.reset(3.0)
+    assert rec.ratios == [] and rec.explained("a") == 1.0
+    rec.add("pi", [0.0], [2.0 ** 0.5], [1.0], [1.0])  # the next horizon counts again
+    rec.reset(3.0)
+    assert rec.ratios == [("pi", pytest.approx(2.0))]
 
 
 def test_a_shadow_good_real_bad_vendor_is_flagged_and_loses_the_plant(

@@ -382,8 +382,9 @@ class Ledger:
         return None if got is None else int(got)
 
     def calibrated_gains(self, scenario: str, plant: str) -> CalibratedGains | None:
-        """The gains the latest run of ``scenario`` on ``plant`` that calibrated any ended its
-        last recorded horizon with (None: no such run in the ledger)."""
+        """The gains the latest finished run of ``scenario`` on ``plant`` that calibrated any
+        ended its last horizon with (None: no such run in the ledger; a failed or unfinished
+        run does not count)."""
         got = self.rows(CALIBRATED_SQL, (scenario, plant))
         if not got:
             return None
@@ -396,10 +397,11 @@ class Ledger:
             return list(self.db.query(sql, params))
 
 
-#: the last horizon's gains of the latest run of a scenario and plant that calibrated
+#: the last horizon's gains of the latest finished run of a scenario and plant that calibrated
 CALIBRATED_SQL = """
 WITH last AS (
     SELECT c.run_id, max(c.horizon) AS horizon FROM calibration c JOIN runs r ON r.id = c.run_id
+    JOIN run_ends e ON e.run_id = r.id AND e.status = 'finished'
     WHERE r.scenario = ? AND r.plant = ?
     GROUP BY c.run_id ORDER BY c.run_id DESC LIMIT 1
 )

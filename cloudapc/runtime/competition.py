@@ -117,51 +117,67 @@ def refusal_label(plugin: PluginEntry) -> str:
     return f"{shown(plugin.name)} [{plugin.distribution} {plugin.version}]"
 
 
+#: a calibrated gain is shared with vendors only once its standard deviation is below this
+SHARE_STD = 0.01
+
+
 @dataclass(frozen=True)
 class VendorModel:
     """The model the vendors were handed (``[selector] vendor_model``, docs/calibration.md):
-    ``gains`` None is the nominal one; ``source`` the ledger's record the gains are from;
-    ``why`` says why a calibrated model asked for was not given."""
+    ``source`` the ledger's record its gains are from (None: the nominal model), ``gains`` the
+    ones shared (the converged ones), ``why`` what was not given and why."""
 
     asked: str
     source: CalibratedGains | None = None
+    gains: dict[str, float] | None = None
     why: str = ""
 
-    @property
-    def gains(self) -> dict[str, float] | None:
-        return None if self.source is None else self.source.gains
-
     def as_json(self) -> dict[str, object]:
-        given = "nominal" if self.source is None else "calibrated"
-        return {"asked": self.asked, "given": given, **({} if self.source is None
-                                                          else self.source.as_json()),
+        given = "nominal" if self.gains is None else "calibrated"
+        return {"asked": self.asked, "given": given,
+                **({} if self.source is None else self.source.as_json()),
+                **({} if self.gains is None else {"shared": self.gains}),
                 **({"why": self.why} if self.why else {})}
 
     def line(self) -> str | None:
         """One line for the operator, when the site asked for the calibrated model."""
         if self.asked == "nominal":
             return None
-        if self.source is None:
+        if self.source is None or self.gains is None:
             return f"vendors were given the nominal model: {self.why}"
-        gains = ", ".join(f"{n} {g:.4f}" for n, g in self.source.gains.items())
+        gains = ", ".join(f"{n} {g:.4f}" for n, g in self.gains.items())
         return (f"vendors were given the calibrated model ({gains}; from run "
-                f"{self.source.run_id}, horizon {self.source.horizon})")
+                f"{self.source.run_id}, horizon {self.source.horizon})"
+                + (f"; {self.why}" if self.why else ""))
 
 
-def vendor_model(scenario: Scenario, ledger: Ledger | None) -> VendorModel:
-    """What the site shares with its vendors: the nominal model, or with ``vendor_model =
-    "calibrated"`` the gains the ledger's latest calibrated run of this scenario ended with
-    (none yet: the nominal model, and this run's calibration is the next one's)."""
+def vendor_model(scenario: Scenario, ledger: Ledger | None) -> tuple[VendorModel, PlantSpec]:
+    """What the site shares with its vendors, and the spec that is: the nominal model, or with
+    ``vendor_model = "calibrated"`` the gains the ledger's latest finished calibrated run of
+    this scenario ended with, those known to within ``SHARE_STD`` (none yet: the nominal
+    model, and this run's calibration is the next one's)."""
     asked = scenario.selector.vendor_model
+    nominal = scenario_spec(scenario)
     if asked == "nominal":
-        return VendorModel(asked)
+        return VendorModel(asked), nominal
     if ledger is None:
-        return VendorModel(asked, why="no ledger to take the calibrated gains from")
+        return VendorModel(asked, why="no ledger to take the calibrated gains from"), nominal
     got = ledger.calibrated_gains(scenario.name, scenario.plant)
     if got is None:
-        return VendorModel(asked, why=f"the ledger holds no calibrated run of {scenario.name} "
-                                      "yet (this run's gains are for the next)")
-    return VendorModel(asked, got)
+        return VendorModel(asked, why=f"the ledger holds no finished calibrated run of "
+                                      f"{scenario.name} yet (this run's gains are for the "
+                                      f"next)"), nominal
+    gains = {n: g for n, g in got.gains.items() if got.std.get(n, 1.0) < SHARE_STD}
+    loose = sorted(set(got.gains) - set(gains))
+    why = (f"{', '.join(loose)} not known to within {SHARE_STD:g} in run {got.run_id}: "
+           "nominal" if loose else "")
+    if not gains:
+        return VendorModel(asked, got, None, why), nominal
+    try:
+        return VendorModel(asked, got, gains, why), scenario_spec(scenario, gains)
+    except ValueError as exc:  # gains this model cannot take (the plant was changed since)
+        return VendorModel(asked, got, None, f"run {got.run_id}'s gains do not fit: {exc}"), \
+            nominal
 
 
 @dataclass
@@ -210,8 +226,7 @@ def compete(
     ``SwitchingTooFast`` (a ``ScenarioError``) before anything runs if it is too short
     (docs/stability.md). Without ``conformance``, or in process, nothing is measured and
     ``Competition.stability`` says the guard was not checked."""
-    shared = vendor_model(scenario, ledger)
-    spec = scenario_spec(scenario, shared.gains)
+    shared, spec = vendor_model(scenario, ledger)
     hosting = hosting_for(scenario, hosting)
     isolated = None if hosting.in_process else isolation(hosting.sandbox)  # fails closed
     a = admit_controllers(scenario, names, hosting, ledger, conformance, announce)
@@ -239,7 +254,7 @@ def compete(
             raise
 
     def one(label: str, sessions: list[Session]) -> RunResult:
-        return _run_one(scenario, label, sessions, ledger, recorder, progress)
+        return _run_one(scenario, spec, label, sessions, ledger, recorder, progress)
 
     try:
         if hosting.in_process:  # all in this process: threads would only share one core
@@ -279,22 +294,24 @@ def _open_groups(chosen: list[str], alone: bool, spec: PlantSpec, hosting: Hosti
     return labels, groups
 
 
-def _run_one(scenario: Scenario, label: str, sessions: list[Session], ledger: Ledger | None,
-             recorder: RunRecorder | None, progress: Callable[[str, int], None] | None
-             ) -> RunResult:
+def _run_one(scenario: Scenario, spec: PlantSpec, label: str, sessions: list[Session],
+             ledger: Ledger | None, recorder: RunRecorder | None,
+             progress: Callable[[str, int], None] | None) -> RunResult:
     """One run of a competition: the platform's (recorded, with ``recorder``) or a controller
-    alone (``label``), its sessions closed at the end."""
+    alone (``label``), its sessions (started with ``spec``, and restarted so) closed at the
+    end."""
     tick = None if progress is None else (lambda k: progress(label, k))
     try:
         if label != "platform":
-            return run(scenario, sessions, initial=label, compete=False, progress=tick)
+            return run(scenario, sessions, initial=label, compete=False, progress=tick,
+                       spec=spec)
         if recorder is None or ledger is None:  # no ratings, but a prediction still chooses
             return run(scenario, sessions, first_controller(scenario, sessions, RatingBook()),
-                       progress=tick)
+                       progress=tick, spec=spec)
         book = RatingBook(ledger.histories())
         try:
             result = run(scenario, sessions, first_controller(scenario, sessions, book),
-                         progress=tick, recorder=recorder, ratings=book)
+                         progress=tick, recorder=recorder, ratings=book, spec=spec)
         except BaseException as exc:
             with contextlib.suppress(Exception):  # the error that stopped it comes first
                 recorder.end("failed", f"{type(exc).__name__}: {exc}")

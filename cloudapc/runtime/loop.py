@@ -21,7 +21,7 @@ import numpy as np
 
 from cloudapc.ledger import RatingBook, RunRecorder, horizon_payments
 from cloudapc.market import SandboxSession, Session, SessionError, TickResult
-from cloudapc.protocol import ConstraintsUpdate, Observation
+from cloudapc.protocol import ConstraintsUpdate, Observation, PlantSpec
 from cloudapc.runtime.oracle import Oracle
 from cloudapc.runtime.records import Event, HorizonRecord, OracleRecord, RunResult
 from cloudapc.runtime.sessions import scenario_spec, tick_budget
@@ -75,6 +75,7 @@ def run(
     progress: Progress | None = None,
     recorder: RunRecorder | None = None,
     ratings: RatingBook | None = None,
+    spec: PlantSpec | None = None,
 ) -> RunResult:
     """Run ``scenario`` on its simulated plant with started ``sessions``.
 
@@ -84,9 +85,10 @@ def run(
     restarted before the next one, at most ``site.max_restarts`` times a run.
     ``recorder``: the ledger, written at each horizon's end. ``ratings``: the vendors' ratings
     so far (neutral without), held against the site's ``min_rating`` and updated as each
-    horizon ends.
+    horizon ends. ``spec``: what the sessions were started with, and a restarted one is again
+    (default the scenario's nominal spec).
     """
-    loop = Loop(scenario, sessions, initial, compete, recorder, ratings)
+    loop = Loop(scenario, sessions, initial, compete, recorder, ratings, spec)
     for k in range(scenario.n_samples):
         loop.sample(k)
         if progress is not None:
@@ -98,8 +100,8 @@ class Loop:
     """One run's state, advanced a sample at a time by :meth:`sample`."""
 
     def __init__(self, scenario: Scenario, sessions: Sequence[Session], initial: str,
-                 compete: bool, recorder: RunRecorder | None, ratings: RatingBook | None
-                 ) -> None:
+                 compete: bool, recorder: RunRecorder | None, ratings: RatingBook | None,
+                 spec: PlantSpec | None = None) -> None:
         self.started = time.perf_counter()
         self.scenario = sc = scenario
         self.model = model = sc.model
@@ -111,7 +113,7 @@ class Loop:
             raise ValueError(f"no session {initial!r} to start with")
         self.initial, self.compete, self.recorder = initial, compete, recorder
         self.local = self.by_name[LOCAL_PI_NAME]
-        self.spec = scenario_spec(sc)
+        self.spec = scenario_spec(sc) if spec is None else spec
         gains = sc.input_gains()
         true_plant = model.with_input_gains(gains) if any(g != 1.0 for g in gains) else model
         self.N, self.Ne, self.dt = sc.n_samples, sc.horizon_samples, model.dt
@@ -394,7 +396,10 @@ class Loop:
         paid = horizon_payments(ran, self.scenario.sample_hours, self.infos,
                                 unpaid={LOCAL_PI_NAME, *self.flagged_now})
         self.flagged_now = set()
-        self.real_record.reset(ratio)
+        self.real_record.reset()
+        # the site's loop measures the mismatch only where it and its shadow started alike:
+        # the first horizon, from the nominal state, before anyone else drove the plant
+        self.real_record.skip(LOCAL_PI_NAME)
         new_events = self.events[self.recorded:]
         self.recorded = len(self.events)
         if self.recorder is not None:  # the whole horizon in one transaction, as it ends

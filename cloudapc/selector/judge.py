@@ -18,13 +18,13 @@ ratios mean nothing (1e-14 against 1e-26 is noise); the floor keeps them from co
 figures on the case study.
 
 The model is not the plant, and an honest loop's real index differs from its shadow's by what
-the mismatch does to it. That share is **explained** and taken out before the test: the median,
-over the run's finished horizons of every *other* controller that drove the plant, of its real
-index over its shadow's, at least 1: every horizon of the site's local PI (trusted), and a
-vendor's where its real index was within ``ratio`` of its shadow's without any excuse (a loop
-let off by the others' record makes none for the next; one at rest, under the floor, says
-nothing). The real index is divided by it before it is held against the prediction and the
-yardstick.
+the mismatch does to it. That share is **explained** and taken out before the test: what the
+site's own controller showed, the trusted local PI, over the horizons it drove from the same
+state as its shadow (the loop says which: the first, from the nominal start, before anyone else
+drove the plant), its real index less the floor over its shadow's, the median of those, at
+least 1. The real index less the floor is divided by it before it is held against the
+prediction and the yardstick. Vendors' records never explain: a second plugin lying by a
+little less than the ratio would stretch the allowance of the first.
 """
 
 from __future__ import annotations
@@ -71,9 +71,8 @@ def flagged(real: float, predicted: float, yardstick: float, ratio: float, floor
 
 class RealRecord:
     """Running sums, per controller in control this horizon, of its real and predicted indices
-    and the yardstick, sample by sample, and each finished horizon's ratio of the real index to
-    the predicted one. ``trusted``: the site's own controller, never judged, whose loop on the
-    real plant measures what the mismatch does."""
+    and the yardstick, sample by sample. ``trusted``: the site's own controller, never judged,
+    whose loop on the real plant measures what the mismatch does (its ratios)."""
 
     def __init__(self, W_e: Sequence[float], Psi: Sequence[float],
                  bounds: tuple[Sequence[float], Sequence[float]], trusted: str | None = None
@@ -85,7 +84,7 @@ class RealRecord:
         self.floor = sum(w * (AT_SETPOINT * s) ** 2 for w, s in zip(W_e, spans, strict=True))
         self.sums: dict[str, list[float]] = {}  # name: [real, predicted, yardstick, samples]
         self.trusted = trusted
-        self.ratios: list[tuple[str, float]] = []  # finished horizons: name, real / predicted
+        self.ratios: list[float] = []  # the trusted one's measured horizons: real / predicted
         self.skipped: set[str] = set()  # not summed for the rest of this horizon
 
     def _e(self, r: Sequence[float], y: Sequence[float]) -> float:
@@ -111,15 +110,14 @@ class RealRecord:
 
     def skip(self, name: str) -> None:
         """``name``'s samples do not count for the rest of the horizon (the site's controller
-        after a fallback: it took over from another's state, not from its shadow's)."""
+        where it did not start from its shadow's state: after a fallback or a handover)."""
         self.sums.pop(name, None)
         self.skipped.add(name)
 
-    def explained(self, name: str) -> float:
-        """How many times its shadow's the mismatch explains of a real index: the median
-        over the other controllers' finished horizons, at least 1."""
-        others = [r for n, r in self.ratios if n != name]
-        return max(1.0, statistics.median(others)) if others else 1.0
+    def explained(self) -> float:
+        """How many times its shadow's the mismatch explains of a real index: the median of
+        the trusted controller's measured ratios, at least 1 (1 without any)."""
+        return max(1.0, statistics.median(self.ratios)) if self.ratios else 1.0
 
     def judgements(self, ratio: float) -> list[Judgement]:
         """Every vendor that drove the plant this horizon, judged."""
@@ -127,20 +125,18 @@ class RealRecord:
 
     def judge(self, name: str, ratio: float) -> Judgement:
         real, pred, yard, n = self.sums[name]
-        floor, e = self.floor * n, self.explained(name)
+        floor, e = self.floor * n, self.explained()
         return Judgement(name, real, pred, yard, int(n), floor, e,
                          name != self.trusted and flagged(real, pred, yard, ratio, floor, e))
 
-    def reset(self, ratio: float) -> None:
-        """The horizon's end: the ratio of every loop that was not at rest kept, the sums
-        cleared; a vendor's only where it was within ``ratio`` of its shadow by itself (not
-        flagged, and not let off by what the others explained)."""
-        for name in self.sums:
-            j = self.judge(name, ratio)
-            if j.flagged or not (j.real > j.floor and j.predicted > 0):
-                continue
-            times = j.real / j.predicted
-            if name == self.trusted or times <= ratio:  # one that needed the excuse makes none
-                self.ratios.append((name, times))
+    def reset(self) -> None:
+        """The horizon's end: the trusted controller's ratio kept where it drove and neither
+        it nor its shadow was at rest (under the floor), the sums cleared."""
+        got = self.sums.get(self.trusted) if self.trusted is not None else None
+        if got is not None:
+            real, pred, _, n = got
+            floor = self.floor * n
+            if real > floor and pred > floor:
+                self.ratios.append((real - floor) / pred)
         self.sums.clear()
         self.skipped.clear()

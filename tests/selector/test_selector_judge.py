@@ -23,7 +23,7 @@ from cloudapc.runtime import (
     scenario_spec,
 )
 from cloudapc.scenarios import Scenario, ScenarioError, load_scenario, parse_scenario
-from cloudapc.selector import Judgement, RealRecord, flagged
+from cloudapc.selector import Judgement, RealRecord, flagged, output_bounds
 from cloudapc.site import LOCAL_PI_NAME
 from cloudapc.site.local_pi import LocalPI
 
@@ -60,10 +60,14 @@ class ShadowGoodRealBad(LinearMPC):
         return self.real.step(self._biased(obs))
 
 
-def _run(scenario: Scenario, ratings: RatingBook | None = None) -> RunResult:
+def _run(scenario: Scenario, ratings: RatingBook | None = None, honest: bool = False
+         ) -> RunResult:
+    """The local PI, inverse (sandboxed) and the two-faced vendor (or, ``honest``, lmpc
+    itself) in process."""
     spec = scenario_spec(scenario)
     sessions = [*open_sessions(["inverse"], spec),
-                InProcessSession("two-faced", ShadowGoodRealBad, scenario.model.n_u)]
+                InProcessSession("lmpc" if honest else "two-faced",
+                                 LinearMPC if honest else ShadowGoodRealBad, scenario.model.n_u)]
     sessions[-1].start(spec)
     try:
         return run(scenario, sessions, ratings=ratings)
@@ -102,45 +106,69 @@ def _horizon(rec: RealRecord, name: str, real: float, predicted: float, yardstic
     reached), then the horizon's end: its judgements."""
     rec.add(name, [0.0], [real ** 0.5], [predicted ** 0.5], [yardstick ** 0.5])
     judged = rec.judgements(ratio)
-    rec.reset(ratio)
+    rec.reset()
     return judged
 
 
-def test_what_the_mismatch_explains_is_what_the_other_loops_show() -> None:
+def test_what_the_mismatch_explains_is_what_the_sites_own_loop_shows() -> None:
     """The site's PI, trusted and never judged, shows its real loop at twice its shadow: a
-    vendor at 5 times its own is within 3 x 2, one at 7 times is not. Only a loop within the
-    ratio by itself adds to the explanation, never to its own, and one at rest adds nothing."""
+    vendor at 5 times its own is within 3 x 2, one at 7 times is not. A vendor's record never
+    explains (a second plugin just inside the ratio would stretch the first's allowance)."""
     rec = RealRecord((1.0,), (1.0,), ([-10.0], [10.0]), trusted="pi")
-    assert _horizon(rec, "pi", real=2.0, predicted=1.0, yardstick=1.0) == []  # never judged
+    floor = rec.floor
+    assert _horizon(rec, "pi", real=2.0 + floor, predicted=1.0, yardstick=1.0) == []
+    assert rec.explained() == pytest.approx(2.0)
     (a,) = _horizon(rec, "a", real=5.0, predicted=1.0, yardstick=2.0)
     assert a.explained == pytest.approx(2.0) and not a.flagged
-    assert flagged(5.0, 1.0, 2.0, 3.0) and not flagged(5.0, 1.0, 2.0, 3.0, explained=2.0)
     # (without the PI's record the plain rule would have flagged it)
+    assert flagged(5.0, 1.0, 2.0, 3.0) and not flagged(5.0, 1.0, 2.0, 3.0, explained=2.0)
     (b,) = _horizon(rec, "b", real=7.0, predicted=1.0, yardstick=2.0)
-    assert b.flagged and b.explained == pytest.approx(2.0)  # a's 5, let off, excuses nothing
+    assert b.flagged and b.explained == pytest.approx(2.0)
     assert "explained by the mismatch" in b.text(3.0)
-    (c,) = _horizon(rec, "c", real=2.5, predicted=1.0, yardstick=2.0)  # within 3 by itself
-    assert not c.flagged
-    assert rec.explained("b") == pytest.approx(2.25)  # the PI's 2 and c's 2.5
-    assert rec.explained("c") == pytest.approx(2.0)  # never its own
-    _horizon(rec, "a", real=1e-9, predicted=1e-12, yardstick=1e-9)  # at rest: under the floor
-    assert rec.explained("b") == pytest.approx(2.25)
+    for _ in range(3):  # a sybil at 2.9 times its shadow, horizon after horizon: no excuse
+        _horizon(rec, "sybil", real=2.9, predicted=1.0, yardstick=2.0)
+    assert rec.explained() == pytest.approx(2.0)
     # never below 1: a plant that helps the loops (the case study's) leaves the rule as it was
     low = RealRecord((1.0,), (1.0,), ([-10.0], [10.0]), trusted="pi")
     _horizon(low, "pi", real=0.9, predicted=1.0, yardstick=1.0)
-    assert low.explained("a") == 1.0
+    assert low.explained() == 1.0
 
 
-def test_after_a_fallback_the_sites_loop_measures_nothing() -> None:
+def test_the_sites_loop_at_rest_or_skipped_measures_nothing() -> None:
     rec = RealRecord((1.0,), (1.0,), ([-10.0], [10.0]), trusted="pi")
+    _horizon(rec, "pi", real=1.0, predicted=rec.floor / 2, yardstick=1.0)  # its shadow at rest
+    _horizon(rec, "pi", real=rec.floor / 2, predicted=1e-9, yardstick=1.0)  # itself at rest
+    assert rec.ratios == []
     rec.add("pi", [0.0], [2.0], [1.0], [1.0])
-    rec.skip("pi")  # it took the plant over from a faulted vendor's state
+    rec.skip("pi")  # it took the plant over from another's state
     rec.add("pi", [0.0], [3.0], [1.0], [1.0])
-    rec.reset(3.0)
-    assert rec.ratios == [] and rec.explained("a") == 1.0
+    rec.reset()
+    assert rec.ratios == [] and rec.explained() == 1.0
     rec.add("pi", [0.0], [2.0 ** 0.5], [1.0], [1.0])  # the next horizon counts again
-    rec.reset(3.0)
-    assert rec.ratios == [("pi", pytest.approx(2.0))]
+    rec.reset()
+    assert rec.ratios == [pytest.approx(2.0 - rec.floor)]
+
+
+def test_in_a_run_the_local_pis_first_horizon_is_what_the_mismatch_explains() -> None:
+    """A plant whose water flow is 30 % weaker than the model's makes every honest loop worse
+    than its shadow. The local PI holds the first horizon from the nominal state, as its
+    shadow does: its real index over its shadow's is the one measure of the mismatch, and
+    every later judgement is let off by it."""
+    weak = parse_scenario(_case_study_text().replace("q_w = 1.1", "q_w = 0.7")
+                          + "\n[selector]\noracle = false\n")
+    r = _run(weak, honest=True)
+    Ne = weak.horizon_samples
+    rec = RealRecord(weak.W_e, weak.Psi, output_bounds(weak.model))
+    for k in range(Ne):  # the PI's first horizon, summed afresh from the run's arrays
+        rec.add("pi", r.r[k + 1], r.y[k + 1], r.shadow_y[LOCAL_PI_NAME][k + 1], r.y[k + 1])
+    real, pred, _, n = rec.sums["pi"]
+    measured = (real - rec.floor * n) / pred
+    assert measured > 1.2  # the weaker plant: the PI's real loop well behind its shadow
+    judged = [j for h in r.horizons[1:] for j in h.judged]
+    assert judged, "a vendor drove the plant after the first horizon"
+    assert all(j.explained == pytest.approx(measured, rel=1e-9) for j in judged)
+    assert all(j.controller != LOCAL_PI_NAME for j in judged)
+    assert r.count("underperformed") == 0
 
 
 def test_a_shadow_good_real_bad_vendor_is_flagged_and_loses_the_plant(

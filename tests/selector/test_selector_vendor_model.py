@@ -12,12 +12,18 @@ import numpy as np
 import pytest
 
 from cloudapc.ledger import Ledger, VendorEntry
+from cloudapc.market import InProcessSession
+from cloudapc.market.scaling import ScaledInProcessSession, VendorScaling
 from cloudapc.model import SURGE_TANK
 from cloudapc.model.spec import plant_spec
+from cloudapc.protocol import Observation, PlantSpec
 from cloudapc.report import report
-from cloudapc.runtime import Competition, HorizonRecord, compete
+from cloudapc.runtime import Competition, HorizonRecord, close_sessions, compete, run
+from cloudapc.runtime.competition import SHARE_STD, VendorModel, vendor_model
+from cloudapc.runtime.sessions import scenario_spec
 from cloudapc.scenarios import Scenario, ScenarioError, parse_scenario
 from cloudapc.sdk import SpecArrays
+from cloudapc.site import LOCAL_PI_NAME, LocalPI
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 BASE = 'name = "x"\nplant = "surge-tank"\nduration_h = 1.0\nhorizon_h = 0.5\n'
@@ -62,18 +68,20 @@ def test_the_setting_is_nominal_by_default_and_calibrated_needs_calibration() ->
     assert sc.selector.vendor_model == "calibrated"
 
 
-def _record(led: Ledger, sc: Scenario, gains: list[dict[str, tuple[float, float]] | None]
-            ) -> int:
-    """A run of ``sc`` whose horizons end with ``gains`` (None: not calibrated)."""
+def _record(led: Ledger, sc: Scenario, gains: list[dict[str, tuple[float, float]] | None],
+            status: str | None = "finished") -> int:
+    """A run of ``sc`` whose horizons end with ``gains`` (None: not calibrated), ended with
+    ``status`` (None: never ended, as a killed run)."""
     rec = led.begin_run(sc, [VendorEntry(name="local-pi", signature_status="site")])
     for i, g in enumerate(gains):
         rec.horizon(HorizonRecord(i, 0.5 * i, 0.5 * (i + 1), "local-pi", {}, "local-pi",
                                   gains=g), [], [], {})
-    rec.end("finished")
+    if status is not None:
+        rec.end(status)
     return rec.run_id
 
 
-def test_the_ledger_gives_the_last_horizon_of_the_latest_calibrated_run_of_the_scenario(
+def test_the_ledger_gives_the_last_horizon_of_the_latest_finished_calibrated_run(
         tmp_path: Path) -> None:
     a = parse_scenario(BASE)
     b = parse_scenario(BASE.replace('"x"', '"y"'))
@@ -83,6 +91,8 @@ def test_the_ledger_gives_the_last_horizon_of_the_latest_calibrated_run_of_the_s
                                  {"q_i": (1.0, 0.01), "q_w": (1.09, 0.001)}])
         _record(led, b, [{"q_i": (0.9, 0.01), "q_w": (1.3, 0.001)}])  # another site's
         _record(led, a, [None, None])  # a later run of x that did not calibrate
+        _record(led, a, [{"q_i": (1.0, 0.001), "q_w": (1.5, 0.001)}], status="failed")
+        _record(led, a, [{"q_i": (1.0, 0.001), "q_w": (1.6, 0.001)}], status=None)  # killed
         got = led.calibrated_gains("x", "surge-tank")
         assert got is not None
         assert (got.run_id, got.horizon) == (first, 1)
@@ -90,6 +100,61 @@ def test_the_ledger_gives_the_last_horizon_of_the_latest_calibrated_run_of_the_s
         assert got.std == {"q_i": 0.01, "q_w": 0.001}
         assert led.calibrated_gains("x", "other-plant") is None
         assert led.verify()[0].ok
+
+
+def test_only_gains_known_well_enough_and_that_fit_the_model_are_shared(tmp_path: Path) -> None:
+    sc = parse_scenario(BASE + '[selector]\ncalibrate = true\nvendor_model = "calibrated"\n')
+    with Ledger(tmp_path / "l.db") as led:
+        run = _record(led, sc, [{"q_i": (0.97, 0.05), "q_w": (1.1, 0.001)}])
+        vm, spec = vendor_model(sc, led)
+        assert vm.gains == {"q_w": 1.1} and vm.source is not None and vm.source.run_id == run
+        assert f"q_i not known to within {SHARE_STD:g} in run {run}" in vm.why
+        assert {p.name: p.value for p in spec.parameters}["gain_q_w"] == 1.1
+        assert "gain_q_i" not in {p.name for p in spec.parameters}
+        _record(led, sc, [{"q_x": (1.2, 0.001)}])  # an input the plant no longer has
+        vm, spec = vendor_model(sc, led)
+        assert vm.gains is None and "gains do not fit" in vm.why and "no input q_x" in vm.why
+        assert spec == scenario_spec(sc)
+        assert vm.line() is not None and vm.line().startswith("vendors were given the nominal")
+    assert vendor_model(parse_scenario(BASE), None) == (VendorModel("nominal"),
+                                                        scenario_spec(parse_scenario(BASE)))
+
+
+class _Restarted(LocalPI):
+    """The site's PI as a vendor that crashes once at sample 60; every spec it is given kept."""
+
+    specs: list[PlantSpec] = []
+
+    def init(self, spec: PlantSpec) -> None:
+        super().init(spec)
+        type(self).specs.append(spec)
+
+    def step(self, obs: Observation):  # type: ignore[no-untyped-def]
+        if obs.k == 60 and len(type(self).specs) == 1:
+            raise RuntimeError("crashed once")
+        return super().step(obs)
+
+
+@pytest.mark.parametrize("scaled", [False, True])
+def test_a_restarted_vendor_gets_the_spec_it_was_started_with(scaled: bool) -> None:
+    """After its fault the vendor is restarted on the calibrated spec again (scaled, too: a
+    scaling made for that spec refuses any other, which would retire it)."""
+    sc = parse_scenario((DATA / "short.toml").read_text() + "\n[selector]\noracle = false\n")
+    spec = scenario_spec(sc, {"q_w": 1.1})
+    made = type("Restarted", (_Restarted,), {"specs": []})
+    vendor = (ScaledInProcessSession(VendorScaling.of(spec), "crashy", made, 2) if scaled
+              else InProcessSession("crashy", made, 2))
+    sessions = [InProcessSession(LOCAL_PI_NAME, LocalPI, 2, hosting="site"), vendor]
+    for s in sessions:
+        s.start(spec)
+    try:
+        r = run(sc, sessions, initial="crashy", compete=False, spec=spec)
+    finally:
+        close_sessions(sessions)
+    assert r.count("fault") == 1 and r.count("restart") == 1 and r.count("retired") == 0
+    assert len(made.specs) == 2 and made.specs[1] == made.specs[0]
+    if not scaled:
+        assert {p.name: p.value for p in made.specs[1].parameters}["gain_q_w"] == 1.1
 
 
 @pytest.fixture(scope="module")
@@ -109,7 +174,7 @@ def test_a_later_run_hands_its_vendors_the_model_the_last_calibrated_run_ended_w
         shared: tuple[Competition, Competition, Path]) -> None:
     first, second, path = shared
     assert first.vendor_model.gains is None
-    assert "no calibrated run of short yet" in first.vendor_model.why
+    assert "no finished calibrated run of short yet" in first.vendor_model.why
     assert second.vendor_model.source is not None
     assert second.vendor_model.source.run_id == first.run_id
     g = second.vendor_model.gains

@@ -76,6 +76,7 @@ SLOW_TESTS = (
     "tests/site/test_site_faults.py::test_the_dwell_time_holds_a_handover_back",
     "tests/test_runtime.py::test_constraint_changes_reach_every_controller_and_the_safety_",
     "tests/test_oracle.py::",
+    "tests/site/test_site_opcua.py::",  # each starts an OPC UA plant server (10-20 s loaded)
 )
 
 #: Folders whose tests share a costly session fixture across files (the conformance kit's

@@ -21,6 +21,7 @@ from rich.progress import (
 )
 
 from cloudapc.cli.common import (
+    CliError,
     Subparsers,
     console,
     open_ledger,
@@ -36,6 +37,7 @@ from cloudapc.market.signing import Verdict
 from cloudapc.market.trust import Admission
 from cloudapc.runtime import Competition, Hosting, compete
 from cloudapc.scenarios import Scenario, load_scenario
+from cloudapc.site import PlantGateway
 
 
 def _run_with_progress(args: argparse.Namespace, err: Console, scenario: Scenario,
@@ -59,9 +61,33 @@ def _run_with_progress(args: argparse.Namespace, err: Console, scenario: Scenari
                       f"{', '.join(todo)} (versions not yet known to pass; the outcome goes "
                       f"into the ledger)")
 
-        return compete(scenario, names, alone=not args.no_alone, progress=progress,
-                       hosting=hosting, ledger=ledger, conformance=not args.skip_conformance,
-                       announce=announce)
+        plant = connect_plant(args, scenario)
+        try:
+            return compete(scenario, names, alone=not args.no_alone, progress=progress,
+                           hosting=hosting, ledger=ledger,
+                           conformance=not args.skip_conformance, announce=announce,
+                           plant=plant)
+        finally:
+            if plant is not None:
+                plant.close()
+
+
+def connect_plant(args: argparse.Namespace, scenario: Scenario) -> PlantGateway | None:
+    """The plant on OPC UA that ``--plant`` names (None: simulate it here)."""
+    if args.plant_map and not args.plant:
+        raise CliError("--plant-map needs --plant URL")
+    if not args.plant:
+        return None
+    if not args.no_alone:
+        raise CliError("--plant: each controller alone needs a plant of its own; add "
+                       "--no-alone")
+    from cloudapc.site.opcua import OpcUaGateway, PlantLinkError, load_map
+
+    try:
+        nodes = load_map(Path(args.plant_map)) if args.plant_map else None
+        return OpcUaGateway(args.plant, scenario.model, scenario.disturbance_measured, nodes)
+    except (ValueError, PlantLinkError) as exc:
+        raise CliError(f"--plant {args.plant}: {exc}") from None
 
 
 def sandbox_settings(args: argparse.Namespace, scenario: Scenario) -> SandboxSettings:
@@ -182,6 +208,12 @@ def add_parsers(sub: Subparsers) -> None:
     p.add_argument("--plot", metavar="DIR", help="write the figures (PNG) into this folder")
     p.add_argument("--no-alone", action="store_true",
                    help="skip running each controller alone (the seed's Table 2 rows)")
+    p.add_argument("--plant", metavar="URL",
+                   help="run on the plant at this OPC UA endpoint (opc.tcp://...; `plant "
+                        "serve` or a real one) instead of simulating it here; needs --no-alone")
+    p.add_argument("--plant-map", metavar="FILE",
+                   help="where each signal is on that plant's server (TOML, "
+                        "docs/deployment.md; default: as `plant serve` serves it)")
     p.add_argument("--no-oracle", action="store_true",
                    help="skip replaying each horizon on the true plant (docs/oracle.md): "
                         "faster, without the shadows' agreement and the regret")

@@ -7,7 +7,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from cloudapc.cli import analyze, bench, compete, ledger, store, vendor
+from cloudapc.cli import analyze, bench, compete, ledger, plant, store, vendor
 from cloudapc.cli.common import CliError
 from cloudapc.conformance.kit import KitError
 from cloudapc.ledger import LedgerError
@@ -15,6 +15,7 @@ from cloudapc.market import SessionError, UnknownPlugin
 from cloudapc.market.discovery import StoreLocationError
 from cloudapc.market.signing import SigningError
 from cloudapc.scenarios import ScenarioError
+from cloudapc.site.opcua import PlantLinkError
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -24,7 +25,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Competing advanced process control: run vendors' controllers against a "
                     "plant and hand the plant to the best.")
     sub = parser.add_subparsers(dest="command", required=True)
-    for group in (compete, ledger, store, vendor, analyze, bench):  # the order of --help
+    for group in (compete, ledger, store, vendor, analyze, plant, bench):  # the --help order
         group.add_parsers(sub)
     return parser
 
@@ -39,7 +40,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"cloudapc-market: error: {exc.args[0]}", file=sys.stderr)
         return 2
     except (CliError, ScenarioError, SessionError, SigningError, LedgerError, KitError,
-            StoreLocationError, OSError) as exc:
+            StoreLocationError, PlantLinkError, OSError) as exc:
         print(f"cloudapc-market: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

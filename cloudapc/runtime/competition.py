@@ -33,7 +33,7 @@ from cloudapc.runtime.sessions import (
     scenario_spec,
 )
 from cloudapc.scenarios import Scenario
-from cloudapc.site import LOCAL_PI_NAME
+from cloudapc.site import LOCAL_PI_NAME, PlantGateway
 
 
 def hosting_for(scenario: Scenario, hosting: Hosting | None = None) -> Hosting:
@@ -214,6 +214,7 @@ def compete(
     ledger: Ledger | None = None,
     conformance: bool = False,
     announce: Callable[[list[str]], None] | None = None,
+    plant: PlantGateway | None = None,
 ) -> Competition:
     """Run the platform on ``scenario`` with the named controllers (all installed by default).
 
@@ -225,7 +226,12 @@ def compete(
     between handovers against the slowest admitted closed loop and raises
     ``SwitchingTooFast`` (a ``ScenarioError``) before anything runs if it is too short
     (docs/stability.md). Without ``conformance``, or in process, nothing is measured and
-    ``Competition.stability`` says the guard was not checked."""
+    ``Competition.stability`` says the guard was not checked. ``plant``: the platform run's
+    plant (default the scenario's, simulated here); a real one cannot also run each
+    controller alone."""
+    if plant is not None and alone:
+        raise ValueError("each controller alone needs a plant of its own: run on a connected "
+                         "plant without the runs alone (--no-alone)")
     shared, spec = vendor_model(scenario, ledger)
     hosting = hosting_for(scenario, hosting)
     isolated = None if hosting.in_process else isolation(hosting.sandbox)  # fails closed
@@ -254,7 +260,8 @@ def compete(
             raise
 
     def one(label: str, sessions: list[Session]) -> RunResult:
-        return _run_one(scenario, spec, label, sessions, ledger, recorder, progress)
+        return _run_one(scenario, spec, label, sessions, ledger, recorder, progress,
+                        plant if label == "platform" else None)
 
     try:
         if hosting.in_process:  # all in this process: threads would only share one core
@@ -296,7 +303,8 @@ def _open_groups(chosen: list[str], alone: bool, spec: PlantSpec, hosting: Hosti
 
 def _run_one(scenario: Scenario, spec: PlantSpec, label: str, sessions: list[Session],
              ledger: Ledger | None, recorder: RunRecorder | None,
-             progress: Callable[[str, int], None] | None) -> RunResult:
+             progress: Callable[[str, int], None] | None, plant: PlantGateway | None = None
+             ) -> RunResult:
     """One run of a competition: the platform's (recorded, with ``recorder``) or a controller
     alone (``label``), its sessions (started with ``spec``, and restarted so) closed at the
     end."""
@@ -307,11 +315,12 @@ def _run_one(scenario: Scenario, spec: PlantSpec, label: str, sessions: list[Ses
                        spec=spec)
         if recorder is None or ledger is None:  # no ratings, but a prediction still chooses
             return run(scenario, sessions, first_controller(scenario, sessions, RatingBook()),
-                       progress=tick, spec=spec)
+                       progress=tick, spec=spec, plant=plant)
         book = RatingBook(ledger.histories())
         try:
             result = run(scenario, sessions, first_controller(scenario, sessions, book),
-                         progress=tick, recorder=recorder, ratings=book, spec=spec)
+                         progress=tick, recorder=recorder, ratings=book, spec=spec,
+                         plant=plant)
         except BaseException as exc:
             with contextlib.suppress(Exception):  # the error that stopped it comes first
                 recorder.end("failed", f"{type(exc).__name__}: {exc}")

@@ -40,9 +40,10 @@ from cloudapc.selector import (
 from cloudapc.site import (
     LOCAL_PI_NAME,
     FaultInjector,
+    PlantGateway,
     SafetyLayer,
-    SimulatedPlant,
     SiteMonitor,
+    simulated,
 )
 from cloudapc.site.monitor import Reading
 from cloudapc.wire import Mode, Tick
@@ -76,6 +77,7 @@ def run(
     recorder: RunRecorder | None = None,
     ratings: RatingBook | None = None,
     spec: PlantSpec | None = None,
+    plant: PlantGateway | None = None,
 ) -> RunResult:
     """Run ``scenario`` on its simulated plant with started ``sessions``.
 
@@ -86,9 +88,10 @@ def run(
     ``recorder``: the ledger, written at each horizon's end. ``ratings``: the vendors' ratings
     so far (neutral without), held against the site's ``min_rating`` and updated as each
     horizon ends. ``spec``: what the sessions were started with, and a restarted one is again
-    (default the scenario's nominal spec).
+    (default the scenario's nominal spec). ``plant``: the plant to run on (default the
+    scenario's, simulated here with its faults; ``site/gateway.py``).
     """
-    loop = Loop(scenario, sessions, initial, compete, recorder, ratings, spec)
+    loop = Loop(scenario, sessions, initial, compete, recorder, ratings, spec, plant)
     for k in range(scenario.n_samples):
         loop.sample(k)
         if progress is not None:
@@ -101,7 +104,7 @@ class Loop:
 
     def __init__(self, scenario: Scenario, sessions: Sequence[Session], initial: str,
                  compete: bool, recorder: RunRecorder | None, ratings: RatingBook | None,
-                 spec: PlantSpec | None = None) -> None:
+                 spec: PlantSpec | None = None, plant: PlantGateway | None = None) -> None:
         self.started = time.perf_counter()
         self.scenario = sc = scenario
         self.model = model = sc.model
@@ -119,8 +122,9 @@ class Loop:
         self.N, self.Ne, self.dt = sc.n_samples, sc.horizon_samples, model.dt
         self.d = sc.disturbance_samples()
         self.r = sc.setpoint_samples()
-        self.plant = SimulatedPlant(true_plant, self.d)
-        self.injector = FaultInjector(model, sc.faults)  # the simulated site's faults
+        self.plant = plant if plant is not None else simulated(
+            model, true_plant, self.d, sc.disturbance_measured, sc.faults)
+        self.link = FaultInjector(model, sc.faults)  # the simulated link's faults (link-loss)
         self.monitor = SiteMonitor(model, sc.site.sensor_tolerance, sc.site.clear_samples)
         self.safety = SafetyLayer(model.u_min.tolist(), model.u_max.tolist(),
                                   model.du_max.tolist())
@@ -133,8 +137,10 @@ class Loop:
         self.output_names = {s.name for s in model.outputs}
         self.budget = tick_budget(sc)
         #: each horizon replayed on the true plant (docs/oracle.md); a simulation's only
+        truth = self.plant.truth()
+        self.truth_known = truth is not None
         self.oracle = (Oracle(sc, true_plant, self.policy, self.budget, self.d, self.r)
-                       if compete and sc.selector.oracle else None)
+                       if compete and sc.selector.oracle and truth is not None else None)
 
         self.bank = ShadowBank(sc, [s.name for s in sessions] if compete else [])
         self.shadows = self.bank.names
@@ -151,7 +157,7 @@ class Loop:
         N = self.N
         self.Y = np.empty((N + 1, model.n_y))
         self.U = np.empty((N, model.n_u))
-        self.Y[0] = self.plant.measure()
+        self.Y[0] = truth.y if truth is not None else self.plant.sense(0).y
         self.Y_site = np.empty((N + 1, model.n_y))
         self.active_log: list[str] = []
         self.horizons: list[HorizonRecord] = []
@@ -189,7 +195,9 @@ class Loop:
         if self.oracle is not None and k % self.Ne == 0:  # before this sample's limits
             absent = {n: "stopped after a fault" if n in self.excluded else "retired"
                       for n in self.by_name if not self.live(n)}
-            self.oracle.park(k, self.plant.x, self.u_applied, self.active,
+            truth = self.plant.truth()
+            assert truth is not None  # an oracle runs only on a simulated plant
+            self.oracle.park(k, truth.x, self.u_applied, self.active,
                              self.pending_handover, self.safety, self.sessions, absent)
         self.new_limits(k)
         seen = self.read_site(k)
@@ -229,14 +237,17 @@ class Loop:
     def read_site(self, k: int) -> Reading:
         """The site checks every measurement before anyone sees it; the shadows are resynced
         and the disturbance estimated from what it trusts."""
-        z = self.injector.read(k, self.plant.measure())
+        sensed = self.plant.sense(k)
+        z = sensed.y
+        if k > 0 and not self.truth_known:
+            self.output(k, z)
         mon = self.monitor
         seen = mon.first(z) if k == 0 else mon.sensors(z, self.u_applied, self.bank.d)
         for f in seen.found:
             self.event(k, "site-fault", "site", f.text())
         for name in seen.cleared:
             self.event(k, "fault-cleared", "site", f"{name}: readings pass every check again")
-        self.link_down = self.injector.link_down(k)
+        self.link_down = self.link.link_down(k)
         if self.link_down != self.link_was_down:
             self.event(k, "site-fault" if self.link_down else "fault-cleared", "site",
                        "link to the cloud lost: no answer within the sample (watchdog)"
@@ -246,7 +257,7 @@ class Loop:
         self.Y_site[k] = y
         sensor_fault = bool(seen.faulty & self.output_names)
         self.bank.sense(k, y, self.u_applied, sensor_fault, bool(seen.faulty) or self.link_down,
-                        self.plant.disturbance(k) if self.scenario.disturbance_measured else None)
+                        sensed.d if self.scenario.disturbance_measured else None)
         return seen
 
     def tick(self, k: int, obs: Observation, pause: bool) -> dict[str, TickResult]:
@@ -302,8 +313,7 @@ class Loop:
         if clamped:
             self.clamps[self.active] += 1
             self.event(k, "clamp", self.active, f"{real} -> {applied}", active=True)
-        moved = self.injector.actuate(k, applied, self.u_applied)  # where they really went
-        self.plant.apply(moved, k)
+        moved = self.plant.act(k, applied)  # where the actuators really went
         act = self.monitor.actuators(applied, moved)
         for f in act.found:
             self.event(k, "site-fault", "site", f.text())
@@ -311,12 +321,19 @@ class Loop:
             self.event(k, "fault-cleared", "site", f"{name}: follows its command again")
         self.u_applied = moved
         self.U[k] = moved
-        self.Y[k + 1] = self.plant.measure()
-        y = self.Y[k + 1]
+        self.active_log.append(self.active)
+        after = self.plant.truth()
+        if after is not None:  # a simulation: the true outputs (a real plant's: its readings)
+            self.output(k + 1, after.y)
+
+    def output(self, k: int, y: Sequence[float]) -> None:
+        """The real plant's outputs at ``k``, under the controller that drove sample ``k - 1``:
+        recorded, and an incident where one is outside its hard bound."""
+        self.Y[k] = y
         if not all(lo <= v <= hi for v, lo, hi in zip(y, *self.bounds, strict=True)):
             # the real plant outside a hard bound under it: an incident, not an exclusion
-            self.event(k + 1, "output-bound", self.active, f"y = {y.tolist()}", active=True)
-        self.active_log.append(self.active)
+            self.event(k, "output-bound", self.active_log[k - 1], f"y = {list(y)}",
+                       active=True)
 
     def fall_back(self, k: int, obs: Observation, why: str, site: bool) -> list[float] | None:
         """The plant goes to the local PI within this sample; its move (None if it failed).
@@ -486,8 +503,10 @@ class Loop:
 
     def result(self) -> RunResult:
         N = self.N
-        self.Y_site[N] = self.monitor.sensors(self.injector.read(N, self.plant.measure()),
-                                              self.u_applied, self.bank.d).y
+        z = self.plant.sense(N).y
+        if not self.truth_known:
+            self.output(N, z)
+        self.Y_site[N] = self.monitor.sensors(z, self.u_applied, self.bank.d).y
         return RunResult(
             scenario=self.scenario, controllers=[s.name for s in self.sessions],
             t=np.arange(N + 1) * self.dt, y=self.Y, r=self.r, u=self.U, d=self.d,

@@ -2,10 +2,18 @@
 gateway (with the faults a scenario injects into the simulated plant)."""
 
 from cloudapc.site.faults import FaultInjector
-from cloudapc.site.gateway import SimulatedPlant
+from cloudapc.site.gateway import (
+    FaultyGateway,
+    PlantGateway,
+    Sensed,
+    SimulatedGateway,
+    Truth,
+    simulated,
+)
 from cloudapc.site.local_pi import LOCAL_PI_NAME, SITE_TUNING, LocalPI
 from cloudapc.site.monitor import Finding, Reading, SiteMonitor
 from cloudapc.site.safety import SafetyLayer
 
-__all__ = ["LOCAL_PI_NAME", "FaultInjector", "Finding", "LocalPI", "Reading", "SITE_TUNING",
-           "SafetyLayer", "SimulatedPlant", "SiteMonitor"]
+__all__ = ["LOCAL_PI_NAME", "FaultInjector", "FaultyGateway", "Finding", "LocalPI",
+           "PlantGateway", "Reading", "SITE_TUNING", "SafetyLayer", "Sensed", "SimulatedGateway",
+           "SiteMonitor", "Truth", "simulated"]

@@ -8,7 +8,7 @@ import pytest
 from cloudapc.model import SURGE_TANK, rk4_step
 from cloudapc.model.spec import plant_spec
 from cloudapc.protocol import Observation
-from cloudapc.site import LOCAL_PI_NAME, LocalPI, SimulatedPlant
+from cloudapc.site import LOCAL_PI_NAME, LocalPI, Sensed, SimulatedGateway
 
 DT = 0.002
 R = (10.0, 1.4)
@@ -175,9 +175,10 @@ def test_constraints_update_reaches_the_laws(spec):
 
 def test_simulated_plant_advances_with_rk4():
     plant = SURGE_TANK.with_input_gains([1, 1.1])
-    site = SimulatedPlant(plant, np.array([[1.6], [1.5]]))
-    assert site.measure() == [10.0, 1.4]
-    assert site.disturbance(0) == [1.6]
-    site.apply([600.0, 150.0], 0)
+    site = SimulatedGateway(plant, np.array([[1.6], [1.5]]))
+    assert site.sense(0) == Sensed([10.0, 1.4], [1.6])
+    assert site.act(0, [600.0, 150.0]) == [600.0, 150.0]
     want = rk4_step(plant, [10.0, 1.4], [600.0, 150.0], [1.6], plant.dt)
-    np.testing.assert_allclose(site.measure(), want, rtol=1e-15)
+    np.testing.assert_allclose(site.sense(1).y, want, rtol=1e-15)
+    assert site.truth().x == site.sense(1).y  # every state measured
+    assert SimulatedGateway(plant, np.array([[1.6]]), measured=False).sense(0).d is None

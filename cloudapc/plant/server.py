@@ -1,0 +1,174 @@
+"""A scenario's simulated plant served on OPC UA (``cloudapc-market plant serve``;
+docs/deployment.md).
+
+The plant object ``<plant>`` in the namespace :data:`~cloudapc.site.opcua.PLANT_URI` holds a
+variable per measured output (``outputs.<name>``) and measured disturbance
+(``disturbances.<name>``), a writable command per input (``inputs.<name>``) with its position
+read back (``inputs.<name>.position``), each with its engineering unit and range (the
+``EngineeringUnits`` and ``EURange`` properties of an analog item), and the plant's sample
+counter ``sample`` and pace ``mode``. Its scenario's sensor and actuator faults are injected
+here, as on a real plant: a frozen sensor is a frozen value. Being a simulation, it also shows
+the truth behind the readings (``simulation.states.<name>``, ``simulation.outputs.<name>``),
+which a real plant has not: the figures of a run and the oracle use it.
+
+Paces: ``stepped`` advances one sample when the site calls ``Step(k)`` after writing its move
+(a stale or future ``k`` is refused), which makes a run through real processes
+deterministic; ``realtime`` advances every sample time (7.2 s for the surge tank) divided by
+``speed``, holding whatever commands are written then.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+from collections.abc import Callable
+from typing import Any
+
+from asyncua import Server, ua, uamethod
+
+from cloudapc.model import PlantModel, Signal
+from cloudapc.scenarios import Scenario
+from cloudapc.site import PlantGateway, simulated
+from cloudapc.site.opcua import PLANT_URI, node
+
+log = logging.getLogger("cloudapc.plant")
+
+#: seconds in the plant's time unit, for the real-time pace
+SECONDS = {"h": 3600.0, "min": 60.0, "s": 1.0}
+
+
+class PlantServer:
+    """``scenario``'s plant on ``opc.tcp://host:port/cloudapc``, at ``pace`` (``stepped`` or
+    ``realtime``, ``speed`` times faster than the plant)."""
+
+    def __init__(self, scenario: Scenario, host: str = "127.0.0.1", port: int = 4840,
+                 pace: str = "stepped", speed: float = 1.0) -> None:
+        if pace not in ("stepped", "realtime"):
+            raise ValueError(f"pace {pace!r}: stepped or realtime")
+        if not (speed > 0 and math.isfinite(speed)):
+            raise ValueError(f"speed {speed}: a positive number")
+        sc = self.scenario = scenario
+        self.model: PlantModel = sc.model
+        gains = sc.input_gains()
+        true_plant = (self.model.with_input_gains(gains) if any(g != 1.0 for g in gains)
+                      else self.model)
+        self.plant: PlantGateway = simulated(self.model, true_plant, sc.disturbance_samples(),
+                                             sc.disturbance_measured, sc.faults)
+        self.url = f"opc.tcp://{host}:{port}/cloudapc"
+        self.pace, self.speed = pace, speed
+        self.k = 0
+        self.N = sc.n_samples
+        self.server = Server()
+        self.nodes: dict[str, Any] = {}
+        self.lock = asyncio.Lock()
+
+    async def start(self) -> None:
+        """Build the address space and start serving sample 0."""
+        s = self.server
+        await s.init()
+        s.set_endpoint(self.url)
+        s.set_server_name(f"cloudapc simulated plant: {self.scenario.name}")
+        ns = await s.register_namespace(PLANT_URI)
+        m = self.model
+        obj = await s.nodes.objects.add_object(node(ns, m.name), m.name)
+        add = self._adder(obj, ns)
+        for sig in m.outputs:
+            await add(("outputs", sig.name), sig)
+        if self.scenario.disturbance_measured:
+            for sig in m.disturbances:
+                await add(("disturbances", sig.name), sig)
+        for sig in m.inputs:
+            cmd = await add(("inputs", sig.name), sig)
+            await cmd.set_writable()
+            await add(("inputs", sig.name, "position"), sig)
+        for sig in m.states:
+            await add(("simulation", "states", sig.name), sig)
+        for sig in m.outputs:
+            await add(("simulation", "outputs", sig.name), sig)
+        self.nodes["sample"] = await obj.add_variable(node(ns, m.name, "sample"), "sample", 0,
+                                                      ua.VariantType.Int64)
+        self.nodes["mode"] = await obj.add_variable(node(ns, m.name, "mode"), "mode", self.pace)
+        await obj.add_method(node(ns, m.name, "Step"), "Step", uamethod(self._step),
+                             [ua.VariantType.Int64], [ua.VariantType.Int64])
+        await s.start()
+        u0 = m.u_nominal.tolist()
+        for sig, v in zip(m.inputs, u0, strict=True):
+            await self._set(("inputs", sig.name), v)
+        await self._publish(u0)
+
+    def _adder(self, obj: Any, ns: int) -> Callable[..., Any]:
+        async def add(path: tuple[str, ...], sig: Signal) -> Any:
+            v = await obj.add_variable(node(ns, self.model.name, *path), ".".join(path),
+                                       float(sig.nominal), ua.VariantType.Double)
+            unit = ua.EUInformation(DisplayName=ua.LocalizedText(sig.unit),
+                                    Description=ua.LocalizedText(sig.description or sig.name))
+            await v.add_property(ua.NodeId(), ua.QualifiedName("EngineeringUnits", 0), unit)
+            await v.add_property(ua.NodeId(), ua.QualifiedName("EURange", 0),
+                                 ua.Range(Low=sig.lo, High=sig.hi))
+            self.nodes[".".join(path)] = v
+            return v
+        return add
+
+    async def _set(self, key: str | tuple[str, ...], value: float) -> None:
+        name = key if isinstance(key, str) else ".".join(key)
+        await self.nodes[name].write_value(float(value), ua.VariantType.Double)
+
+    async def _publish(self, positions: list[float]) -> None:
+        """Sample ``self.k`` as the site will read it: readings, disturbance, positions over
+        the last sample, the truth, and the counter last."""
+        m = self.model
+        got = self.plant.sense(self.k)  # at the trace's end no disturbance is known
+        for sig, v in zip(m.outputs, got.y, strict=True):
+            await self._set(("outputs", sig.name), v)
+        if got.d is not None and self.scenario.disturbance_measured:
+            for sig, v in zip(m.disturbances, got.d, strict=True):
+                await self._set(("disturbances", sig.name), v)
+        for sig, v in zip(m.inputs, positions, strict=True):
+            await self._set(("inputs", sig.name, "position"), v)
+        truth = self.plant.truth()
+        if truth is not None:
+            for sig, v in zip(m.states, truth.x, strict=True):
+                await self._set(("simulation", "states", sig.name), v)
+            for sig, v in zip(m.outputs, truth.y, strict=True):
+                await self._set(("simulation", "outputs", sig.name), v)
+        await self.nodes["sample"].write_value(self.k, ua.VariantType.Int64)
+
+    async def _advance(self) -> None:
+        """Sample ``k`` with the commands written now; the plant moves to ``k + 1``."""
+        u = [float(await self.nodes[f"inputs.{s.name}"].read_value()) for s in self.model.inputs]
+        if not all(math.isfinite(v) for v in u):  # a plant holds its valves on nonsense
+            log.warning("sample %d: non-finite command %s held at the last positions", self.k, u)
+            u = [float(await self.nodes[f"inputs.{s.name}.position"].read_value())
+                 for s in self.model.inputs]
+        positions = self.plant.act(self.k, u)
+        self.k += 1
+        await self._publish(positions)
+
+    async def _step(self, parent: Any, k: int) -> Any:
+        async with self.lock:
+            if self.pace != "stepped":
+                log.warning("Step(%d) refused: the plant runs in real time", k)
+                return ua.StatusCode(ua.UInt32(ua.StatusCodes.BadNotSupported))
+            if k != self.k or self.k >= self.N:
+                log.warning("Step(%d) refused: the plant is at sample %d of %d", k, self.k,
+                            self.N)
+                return ua.StatusCode(ua.UInt32(ua.StatusCodes.BadInvalidArgument))
+            await self._advance()
+            return self.k
+
+    async def run(self) -> None:
+        """Serve until cancelled; in real time, advance every sample time over ``speed``."""
+        period = self.model.dt * SECONDS.get(self.model.time_unit, 1.0) / self.speed
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        while True:
+            if self.pace == "realtime" and self.k < self.N:
+                await asyncio.sleep(max(0.0, t0 + (self.k + 1) * period - loop.time()))
+                async with self.lock:
+                    await self._advance()
+            else:
+                await asyncio.sleep(3600)
+
+    async def stop(self) -> None:
+        await self.server.stop()

@@ -1,0 +1,191 @@
+"""The plant on OPC UA (issue 15): ``cloudapc-market plant serve`` serves a scenario's simulated
+plant in a process of its own on 127.0.0.1, and the platform runs on it through the site's
+OPC UA gateway. Stepped, the run is the in-process simulation's to 1e-9."""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from asyncua import sync, ua
+
+from cloudapc.ledger import Ledger
+from cloudapc.report import table3
+from cloudapc.runtime import Competition, compete
+from cloudapc.scenarios import load_scenario
+from cloudapc.site.opcua import PLANT_URI, OpcUaGateway, PlantLinkError, load_map, served_map
+
+ROOT = Path(__file__).resolve().parents[2]
+CASE_STUDY = load_scenario()
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _serve(*args: str) -> tuple[subprocess.Popen[str], str]:
+    """``plant serve ARGS`` on a free port, once it says it serves; its URL."""
+    port = _free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "cloudapc.cli", "plant", "serve",
+                             "--port", str(port), *args], cwd=ROOT, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert proc.stdout is not None
+    line = proc.stdout.readline()  # its first line, once listening
+    if "serving" not in line:
+        proc.kill()
+        raise AssertionError(f"plant serve did not start: {line!r} {proc.stderr.read()!r}")
+    return proc, f"opc.tcp://127.0.0.1:{port}/cloudapc"
+
+
+@pytest.fixture(scope="module")
+def served() -> Iterator[str]:
+    proc, url = _serve("--stepped")
+    yield url
+    proc.terminate()
+    proc.wait(timeout=30)
+
+
+@pytest.fixture(scope="module")
+def through_opcua(served: str) -> Competition:
+    """The case study's platform run on the plant served in another process."""
+    plant = OpcUaGateway(served, CASE_STUDY.model, CASE_STUDY.disturbance_measured)
+    try:
+        return compete(CASE_STUDY, alone=False, plant=plant)
+    finally:
+        plant.close()
+
+
+def test_a_stepped_run_through_opcua_is_the_simulations(through_opcua: Competition,
+                                                        case_study: Competition) -> None:
+    a, b = through_opcua.platform, case_study.platform
+    np.testing.assert_allclose(a.y, b.y, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-9)
+    assert a.active == b.active and a.selected == b.selected
+    assert [(e.k, e.kind, e.controller) for e in a.events] == [
+        (e.k, e.kind, e.controller) for e in b.events]
+    for ha, hb in zip(a.horizons, b.horizons, strict=True):
+        assert ha.winner == hb.winner
+        for name, s in hb.scores.items():
+            assert ha.scores[name].total == pytest.approx(s.total, rel=1e-9, abs=1e-12)
+        assert ha.oracle is not None and hb.oracle is not None
+        assert ha.oracle.winner == hb.oracle.winner and ha.oracle.agrees == hb.oracle.agrees
+    assert a.sse_total == pytest.approx(b.sse_total, rel=1e-9)
+    # Table 3 as printed, whole (Table 2's platform row is the same run's SSE)
+    assert _text(table3(through_opcua)) == _text(table3(case_study))
+
+
+def _text(renderable: object) -> str:
+    from rich.console import Console
+
+    console = Console(width=200, record=True, file=open("/dev/null", "w"))  # noqa: SIM115
+    console.print(renderable)
+    return console.export_text()
+
+
+def test_the_plant_publishes_units_ranges_and_refuses_a_stale_step(served: str) -> None:
+    model = CASE_STUDY.model
+    with sync.Client(served) as client:
+        ns = client.get_namespace_index(PLANT_URI)
+        nodes = served_map(model, ns, measured=True)
+        level = client.get_node(nodes.outputs["v"])
+        eu = level.get_child("0:EngineeringUnits").read_value()  # the standard's names
+        rng = level.get_child("0:EURange").read_value()
+        sig = model.outputs[0]
+        assert eu.DisplayName.Text == sig.unit and (rng.Low, rng.High) == (sig.lo, sig.hi)
+        assert client.get_node(nodes.sample).read_value() >= 0
+        with pytest.raises(ua.UaStatusCodeError):  # an output is the plant's, not the site's
+            level.write_value(ua.DataValue(ua.Variant(1.0, ua.VariantType.Double)))
+        here = client.get_node(nodes.sample).read_value()
+        plant = client.get_node(nodes.plant)
+        with pytest.raises(ua.UaStatusCodeError, match="BadInvalidArgument"):
+            plant.call_method(client.get_node(nodes.step), here + 5)  # not where it is
+        assert client.get_node(nodes.sample).read_value() == here
+
+
+def test_in_real_time_the_plant_moves_on_by_itself() -> None:
+    proc, url = _serve("--speed", "3600", "--scenario", str(ROOT / "tests/data/short.toml"))
+    try:  # 7.2 s / 3600 = 2 ms a sample
+        sc = load_scenario(ROOT / "tests" / "data" / "short.toml")
+        with sync.Client(url) as client:
+            node = client.get_node(served_map(sc.model, client.get_namespace_index(PLANT_URI),
+                                              True).sample)
+            first = node.read_value()
+            time.sleep(0.5)
+            assert node.read_value() > first
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+
+
+def test_a_plant_that_is_not_there_is_one_line(tmp_path: Path) -> None:
+    with pytest.raises(PlantLinkError, match="cannot reach the plant at opc.tcp://127.0.0.1"):
+        OpcUaGateway(f"opc.tcp://127.0.0.1:{_free_port()}/cloudapc", CASE_STUDY.model, True,
+                     timeout_s=2.0)
+    proc = subprocess.run([sys.executable, "-m", "cloudapc.cli", "compete", "--no-ledger",
+                           "--plant", f"opc.tcp://127.0.0.1:{_free_port()}/cloudapc"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == ("cloudapc-market: error: --plant: each controller alone "
+                                   "needs a plant of its own; add --no-alone"), proc.stderr
+
+
+def test_serving_beyond_loopback_needs_the_development_flag() -> None:
+    proc = subprocess.run([sys.executable, "-m", "cloudapc.cli", "plant", "serve", "--host",
+                           "0.0.0.0"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert "without security" in proc.stderr and "--allow-insecure-network" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_a_sites_node_map_names_every_signal(tmp_path: Path) -> None:
+    good = tmp_path / "map.toml"
+    good.write_text('[outputs]\nv = "ns=3;s=Tank.Level"\nrho = "ns=3;s=Tank.Density"\n'
+                    '[inputs]\nq_i = "ns=3;s=Feed.SP"\nq_w = "ns=3;s=Water.SP"\n'
+                    '[positions]\nq_i = "ns=3;s=Feed.PV"\nq_w = "ns=3;s=Water.PV"\n'
+                    '[disturbances]\nrho_i = "ns=3;s=Feed.Density"\n')
+    nodes = load_map(good)
+    nodes.check(CASE_STUDY.model, measured=True)
+    assert nodes.sample is None and nodes.step is None and not nodes.true_states
+    short = tmp_path / "short.toml"
+    short.write_text('[outputs]\nv = "ns=3;s=Tank.Level"\n')
+    with pytest.raises(ValueError, match=r"has no \[outputs\] rho"):
+        load_map(short).check(CASE_STUDY.model, measured=True)
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[output]\nv = "x"\n')
+    with pytest.raises(ValueError, match=r"unknown table \[output\]"):
+        load_map(bad)
+
+
+def test_a_plant_that_goes_away_ends_the_run_in_one_line_and_the_ledger_says_so(
+        tmp_path: Path) -> None:
+    short = ROOT / "tests" / "data" / "short.toml"
+    proc, url = _serve("--stepped", "--scenario", str(short))
+    sc = load_scenario(short)
+    plant = OpcUaGateway(url, sc.model, sc.disturbance_measured, timeout_s=5.0)
+
+    def progress(label: str, k: int) -> None:
+        if k == 100:  # the plant server dies between two samples
+            proc.kill()
+            proc.wait(timeout=30)
+
+    try:
+        with Ledger(tmp_path / "l.db") as led:
+            with pytest.raises(PlantLinkError, match=f"the plant at {url} (did not answer|"
+                                                      f"refused the move for sample 100)"):
+                compete(sc, ["lmpc"], alone=False, plant=plant, ledger=led, progress=progress)
+            (end,) = led.rows("SELECT status, detail FROM run_ends")
+            assert end["status"] == "failed" and "PlantLinkError" in end["detail"]
+            assert len(led.rows("SELECT * FROM horizons")) == 0  # killed in the first horizon
+            assert led.verify()[0].ok
+    finally:
+        plant.close()
+        if proc.poll() is None:
+            proc.kill()

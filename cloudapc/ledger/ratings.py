@@ -22,7 +22,7 @@ from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:  # the runtime's records; the ledger never runs the loop
-    from cloudapc.runtime import Event, HorizonRecord
+    from cloudapc.records import Event, HorizonRecord
 
 PRIOR = 5.0
 INCIDENT_WEIGHT = 3.0

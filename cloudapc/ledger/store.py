@@ -43,7 +43,7 @@ from cloudapc.ledger.ratings import (
 )
 
 if TYPE_CHECKING:  # the runtime's records; the ledger never runs the loop
-    from cloudapc.runtime import Event, HorizonRecord, OracleRecord
+    from cloudapc.records import Event, HorizonRecord, OracleRecord
     from cloudapc.scenarios import Scenario
 
 ENV = "CLOUDAPC_LEDGER"

@@ -3,6 +3,7 @@ sample (``loop``) with every controller's shadow loop (``shadows``) and the orac
 each horizon on the true plant (``oracle``), what a run leaves behind (``records``), and a whole
 competition with its admission and ledger (``competition``)."""
 
+from cloudapc.records import Event, HorizonRecord, OracleRecord
 from cloudapc.runtime.competition import (
     Admitted,
     Competition,
@@ -11,7 +12,7 @@ from cloudapc.runtime.competition import (
     hosting_for,
 )
 from cloudapc.runtime.loop import Loop, Progress, policy_of, run
-from cloudapc.runtime.records import Event, HorizonRecord, OracleRecord, RunResult
+from cloudapc.runtime.records import RunResult
 from cloudapc.runtime.sessions import (
     Hosting,
     close_sessions,

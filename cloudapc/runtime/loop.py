@@ -22,8 +22,9 @@ import numpy as np
 from cloudapc.ledger import RatingBook, RunRecorder, horizon_payments
 from cloudapc.market import SandboxSession, Session, SessionError, TickResult
 from cloudapc.protocol import ConstraintsUpdate, Observation, PlantSpec
+from cloudapc.records import Event, EventKind, HorizonRecord, OracleRecord
 from cloudapc.runtime.oracle import Oracle
-from cloudapc.runtime.records import Event, HorizonRecord, OracleRecord, RunResult
+from cloudapc.runtime.records import RunResult
 from cloudapc.runtime.sessions import scenario_spec, tick_budget
 from cloudapc.runtime.shadows import ShadowBank
 from cloudapc.scenarios import Scenario
@@ -174,7 +175,7 @@ class Loop:
         self.site_fallback = False  # the last fallback was for a site fault, not the vendor's
         self.paused = 0             # samples of this horizon the shadows were not scored
 
-    def event(self, k: int, kind: str, controller: str, detail: str = "",
+    def event(self, k: int, kind: EventKind, controller: str, detail: str = "",
               verdict: str | None = None, active: bool = False) -> None:
         self.events.append(Event(k, k * self.dt, kind, controller, detail, verdict, active))
 

@@ -24,7 +24,7 @@ import numpy as np
 
 from cloudapc.market import Budget, Session
 from cloudapc.model import PlantModel
-from cloudapc.runtime.records import OracleRecord
+from cloudapc.records import OracleRecord
 from cloudapc.scenarios import Scenario
 from cloudapc.selector import (
     IndexAccumulator,

@@ -1,5 +1,5 @@
-"""What a run leaves behind: its events, its horizons and the finished run's arrays and
-figures (the competition loop, ``loop.py``, fills them; reports and the ledger read them)."""
+"""A finished run's arrays and figures (the competition loop, ``loop.py``, fills them; the
+reports read them); its events and horizons are ``cloudapc/records.py``'s."""
 
 from __future__ import annotations
 
@@ -7,60 +7,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from cloudapc.records import Event, HorizonRecord
 from cloudapc.scenarios import Scenario
-from cloudapc.selector import Judgement, Score, sse_per_output
-
-
-@dataclass(frozen=True, slots=True)
-class Event:
-    """Something that happened at sample ``k``: a handover, fault, fallback, clamp, restart or
-    retirement. A fault carries its verdict: timeout, crash, protocol, non-finite or shape.
-    ``active``: the controller was driving the real plant when it happened."""
-
-    k: int
-    t: float
-    kind: str
-    controller: str
-    detail: str = ""
-    verdict: str | None = None
-    active: bool = False
-
-
-@dataclass(frozen=True, slots=True)
-class OracleRecord:
-    """A horizon replayed on the true plant (``runtime/oracle.py``, docs/oracle.md): every
-    controller's score there, the oracle's winner, and the controllers it could not replay
-    (``missing``: why). ``agrees``: the shadow's winner is the oracle's, or within the
-    selector's switching margin of it (None: a controller the shadows scored is missing).
-    ``real``: the platform's real index over the horizon; ``regret`` that less the oracle
-    winner's; ``miss`` what the shadows' winner did on the true plant less the oracle winner's,
-    the cost of their choice (all without the price term)."""
-
-    scores: dict[str, Score]
-    winner: str
-    missing: dict[str, str]
-    agrees: bool | None
-    real: float
-    regret: float | None
-    miss: float | None = None
-
-
-@dataclass(frozen=True, slots=True)
-class HorizonRecord:
-    """One evaluation horizon: the controller that ran most of it, every score, the winner,
-    every vendor that drove the real plant judged on it (selector/judge.py), the oracle's
-    replay of it (None where no oracle ran), and the input gains as the selector had calibrated
-    them at its end (input name: estimate and standard deviation; None: not calibrated)."""
-
-    index: int
-    start: float
-    end: float
-    active: str
-    scores: dict[str, Score]
-    winner: str
-    judged: tuple[Judgement, ...] = ()
-    oracle: OracleRecord | None = None
-    gains: dict[str, tuple[float, float]] | None = None
+from cloudapc.selector import sse_per_output
 
 
 @dataclass

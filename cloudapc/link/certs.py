@@ -1,0 +1,165 @@
+"""The link's keys: an operator's certificate authority, and a certificate for the cloud and for
+each site, made with the project's own commands (``cloudapc-market link``; docs/deployment.md).
+
+Site and cloud authenticate each other with TLS 1.3 client and server certificates, both signed
+by the operator's authority: a site is who its certificate names (``CN = site:<name>``), the
+cloud who its certificate names (``CN = cloud``, with the addresses it serves at). Keys are
+Ed25519 (the same library as the plugin signatures, ``cryptography``); the private key files are
+written readable by their owner only.
+"""
+
+from __future__ import annotations
+
+import datetime
+import ipaddress
+import os
+import ssl
+from dataclasses import dataclass
+from pathlib import Path
+
+from cryptography import x509
+from cryptography.hazmat.primitives import serialization
+from cryptography.hazmat.primitives.asymmetric import ed25519
+from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+#: how long a certificate this project makes is valid
+VALID_DAYS = 365
+CA_NAME = "cloudapc operator"
+CLOUD_NAME = "cloud"
+
+
+class LinkKeyError(ValueError):
+    """A key or certificate that cannot be made or used; the message says what to do."""
+
+
+@dataclass(frozen=True)
+class Identity:
+    """A party's certificate and key files, and the authority's certificate it trusts."""
+
+    cert: Path
+    key: Path
+    ca: Path
+
+
+def site_name(name: str) -> str:
+    """The certificate name of site ``name``."""
+    if not name or not all(c.isalnum() or c in "-_." for c in name):
+        raise LinkKeyError(f"site name {name!r}: letters, digits, '-', '_' and '.' only")
+    return f"site:{name}"
+
+
+def _write_key(path: Path, key: ed25519.Ed25519PrivateKey) -> None:
+    data = key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+                             serialization.NoEncryption())
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+
+
+def _name(cn: str) -> x509.Name:
+    return x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, cn)])
+
+
+def make_authority(folder: Path) -> Identity:
+    """A new operator authority in ``folder`` (``ca.pem``, ``ca.key``); refuses to overwrite."""
+    folder.mkdir(parents=True, exist_ok=True)
+    cert_path, key_path = folder / "ca.pem", folder / "ca.key"
+    if cert_path.exists() or key_path.exists():
+        raise LinkKeyError(f"{folder} already holds an authority (ca.pem); use it, or choose "
+                           f"another folder")
+    key = ed25519.Ed25519PrivateKey.generate()
+    now = datetime.datetime.now(datetime.UTC)
+    cert = (x509.CertificateBuilder().subject_name(_name(CA_NAME)).issuer_name(_name(CA_NAME))
+            .public_key(key.public_key()).serial_number(x509.random_serial_number())
+            .not_valid_before(now - datetime.timedelta(minutes=5))
+            .not_valid_after(now + datetime.timedelta(days=VALID_DAYS))
+            .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+            .add_extension(x509.KeyUsage(False, False, False, False, False, True, True, False,
+                                         False), critical=True)
+            .sign(key, None))
+    _write_key(key_path, key)
+    cert_path.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    return Identity(cert_path, key_path, cert_path)
+
+
+def issue(folder: Path, cn: str, addresses: tuple[str, ...] = ()) -> Identity:
+    """A key and a certificate for ``cn`` signed by the authority in ``folder``, written there as
+    ``<cn>.pem`` and ``<cn>.key`` (``:`` becomes ``_``); ``addresses``: the names and IP
+    addresses a server is reached at (the cloud's)."""
+    ca_cert_path, ca_key_path = folder / "ca.pem", folder / "ca.key"
+    if not ca_key_path.exists():
+        raise LinkKeyError(f"no authority in {folder}: make one with `cloudapc-market link "
+                           f"authority --dir {folder}`")
+    ca_key = serialization.load_pem_private_key(ca_key_path.read_bytes(), None)
+    if not isinstance(ca_key, ed25519.Ed25519PrivateKey):
+        raise LinkKeyError(f"{ca_key_path} is not an Ed25519 key made by cloudapc")
+    ca_cert = x509.load_pem_x509_certificate(ca_cert_path.read_bytes())
+    stem = cn.replace(":", "_")
+    cert_path, key_path = folder / f"{stem}.pem", folder / f"{stem}.key"
+    if cert_path.exists() or key_path.exists():
+        raise LinkKeyError(f"{cert_path} exists already: {cn} has a certificate")
+    key = ed25519.Ed25519PrivateKey.generate()
+    now = datetime.datetime.now(datetime.UTC)
+    server = cn == CLOUD_NAME
+    builder = (x509.CertificateBuilder().subject_name(_name(cn))
+               .issuer_name(ca_cert.subject).public_key(key.public_key())
+               .serial_number(x509.random_serial_number())
+               .not_valid_before(now - datetime.timedelta(minutes=5))
+               .not_valid_after(now + datetime.timedelta(days=VALID_DAYS))
+               .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+               .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH if server
+                                                     else ExtendedKeyUsageOID.CLIENT_AUTH]),
+                              critical=False))
+    if addresses:
+        alt: list[x509.GeneralName] = []
+        for a in addresses:
+            try:
+                alt.append(x509.IPAddress(ipaddress.ip_address(a)))
+            except ValueError:
+                alt.append(x509.DNSName(a))
+        builder = builder.add_extension(x509.SubjectAlternativeName(alt), critical=False)
+    cert = builder.sign(ca_key, None)
+    _write_key(key_path, key)
+    cert_path.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    return Identity(cert_path, key_path, ca_cert_path)
+
+
+def cloud_context(me: Identity) -> ssl.SSLContext:
+    """The cloud's TLS: TLS 1.3 only, its own certificate, and a site's required and checked
+    against the operator's authority."""
+    ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
+    ctx.minimum_version = ssl.TLSVersion.TLSv1_3
+    _load(ctx, me)
+    ctx.verify_mode = ssl.CERT_REQUIRED
+    return ctx
+
+
+def site_context(me: Identity) -> ssl.SSLContext:
+    """A site's TLS: TLS 1.3 only, the cloud's certificate checked against the operator's
+    authority and the address dialled, and the site's own certificate presented."""
+    ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT)
+    ctx.minimum_version = ssl.TLSVersion.TLSv1_3
+    _load(ctx, me)
+    ctx.check_hostname = True
+    ctx.verify_mode = ssl.CERT_REQUIRED
+    return ctx
+
+
+def _load(ctx: ssl.SSLContext, me: Identity) -> None:
+    try:
+        ctx.load_cert_chain(me.cert, me.key)
+        ctx.load_verify_locations(me.ca)
+    except (OSError, ssl.SSLError) as exc:
+        raise LinkKeyError(f"cannot use the link keys {me.cert}, {me.key}, {me.ca}: {exc}"
+                           ) from None
+
+
+def peer_name(cert: dict[str, object] | None) -> str | None:
+    """The common name of a peer's certificate as ``ssl`` gives it (None: none)."""
+    if not cert:
+        return None
+    for rdn in cert.get("subject", ()):  # type: ignore[attr-defined]
+        for key, value in rdn:
+            if key == "commonName":
+                return str(value)
+    return None

@@ -74,19 +74,16 @@ def _run_with_progress(args: argparse.Namespace, err: Console, scenario: Scenari
 
 def connect_plant(args: argparse.Namespace, scenario: Scenario) -> PlantGateway | None:
     """The plant on OPC UA that ``--plant`` names (None: simulate it here)."""
-    if args.plant_map and not args.plant:
-        raise CliError("--plant-map needs --plant URL")
     if not args.plant:
         return None
     if not args.no_alone:
         raise CliError("--plant: each controller alone needs a plant of its own; add "
                        "--no-alone")
-    from cloudapc.site.opcua import OpcUaGateway, PlantLinkError, load_map
+    from cloudapc.site.opcua import OpcUaGateway, PlantLinkError
 
     try:
-        nodes = load_map(Path(args.plant_map)) if args.plant_map else None
-        return OpcUaGateway(args.plant, scenario.model, scenario.disturbance_measured, nodes)
-    except (ValueError, PlantLinkError) as exc:
+        return OpcUaGateway(args.plant, scenario.model, scenario.disturbance_measured)
+    except PlantLinkError as exc:
         raise CliError(f"--plant {args.plant}: {exc}") from None
 
 
@@ -209,11 +206,9 @@ def add_parsers(sub: Subparsers) -> None:
     p.add_argument("--no-alone", action="store_true",
                    help="skip running each controller alone (the seed's Table 2 rows)")
     p.add_argument("--plant", metavar="URL",
-                   help="run on the plant at this OPC UA endpoint (opc.tcp://...; `plant "
-                        "serve` or a real one) instead of simulating it here; needs --no-alone")
-    p.add_argument("--plant-map", metavar="FILE",
-                   help="where each signal is on that plant's server (TOML, "
-                        "docs/deployment.md; default: as `plant serve` serves it)")
+                   help="run on the plant `plant serve --stepped` serves at this OPC UA "
+                        "endpoint (opc.tcp://...) instead of simulating it here; needs "
+                        "--no-alone (docs/deployment.md)")
     p.add_argument("--no-oracle", action="store_true",
                    help="skip replaying each horizon on the true plant (docs/oracle.md): "
                         "faster, without the shadows' agreement and the regret")

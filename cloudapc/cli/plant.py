@@ -6,6 +6,7 @@ import argparse
 import asyncio
 import ipaddress
 import logging
+import math
 import sys
 
 from cloudapc.cli.common import CliError, Subparsers
@@ -24,17 +25,23 @@ def cmd_plant_serve(args: argparse.Namespace) -> int:
         raise CliError(f"plant serve --host {args.host}: the simulated plant speaks OPC UA "
                        f"without security; serve it on 127.0.0.1, or give "
                        f"--allow-insecure-network (DEVELOPMENT) to expose it")
-    if args.speed is not None and args.stepped:
-        raise CliError("plant serve: --stepped or --speed N, not both")
+    if args.speed is not None and not (args.speed > 0 and math.isfinite(args.speed)):
+        raise CliError(f"plant serve --speed {args.speed}: give a positive number of times "
+                       f"real time")
+    if not 0 < args.port < 65536:
+        raise CliError(f"plant serve --port {args.port}: a TCP port is 1 to 65535")
     from cloudapc.plant.server import PlantServer
 
     scenario = load_scenario(args.scenario)
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
                         format="plant serve: %(message)s")
-    for noisy in ("asyncua", "asyncua.server", "asyncua.common"):  # its INFO is per request
-        logging.getLogger(noisy).setLevel(logging.ERROR)
+    logging.getLogger("asyncua").setLevel(logging.CRITICAL)  # its own lines are per request
     pace = "stepped" if args.stepped else "realtime"
-    server = PlantServer(scenario, args.host, args.port, pace, args.speed or 1.0)
+    try:
+        server = PlantServer(scenario, args.host, args.port, pace,
+                             1.0 if args.speed is None else args.speed)
+    except ValueError as exc:
+        raise CliError(f"plant serve: {exc}") from None
 
     async def serve() -> None:
         try:
@@ -43,7 +50,7 @@ def cmd_plant_serve(args: argparse.Namespace) -> int:
             raise CliError(f"plant serve: cannot listen on {args.host}:{args.port}: {exc}"
                            ) from None
         how = "stepped: it advances when the site calls Step" if pace == "stepped" else (
-            f"in real time x {args.speed or 1.0:g}")
+            f"in real time x {server.speed:g}")
         print(f"serving the plant {scenario.plant} of {scenario.name} at {server.url} "
               f"({how}; {scenario.n_samples} samples)", flush=True)
         try:

@@ -21,7 +21,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any
 
-if TYPE_CHECKING:  # the runtime's records; the ledger never runs the loop
+if TYPE_CHECKING:  # the records a run leaves (cloudapc/records.py)
     from cloudapc.records import Event, HorizonRecord
 
 PRIOR = 5.0

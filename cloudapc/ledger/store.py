@@ -42,7 +42,7 @@ from cloudapc.ledger.ratings import (
     histories,
 )
 
-if TYPE_CHECKING:  # the runtime's records; the ledger never runs the loop
+if TYPE_CHECKING:  # the records a run leaves (cloudapc/records.py)
     from cloudapc.records import Event, HorizonRecord, OracleRecord
     from cloudapc.scenarios import Scenario
 

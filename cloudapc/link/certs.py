@@ -90,10 +90,17 @@ def issue(folder: Path, cn: str, addresses: tuple[str, ...] = ()) -> Identity:
     if not ca_key_path.exists():
         raise LinkKeyError(f"no authority in {folder}: make one with `cloudapc-market link "
                            f"authority --dir {folder}`")
-    ca_key = serialization.load_pem_private_key(ca_key_path.read_bytes(), None)
+    if cn == CLOUD_NAME and not addresses:
+        raise LinkKeyError("the cloud's certificate needs the addresses sites dial it at "
+                           "(host names or IP addresses)")
+    try:
+        ca_key = serialization.load_pem_private_key(ca_key_path.read_bytes(), None)
+        ca_cert = x509.load_pem_x509_certificate(ca_cert_path.read_bytes())
+    except (OSError, ValueError, TypeError) as exc:
+        raise LinkKeyError(f"the authority in {folder} cannot be read ({exc}); make a new "
+                           f"one in another folder") from None
     if not isinstance(ca_key, ed25519.Ed25519PrivateKey):
         raise LinkKeyError(f"{ca_key_path} is not an Ed25519 key made by cloudapc")
-    ca_cert = x509.load_pem_x509_certificate(ca_cert_path.read_bytes())
     stem = cn.replace(":", "_")
     cert_path, key_path = folder / f"{stem}.pem", folder / f"{stem}.key"
     if cert_path.exists() or key_path.exists():

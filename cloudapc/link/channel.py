@@ -20,15 +20,18 @@ from __future__ import annotations
 import logging
 import ssl
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Literal
 
+from pydantic import ValidationError
 from websockets.exceptions import ConnectionClosed, InvalidHandshake
 from websockets.sync.client import ClientConnection, connect
 from websockets.sync.server import Server, ServerConnection, serve
 
 from cloudapc.link.certs import Identity, cloud_context, peer_name, site_context, site_name
-from cloudapc.link.messages import Hello, Move, Refused, Report, Sequence, parse
+from cloudapc.link.messages import Hello, Move, Numbering, Refused, Report, parse
 
 log = logging.getLogger("cloudapc.link")
 
@@ -61,7 +64,7 @@ class SiteLink:
         self.url, self.me, self.site, self.scenario = url, me, site, scenario
         self.open_timeout_s = open_timeout_s
         self.conn: ClientConnection | None = None
-        self.seq = Sequence()
+        self.seq = Numbering()
         self.refused = Refusals()
 
     @property
@@ -72,13 +75,16 @@ class SiteLink:
         """Connect and say hello, the next report being for sample ``k``; LinkDown if the
         cloud cannot be reached or refuses this site."""
         site_name(self.site)  # a name a certificate can carry
+        self.close()  # a new connection replaces the old one
+        if not self.url.startswith("wss://"):
+            raise LinkDown(f"cloud address {self.url}: the link is TLS only (wss://host:port)")
         try:
             conn = connect(self.url, ssl=site_context(self.me), open_timeout=self.open_timeout_s,
                            max_size=MAX_MESSAGE, compression=None, proxy=None,
                            legacy=True)  # the site redials by itself, with its own pace
-        except (OSError, InvalidHandshake, TimeoutError, ConnectionClosed) as exc:
+        except (OSError, InvalidHandshake, TimeoutError, ConnectionClosed, ValueError) as exc:
             raise LinkDown(f"cannot reach the cloud at {self.url}: {exc}") from None
-        self.seq = Sequence()
+        self.seq = Numbering()
         try:
             conn.send(Hello(site=self.site, scenario=self.scenario, k=k).model_dump_json())
         except ConnectionClosed as exc:
@@ -89,24 +95,44 @@ class SiteLink:
                  u_prev: tuple[float, ...], d: tuple[float, ...] | None,
                  deadline_s: float) -> Move | None:
         """Report sample ``k`` and wait until ``deadline_s`` for the move for it; None when no
-        acceptable move came (the reason logged). LinkDown when the link is lost."""
+        acceptable move came (the reason logged); a late move for an earlier sample is
+        dropped on the way. LinkDown when the link is lost."""
         conn = self.conn
         if conn is None:
             raise LinkDown("the link is not up")
-        report = Report(seq=self.seq.next(), k=k, y=y, faulty=faulty, u_prev=u_prev, d=d)
+        try:
+            report = Report(seq=self.seq.next(), k=k, y=y, faulty=faulty, u_prev=u_prev, d=d)
+        except ValidationError as exc:  # the site's own values: never sent, never waited for
+            self.refused.refuse("site", f"its report of sample {k} is not sound: "
+                                        f"{exc.errors()[0]['msg']}")
+            return None
+        end = time.monotonic() + deadline_s
         try:
             conn.send(report.model_dump_json())
-            raw = conn.recv(timeout=deadline_s)
+            while True:
+                left = end - time.monotonic()
+                if left <= 0:
+                    raise TimeoutError
+                move = self._take(conn.recv(timeout=left), k)
+                if move is not False:
+                    return move
         except TimeoutError:
             self.refused.refuse("cloud", f"no move for sample {k} within {deadline_s:g} s")
             return None
         except ConnectionClosed as exc:
             self.conn = None
             raise LinkDown(f"the link to {self.url} was lost: {exc}") from None
+
+    def _take(self, raw: str | bytes, k: int) -> Move | None | Literal[False]:
+        """The move for ``k`` in ``raw``; None for one refused; False for a late one (for an
+        earlier sample: dropped, and the wait goes on)."""
         try:
             msg = parse(raw)
             if not isinstance(msg, Move):
                 raise Refused(f"a {msg.kind} message where a move was due")
+            if msg.k < k:
+                log.info("cloud: a late move for sample %d dropped at sample %d", msg.k, k)
+                return False
             self.seq.accept(msg.seq)
             if msg.k != k:
                 raise Refused(f"a move for sample {msg.k}, the site is at {k}")
@@ -154,6 +180,8 @@ class CloudListener:
                  answer: Answer) -> None:
         self.sites, self.answer = set(sites), answer
         self.refused = Refusals()
+        self.connected: dict[str, ServerConnection] = {}
+        self.lock = threading.Lock()
         self.server: Server = serve(self._handle, host, port,
                                     ssl=_logging_handshakes(cloud_context(me), self.refused),
                                     max_size=MAX_MESSAGE, compression=None,
@@ -182,18 +210,31 @@ class CloudListener:
             self.refused.refuse(f"site {name}", str(exc) or "no hello")
             conn.close(1008, "bad hello")
             return
-        self._serve_site(conn, name, hello.k)
+        with self.lock:  # one connection a site: the newest (a site that restarted)
+            old = self.connected.get(name)
+            self.connected[name] = conn
+        if old is not None:
+            log.warning("site %s: a new connection replaces the one before", name)
+            old.close(1008, "replaced by a new connection of this site")
+        try:
+            self._serve_site(conn, name, hello.k)
+        finally:
+            with self.lock:
+                if self.connected.get(name) is conn:
+                    del self.connected[name]
 
     def _serve_site(self, conn: ServerConnection, name: str, k: int) -> None:
-        seq = Sequence()
+        seq = Numbering()
         for raw in conn:
             try:
                 msg = parse(raw)
                 if not isinstance(msg, Report):
                     raise Refused(f"a {msg.kind} message where a report was due")
+                if msg.k < k:
+                    raise Refused(f"a report for sample {msg.k}, sample {k} was due (stale)")
                 seq.accept(msg.seq)
-                if msg.k != k:
-                    raise Refused(f"a report for sample {msg.k}, sample {k} was due")
+                if msg.k > k:  # the site could not report some: it is where it says
+                    log.warning("site %s: samples %d to %d not reported", name, k, msg.k - 1)
             except Refused as exc:
                 self.refused.refuse(f"site {name}", str(exc))
                 continue
@@ -203,5 +244,8 @@ class CloudListener:
             k = msg.k + 1
 
     def close(self) -> None:
-        self.server.shutdown()
-        self.thread.join(timeout=10)
+        if self.thread.is_alive():
+            self.server.shutdown()
+            self.thread.join(timeout=10)
+        else:
+            self.server.socket.close()

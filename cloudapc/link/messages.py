@@ -81,8 +81,8 @@ def parse(raw: str | bytes) -> Hello | Report | Move:
         raise Refused(f"garbage: {where}: {first['msg']}"[:300]) from None
 
 
-class Sequence:
-    """The sequence numbers of one direction of one connection."""
+class Numbering:
+    """The sequence numbers of one connection: those sent, and the last one taken."""
 
     def __init__(self) -> None:
         self.sent = 0

@@ -48,6 +48,9 @@ class PlantServer:
             raise ValueError(f"pace {pace!r}: stepped or realtime")
         if not (speed > 0 and math.isfinite(speed)):
             raise ValueError(f"speed {speed}: a positive number")
+        if scenario.model.time_unit not in SECONDS:
+            raise ValueError(f"plant {scenario.model.name!r}: time unit "
+                             f"{scenario.model.time_unit!r} is none of {', '.join(SECONDS)}")
         sc = self.scenario = scenario
         self.model: PlantModel = sc.model
         gains = sc.input_gains()
@@ -55,7 +58,8 @@ class PlantServer:
                       else self.model)
         self.plant: PlantGateway = simulated(self.model, true_plant, sc.disturbance_samples(),
                                              sc.disturbance_measured, sc.faults)
-        self.url = f"opc.tcp://{host}:{port}/cloudapc"
+        where = f"[{host}]" if ":" in host else host  # an IPv6 address in a URL
+        self.url = f"opc.tcp://{where}:{port}/cloudapc"
         self.pace, self.speed = pace, speed
         self.k = 0
         self.N = sc.n_samples
@@ -67,6 +71,7 @@ class PlantServer:
         """Build the address space and start serving sample 0."""
         s = self.server
         await s.init()
+        s.allow_remote_admin(False)  # no client may write past the access levels below
         s.set_endpoint(self.url)
         s.set_server_name(f"cloudapc simulated plant: {self.scenario.name}")
         ns = await s.register_namespace(PLANT_URI)
@@ -159,7 +164,7 @@ class PlantServer:
 
     async def run(self) -> None:
         """Serve until cancelled; in real time, advance every sample time over ``speed``."""
-        period = self.model.dt * SECONDS.get(self.model.time_unit, 1.0) / self.speed
+        period = self.model.dt * SECONDS[self.model.time_unit] / self.speed
         loop = asyncio.get_running_loop()
         t0 = loop.time()
         while True:

@@ -139,9 +139,11 @@ class Loop:
         self.budget = tick_budget(sc)
         #: each horizon replayed on the true plant (docs/oracle.md); a simulation's only
         truth = self.plant.truth()
-        self.truth_known = truth is not None
+        if truth is None:  # the run's figures are of the true outputs
+            raise ValueError("the competition loop runs on a simulated plant, whose truth it "
+                             "scores; a real plant's site comes with the site process")
         self.oracle = (Oracle(sc, true_plant, self.policy, self.budget, self.d, self.r)
-                       if compete and sc.selector.oracle and truth is not None else None)
+                       if compete and sc.selector.oracle else None)
 
         self.bank = ShadowBank(sc, [s.name for s in sessions] if compete else [])
         self.shadows = self.bank.names
@@ -158,7 +160,7 @@ class Loop:
         N = self.N
         self.Y = np.empty((N + 1, model.n_y))
         self.U = np.empty((N, model.n_u))
-        self.Y[0] = truth.y if truth is not None else self.plant.sense(0).y
+        self.Y[0] = truth.y
         self.Y_site = np.empty((N + 1, model.n_y))
         self.active_log: list[str] = []
         self.horizons: list[HorizonRecord] = []
@@ -240,8 +242,6 @@ class Loop:
         and the disturbance estimated from what it trusts."""
         sensed = self.plant.sense(k)
         z = sensed.y
-        if k > 0 and not self.truth_known:
-            self.output(k, z)
         mon = self.monitor
         seen = mon.first(z) if k == 0 else mon.sensors(z, self.u_applied, self.bank.d)
         for f in seen.found:
@@ -322,19 +322,13 @@ class Loop:
             self.event(k, "fault-cleared", "site", f"{name}: follows its command again")
         self.u_applied = moved
         self.U[k] = moved
-        self.active_log.append(self.active)
         after = self.plant.truth()
-        if after is not None:  # a simulation: the true outputs (a real plant's: its readings)
-            self.output(k + 1, after.y)
-
-    def output(self, k: int, y: Sequence[float]) -> None:
-        """The real plant's outputs at ``k``, under the controller that drove sample ``k - 1``:
-        recorded, and an incident where one is outside its hard bound."""
-        self.Y[k] = y
+        assert after is not None  # checked at the start: a simulated plant
+        self.Y[k + 1] = y = after.y
         if not all(lo <= v <= hi for v, lo, hi in zip(y, *self.bounds, strict=True)):
             # the real plant outside a hard bound under it: an incident, not an exclusion
-            self.event(k, "output-bound", self.active_log[k - 1], f"y = {list(y)}",
-                       active=True)
+            self.event(k + 1, "output-bound", self.active, f"y = {list(y)}", active=True)
+        self.active_log.append(self.active)
 
     def fall_back(self, k: int, obs: Observation, why: str, site: bool) -> list[float] | None:
         """The plant goes to the local PI within this sample; its move (None if it failed).
@@ -504,10 +498,8 @@ class Loop:
 
     def result(self) -> RunResult:
         N = self.N
-        z = self.plant.sense(N).y
-        if not self.truth_known:
-            self.output(N, z)
-        self.Y_site[N] = self.monitor.sensors(z, self.u_applied, self.bank.d).y
+        self.Y_site[N] = self.monitor.sensors(self.plant.sense(N).y, self.u_applied,
+                                              self.bank.d).y
         return RunResult(
             scenario=self.scenario, controllers=[s.name for s in self.sessions],
             t=np.arange(N + 1) * self.dt, y=self.Y, r=self.r, u=self.U, d=self.d,

@@ -6,12 +6,13 @@ The site loop sees a plant only through :class:`PlantGateway`. Three make one:
   gains, the scenario's disturbance trace);
 - :class:`FaultyGateway`: any gateway with a scenario's sensor and actuator faults injected into
   what the site reads and what the actuators do (``faults.py``);
-- :class:`~cloudapc.site.opcua.OpcUaGateway`: a plant on OPC UA, a real one or
-  ``cloudapc-market plant serve`` serving a simulated one (docs/deployment.md).
+- :class:`~cloudapc.site.opcua.OpcUaGateway`: a plant on OPC UA; for now the simulated one
+  ``cloudapc-market plant serve --stepped`` serves (docs/deployment.md).
 
 Only a simulation knows the truth behind the readings (:meth:`PlantGateway.truth`): the
 platform's figures of a simulated run are of the true outputs, and the oracle starts from the
-true state; on a real plant the readings are all there is.
+true state. The competition loop runs on a simulated plant only, for now; on a real plant the
+readings are all there is, and the site process will score on its checked ones.
 """
 
 from __future__ import annotations
@@ -68,12 +69,11 @@ class SimulatedGateway:
     disturbance ``d (N, n_d)`` at every sample, measured by the site where ``measured`` (the
     selector's copy; vendors never see it)."""
 
-    def __init__(self, model: PlantModel, d: np.ndarray, measured: bool = True,
-                 x0: Sequence[float] | None = None) -> None:
+    def __init__(self, model: PlantModel, d: np.ndarray, measured: bool = True) -> None:
         self.model = model
         self.d = np.asarray(d, dtype=float)
         self.measured = measured
-        self.x = (model.x_nominal.tolist() if x0 is None else [float(v) for v in x0])
+        self.x = model.x_nominal.tolist()
         self._out = list(model.output_states)
 
     def _y(self) -> list[float]:

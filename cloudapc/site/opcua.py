@@ -1,22 +1,19 @@
 """A plant on OPC UA, as the site reads and writes it (library: asyncua; docs/deployment.md).
 
 :class:`OpcUaGateway` is a :class:`~cloudapc.site.gateway.PlantGateway` over an OPC UA client.
-Where each signal lives on the server is a :class:`NodeMap`: for a plant served by
-``cloudapc-market plant serve`` the default one (:func:`served_map`), for a real site's own
-server a mapping file of signal name to node id (:func:`load_map`). Each sample is three
-requests: the readings (one read of every node), the move (one write of every command), and,
-on a stepped plant, its ``Step`` method, which advances the simulation one sample and answers
-where the actuators were over it.
+Where each signal lives on the server is a :class:`NodeMap`, as ``cloudapc-market plant serve``
+lays it out (:func:`served_map`). Each sample is three requests: the readings (one read of
+every node), the move (one write of every command), and the plant's ``Step`` method, which
+advances the simulation one sample. For now the gateway runs a stepped, simulated plant only:
+it is what makes a run through real processes the simulation's to the last bit. A real
+plant (its own node ids, no truth, its own pace) comes with the site process of issue 15.
 """
 
 from __future__ import annotations
 
 import math
-import time
-import tomllib
 from collections.abc import Sequence
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Any
 
 from cloudapc.model import PlantModel
@@ -32,30 +29,19 @@ class PlantLinkError(RuntimeError):
 
 @dataclass(frozen=True)
 class NodeMap:
-    """Node ids (``ns=I;s=...`` strings) of a plant's signals on an OPC UA server. ``sample``,
-    ``mode``, ``step`` and the truth are a served simulation's only: a real plant has none."""
+    """Node ids (``ns=I;s=...`` strings) of a served plant's signals, its counter, pace and
+    ``Step`` method, and the simulation's truth behind the readings."""
 
     outputs: dict[str, str]
     inputs: dict[str, str]
     positions: dict[str, str]
-    disturbances: dict[str, str] = field(default_factory=dict)
-    sample: str | None = None
-    mode: str | None = None
-    plant: str | None = None  # the plant object, parent of ``step``
-    step: str | None = None
-    true_states: dict[str, str] = field(default_factory=dict)
-    true_outputs: dict[str, str] = field(default_factory=dict)
-
-    def check(self, model: PlantModel, measured: bool) -> None:
-        """Every signal the site needs has a node: ValueError naming the first one missing."""
-        need = [("outputs", s.name) for s in model.outputs] + [
-            ("inputs", s.name) for s in model.inputs] + [
-            ("positions", s.name) for s in model.inputs] + (
-            [("disturbances", s.name) for s in model.disturbances] if measured else [])
-        for kind, name in need:
-            if name not in getattr(self, kind):
-                raise ValueError(f"the plant's node map has no [{kind}] {name} (plant "
-                                 f"{model.name!r} needs one for each of its {kind})")
+    disturbances: dict[str, str]
+    sample: str
+    mode: str
+    plant: str  # the plant object, parent of ``step``
+    step: str
+    true_states: dict[str, str]
+    true_outputs: dict[str, str]
 
 
 def node(ns: int, plant: str, *path: str) -> str:
@@ -79,40 +65,11 @@ def served_map(model: PlantModel, ns: int, measured: bool) -> NodeMap:
                       for s in model.outputs})
 
 
-def load_map(path: Path) -> NodeMap:
-    """A real site's mapping file (TOML: tables ``[outputs]``, ``[inputs]``, ``[positions]``
-    and ``[disturbances]`` of signal name = node id; docs/deployment.md)."""
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise ValueError(f"node map {path}: {exc}") from None
-    unknown = sorted(set(data) - {"outputs", "inputs", "positions", "disturbances"})
-    if unknown:
-        raise ValueError(f"node map {path}: unknown table [{unknown[0]}] (tables: outputs, "
-                         f"inputs, positions, disturbances)")
-    tables: dict[str, dict[str, str]] = {}
-    for kind in ("outputs", "inputs", "positions", "disturbances"):
-        table = data.get(kind, {})
-        if not isinstance(table, dict) or not all(isinstance(v, str) for v in table.values()):
-            raise ValueError(f"node map {path}: [{kind}] must map signal names to node id "
-                             f"strings such as \"ns=2;s=Tank.Level\"")
-        tables[kind] = dict(table)
-    return NodeMap(outputs=tables["outputs"], inputs=tables["inputs"],
-                   positions=tables["positions"], disturbances=tables["disturbances"])
-
-
 class OpcUaGateway:
-    """The plant at ``url`` through ``nodes`` (default: as ``plant serve`` serves ``model``).
-
-    On a served simulation the plant's own sample counter paces the run: stepped, each
-    :meth:`act` calls ``Step``; in real time it waits until the plant has moved on. A real
-    plant has no counter: :meth:`act` waits for the next sample by the site's clock, every
-    ``model.dt`` times ``seconds_per_unit`` seconds.
-    """
+    """The stepped, simulated plant ``plant serve`` serves at ``url``."""
 
     def __init__(self, url: str, model: PlantModel, measured: bool,
-                 nodes: NodeMap | None = None, timeout_s: float = 10.0,
-                 seconds_per_unit: float = 3600.0) -> None:
+                 timeout_s: float = 10.0) -> None:
         from asyncua import sync  # imported here: only a site on OPC UA needs it
 
         self.model, self.measured, self.url = model, measured, url
@@ -124,111 +81,100 @@ class OpcUaGateway:
             raise PlantLinkError(f"cannot reach the plant at {url}: {exc or type(exc).__name__}"
                                  ) from None
         try:
-            if nodes is None:
-                ns = self.client.get_namespace_index(PLANT_URI)
-                nodes = served_map(model, ns, measured)
-            nodes.check(model, measured)
-            self.nodes = nodes
-            self._prepare(nodes)
-        except Exception:
+            self._prepare(served_map(model, self.client.get_namespace_index(PLANT_URI),
+                                     measured))
+            got = self._read()  # every node once: a missing or bad one is named now
+        except PlantLinkError:
             self.close()
             raise
-        self.period_s = model.dt * seconds_per_unit
-        self.t0 = time.monotonic()
-        self.last: dict[str, Any] | None = None  # the latest reading of every node, by name
-        self.k_read = -1
+        except Exception as exc:
+            self.close()
+            raise PlantLinkError(f"the plant at {url} is not a cloudapc plant of "
+                                 f"{model.name!r}: {exc or type(exc).__name__}") from None
+        if got["mode"] != "stepped":
+            self.close()
+            raise PlantLinkError(f"the plant at {url} runs in {got['mode']!r} time: running "
+                                 f"on it needs `plant serve --stepped` (real time comes with "
+                                 f"the site process)")
+        self.k_read = int(got["sample"])
 
     def _prepare(self, m: NodeMap) -> None:
         get = self.client.get_node
-        names = [s.name for s in self.model.outputs]
-        self._read_names: list[str] = []
-        self._read_nodes: list[Any] = []
+        self._names: list[str] = []
+        self._nodes: list[Any] = []
 
         def want(key: str, nodeid: str | None) -> None:
             if nodeid is not None:
-                self._read_names.append(key)
-                self._read_nodes.append(get(nodeid))
+                self._names.append(key)
+                self._nodes.append(get(nodeid))
 
-        for n in names:
-            want(f"y:{n}", m.outputs[n])
+        for s in self.model.outputs:
+            want(f"y:{s.name}", m.outputs[s.name])
         for s in self.model.disturbances:
-            want(f"d:{s.name}", m.disturbances.get(s.name) if self.measured else None)
+            want(f"d:{s.name}", m.disturbances.get(s.name))
         for s in self.model.inputs:
             want(f"p:{s.name}", m.positions[s.name])
         want("sample", m.sample)
         want("mode", m.mode)
         for s in self.model.states:
-            want(f"x:{s.name}", m.true_states.get(s.name))
-        for n in names:
-            want(f"t:{n}", m.true_outputs.get(n))
+            want(f"x:{s.name}", m.true_states[s.name])
+        for s in self.model.outputs:
+            want(f"t:{s.name}", m.true_outputs[s.name])
         self._commands = [get(m.inputs[s.name]) for s in self.model.inputs]
-        self._plant_node = get(m.plant) if m.plant is not None else None
-        self._step = get(m.step) if m.step is not None else None
-        self.simulated = all(f"x:{s.name}" in self._read_names for s in self.model.states) and \
-            all(f"t:{n}" in self._read_names for n in names)
+        self._plant_node, self._step = get(m.plant), get(m.step)
 
     def _read(self) -> dict[str, Any]:
+        """Every node in one request. A signal whose status is not Good reads as NaN (the site
+        finds it faulty); the counter and pace must be Good."""
         try:
-            values = self.client.read_values(self._read_nodes)
+            values = self.client.read_attributes(self._nodes)
         except Exception as exc:
             raise PlantLinkError(f"the plant at {self.url} did not answer a read: "
                                  f"{exc or type(exc).__name__}") from None
-        self.last = dict(zip(self._read_names, values, strict=True))
-        return self.last
+        got: dict[str, Any] = {}
+        for name, dv in zip(self._names, values, strict=True):
+            good = dv.StatusCode is None or dv.StatusCode.is_good()
+            v = dv.Value.Value if dv.Value is not None else None
+            if name in ("sample", "mode"):
+                if not good or v is None:
+                    raise PlantLinkError(f"the plant at {self.url}: its {name} reads "
+                                         f"{dv.StatusCode}")
+                got[name] = v
+            else:
+                got[name] = float(v) if good and isinstance(v, (int, float)) else math.nan
+        self.last = got
+        return got
 
-    def _floats(self, got: dict[str, Any], prefix: str, names: Sequence[str]) -> list[float]:
-        out = []
-        for n in names:
-            v = got[f"{prefix}:{n}"]
-            out.append(float(v) if isinstance(v, (int, float)) else math.nan)
-        return out
+    def _floats(self, prefix: str, names: Sequence[str]) -> list[float]:
+        return [self.last[f"{prefix}:{n}"] for n in names]
 
     def sense(self, k: int) -> Sensed:
-        got = self.last if self.last is not None and self.k_read == k else self._read()
-        if "sample" in got and got["sample"] != k:
-            raise PlantLinkError(f"the plant is at sample {got['sample']}, the site at {k}: "
-                                 f"not its plant's pace (another site driving it?)")
-        self.k_read = k
-        d = (self._floats(got, "d", [s.name for s in self.model.disturbances])
+        if self.k_read != k:
+            self._read()
+            self.k_read = int(self.last["sample"])
+        if self.k_read != k:
+            raise PlantLinkError(f"the plant is at sample {self.k_read}, the site at {k}: "
+                                 f"another site is driving it, or it was restarted")
+        d = (self._floats("d", [s.name for s in self.model.disturbances])
              if self.measured else None)
-        return Sensed(self._floats(got, "y", [s.name for s in self.model.outputs]), d)
+        return Sensed(self._floats("y", [s.name for s in self.model.outputs]), d)
 
     def act(self, k: int, u: Sequence[float]) -> list[float]:
+        """Write the move, then ``Step(k)``: the plant refuses a step for any other sample, so
+        a move never reaches a sample it was not made for."""
         try:
             self.client.write_values(self._commands, [float(v) for v in u])
-            if self._step is not None and self._plant_node is not None and \
-                    self.last is not None and self.last.get("mode") == "stepped":
-                self._plant_node.call_method(self._step, k)
-            else:
-                self._wait_past(k)
-        except PlantLinkError:
-            raise
+            self._plant_node.call_method(self._step, k)
         except Exception as exc:
             raise PlantLinkError(f"the plant at {self.url} refused the move for sample {k}: "
                                  f"{exc or type(exc).__name__}") from None
-        got = self._read()
-        self.k_read = k + 1
-        return self._floats(got, "p", [s.name for s in self.model.inputs])
+        self._read()
+        self.k_read = int(self.last["sample"])
+        return self._floats("p", [s.name for s in self.model.inputs])
 
-    def _wait_past(self, k: int) -> None:
-        """Until the plant is at sample ``k + 1``: by its counter, or by the site's clock."""
-        if "sample" not in self._read_names:
-            delay = self.t0 + (k + 1) * self.period_s - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            return
-        deadline = time.monotonic() + 3 * self.period_s + 10.0
-        while self._read()["sample"] <= k:
-            if time.monotonic() > deadline:
-                raise PlantLinkError(f"the plant at {self.url} has not moved past sample {k}")
-            time.sleep(min(0.01, self.period_s / 20))
-
-    def truth(self) -> Truth | None:
-        if not self.simulated:
-            return None
-        got = self.last if self.last is not None else self._read()
-        return Truth(self._floats(got, "x", [s.name for s in self.model.states]),
-                     self._floats(got, "t", [s.name for s in self.model.outputs]))
+    def truth(self) -> Truth:
+        return Truth(self._floats("x", [s.name for s in self.model.states]),
+                     self._floats("t", [s.name for s in self.model.outputs]))
 
     def close(self) -> None:
         try:

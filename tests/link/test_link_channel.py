@@ -113,26 +113,26 @@ def _raw(cloud: CloudListener, keys: dict[str, Identity]):  # type: ignore[no-un
     return conn
 
 
-def test_a_replayed_report_and_one_for_another_sample_are_refused(
+def test_a_replayed_report_and_one_for_a_past_sample_are_refused(
         cloud: CloudListener, keys: dict[str, Identity]) -> None:
     conn = _raw(cloud, keys)
     try:
         first = Report(seq=1, k=0, y=Y, u_prev=U).model_dump_json()
         conn.send(first)
         assert Move.model_validate_json(conn.recv(timeout=5)).k == 0
-        conn.send(first)  # the same message again: replayed
-        conn.send(Report(seq=2, k=5, y=Y, u_prev=U).model_dump_json())  # not the sample due
+        conn.send(first)  # the same message again: a past sample
+        conn.send(Report(seq=1, k=1, y=Y, u_prev=U).model_dump_json())  # a number used: replay
         conn.send("{not json")
-        conn.send(json.dumps({"kind": "report", "seq": 3, "k": 1, "y": [1e400, 1.0],
+        conn.send(json.dumps({"kind": "report", "seq": 2, "k": 1, "y": [1e400, 1.0],
                               "u_prev": list(U)}))  # inf is not a reading
-        conn.send(Report(seq=3, k=1, y=Y, u_prev=U).model_dump_json())  # the right one
+        conn.send(Report(seq=2, k=1, y=Y, u_prev=U).model_dump_json())  # the right one
         assert Move.model_validate_json(conn.recv(timeout=5)).k == 1
     finally:
         conn.close()
     reasons = cloud.refused.reasons
-    assert reasons[0] == ("site tank: refused: sequence number 1, 1 was taken already "
+    assert reasons[0] == "site tank: refused: a report for sample 0, sample 1 was due (stale)"
+    assert reasons[1] == ("site tank: refused: sequence number 1, 1 was taken already "
                           "(replayed or reordered)")
-    assert reasons[1] == "site tank: refused: a report for sample 5, sample 1 was due"
     assert reasons[2].startswith("site tank: refused: garbage: message: Invalid JSON")
     assert reasons[3].startswith("site tank: refused: garbage: report.y")
     assert len(reasons) == 4
@@ -241,3 +241,63 @@ def test_the_operator_makes_the_keys_with_the_projects_commands(tmp_path: Path) 
         site.close()
     finally:
         listener.close()
+
+
+def test_after_a_late_move_the_site_takes_the_next_ones(keys: dict[str, Identity]) -> None:
+    """The cloud is slow once (a stopped process, a long tick): that sample's move comes after
+    the deadline and is dropped at the next; the site is not left behind."""
+    calls = []
+
+    def once_slow(site: str, r: Report) -> tuple[str, tuple[float, ...] | None]:
+        calls.append(r.k)
+        if r.k == 1:
+            time.sleep(0.3)
+        return "lmpc", (float(r.k), 0.0)
+
+    listener = CloudListener("127.0.0.1", 0, keys["cloud"], {"tank"}, once_slow).start()
+    site = SiteLink(f"wss://127.0.0.1:{listener.port}", keys["tank"], "tank", "case-study")
+    try:
+        site.dial(0)
+        got = [site.exchange(k, Y, (), U, None, deadline_s=0.1 if k == 1 else 5.0)
+               for k in range(5)]
+    finally:
+        site.close()
+        listener.close()
+    assert got[1] is None
+    assert [m.u for m in got if m is not None] == [(0.0, 0.0), (2.0, 0.0), (3.0, 0.0),
+                                                   (4.0, 0.0)]
+    assert site.refused.reasons == ["cloud: refused: no move for sample 1 within 0.1 s"]
+
+
+def test_a_report_the_site_could_not_send_does_not_wedge_the_cloud(
+        cloud: CloudListener, keys: dict[str, Identity]) -> None:
+    site = SiteLink(_url(cloud), keys["tank"], "tank", "case-study")
+    site.dial(0)
+    try:
+        assert site.exchange(0, Y, (), U, None, deadline_s=5.0) is not None
+        assert site.exchange(1, (float("nan"), 1.4), (), U, None, deadline_s=5.0) is None
+        move = site.exchange(2, Y, (), U, None, deadline_s=5.0)  # the cloud resyncs to 2
+        assert move is not None and move.k == 2
+    finally:
+        site.close()
+    assert site.refused.reasons == ["site: refused: its report of sample 1 is not sound: "
+                                    "Value error, every value must be finite"]
+    assert cloud.refused.reasons == []
+
+
+def test_a_sites_new_connection_replaces_its_old_one(cloud: CloudListener,
+                                                     keys: dict[str, Identity]) -> None:
+    first = SiteLink(_url(cloud), keys["tank"], "tank", "case-study")
+    second = SiteLink(_url(cloud), keys["tank"], "tank", "case-study")
+    first.dial(0)
+    assert first.exchange(0, Y, (), U, None, deadline_s=5.0) is not None
+    second.dial(1)
+    try:
+        assert second.exchange(1, Y, (), U, None, deadline_s=5.0) is not None
+        with pytest.raises(LinkDown, match="lost"):
+            first.exchange(1, Y, (), U, None, deadline_s=5.0)
+    finally:
+        first.close()
+        second.close()
+    with pytest.raises(LinkDown, match="TLS only"):
+        SiteLink(_url(cloud).replace("wss:", "ws:"), keys["tank"], "tank", "x").dial(0)

@@ -4,6 +4,7 @@ OPC UA gateway. Stepped, the run is the in-process simulation's to 1e-9."""
 
 from __future__ import annotations
 
+import os
 import socket
 import subprocess
 import sys
@@ -19,7 +20,7 @@ from cloudapc.ledger import Ledger
 from cloudapc.report import table3
 from cloudapc.runtime import Competition, compete
 from cloudapc.scenarios import load_scenario
-from cloudapc.site.opcua import PLANT_URI, OpcUaGateway, PlantLinkError, load_map, served_map
+from cloudapc.site.opcua import PLANT_URI, OpcUaGateway, PlantLinkError, served_map
 
 ROOT = Path(__file__).resolve().parents[2]
 CASE_STUDY = load_scenario()
@@ -105,36 +106,47 @@ def test_the_plant_publishes_units_ranges_and_refuses_a_stale_step(served: str) 
             level.write_value(ua.DataValue(ua.Variant(1.0, ua.VariantType.Double)))
         here = client.get_node(nodes.sample).read_value()
         plant = client.get_node(nodes.plant)
-        with pytest.raises(ua.UaStatusCodeError, match="BadInvalidArgument"):
-            plant.call_method(client.get_node(nodes.step), here + 5)  # not where it is
+        for k in {max(here - 1, 0), here + 1} - {here}:  # a stale and a future sample
+            with pytest.raises(ua.UaStatusCodeError, match="BadInvalidArgument"):
+                plant.call_method(client.get_node(nodes.step), k)
         assert client.get_node(nodes.sample).read_value() == here
+        with pytest.raises(ua.UaStatusCodeError):  # nor its counter, nor its truth
+            client.get_node(nodes.sample).write_value(ua.DataValue(ua.Variant(
+                0, ua.VariantType.Int64)))
 
 
-def test_in_real_time_the_plant_moves_on_by_itself() -> None:
-    proc, url = _serve("--speed", "3600", "--scenario", str(ROOT / "tests/data/short.toml"))
-    try:  # 7.2 s / 3600 = 2 ms a sample
-        sc = load_scenario(ROOT / "tests" / "data" / "short.toml")
+def test_in_real_time_the_plant_moves_on_by_itself_and_compete_will_not_drive_it() -> None:
+    proc, url = _serve("--speed", "360")  # 7.2 s / 360 = 20 ms a sample, 60 s in all
+    try:
         with sync.Client(url) as client:
-            node = client.get_node(served_map(sc.model, client.get_namespace_index(PLANT_URI),
+            node = client.get_node(served_map(CASE_STUDY.model,
+                                              client.get_namespace_index(PLANT_URI),
                                               True).sample)
             first = node.read_value()
             time.sleep(0.5)
-            assert node.read_value() > first
+            assert node.read_value() >= first + 5
+        with pytest.raises(PlantLinkError, match="runs in 'realtime' time: running on it "
+                                                 "needs `plant serve --stepped`"):
+            OpcUaGateway(url, CASE_STUDY.model, True)
     finally:
         proc.terminate()
         proc.wait(timeout=30)
 
 
-def test_a_plant_that_is_not_there_is_one_line(tmp_path: Path) -> None:
+def test_a_plant_that_is_not_there_is_one_line() -> None:
+    url = f"opc.tcp://127.0.0.1:{_free_port()}/cloudapc"
     with pytest.raises(PlantLinkError, match="cannot reach the plant at opc.tcp://127.0.0.1"):
-        OpcUaGateway(f"opc.tcp://127.0.0.1:{_free_port()}/cloudapc", CASE_STUDY.model, True,
-                     timeout_s=2.0)
-    proc = subprocess.run([sys.executable, "-m", "cloudapc.cli", "compete", "--no-ledger",
-                           "--plant", f"opc.tcp://127.0.0.1:{_free_port()}/cloudapc"],
-                          cwd=ROOT, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2
-    assert proc.stderr.strip() == ("cloudapc-market: error: --plant: each controller alone "
-                                   "needs a plant of its own; add --no-alone"), proc.stderr
+        OpcUaGateway(url, CASE_STUDY.model, True, timeout_s=2.0)
+    for args, line in (
+            (["--plant", url], "--plant: each controller alone needs a plant of its own; add "
+                               "--no-alone"),
+            (["--plant", url, "--no-alone"], f"--plant {url}: cannot reach the plant at {url}")):
+        proc = subprocess.run([sys.executable, "-m", "cloudapc.cli", "compete", "--no-ledger",
+                               *args], cwd=ROOT, capture_output=True, text=True, timeout=120,
+                              env={**os.environ, "COLUMNS": "500"})
+        assert proc.returncode == 2
+        assert proc.stderr.strip().splitlines()[-1].startswith(
+            f"cloudapc-market: error: {line}"), proc.stderr
 
 
 def test_serving_beyond_loopback_needs_the_development_flag() -> None:
@@ -143,25 +155,6 @@ def test_serving_beyond_loopback_needs_the_development_flag() -> None:
     assert proc.returncode == 2
     assert "without security" in proc.stderr and "--allow-insecure-network" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
-
-
-def test_a_sites_node_map_names_every_signal(tmp_path: Path) -> None:
-    good = tmp_path / "map.toml"
-    good.write_text('[outputs]\nv = "ns=3;s=Tank.Level"\nrho = "ns=3;s=Tank.Density"\n'
-                    '[inputs]\nq_i = "ns=3;s=Feed.SP"\nq_w = "ns=3;s=Water.SP"\n'
-                    '[positions]\nq_i = "ns=3;s=Feed.PV"\nq_w = "ns=3;s=Water.PV"\n'
-                    '[disturbances]\nrho_i = "ns=3;s=Feed.Density"\n')
-    nodes = load_map(good)
-    nodes.check(CASE_STUDY.model, measured=True)
-    assert nodes.sample is None and nodes.step is None and not nodes.true_states
-    short = tmp_path / "short.toml"
-    short.write_text('[outputs]\nv = "ns=3;s=Tank.Level"\n')
-    with pytest.raises(ValueError, match=r"has no \[outputs\] rho"):
-        load_map(short).check(CASE_STUDY.model, measured=True)
-    bad = tmp_path / "bad.toml"
-    bad.write_text('[output]\nv = "x"\n')
-    with pytest.raises(ValueError, match=r"unknown table \[output\]"):
-        load_map(bad)
 
 
 def test_a_plant_that_goes_away_ends_the_run_in_one_line_and_the_ledger_says_so(

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 from rich.console import Console
@@ -61,30 +62,25 @@ def _run_with_progress(args: argparse.Namespace, err: Console, scenario: Scenari
                       f"{', '.join(todo)} (versions not yet known to pass; the outcome goes "
                       f"into the ledger)")
 
-        plant = connect_plant(args, scenario)
-        try:
-            return compete(scenario, names, alone=not args.no_alone, progress=progress,
-                           hosting=hosting, ledger=ledger,
-                           conformance=not args.skip_conformance, announce=announce,
-                           plant=plant)
-        finally:
-            if plant is not None:
-                plant.close()
+        return compete(scenario, names, alone=not args.no_alone, progress=progress,
+                       hosting=hosting, ledger=ledger, conformance=not args.skip_conformance,
+                       announce=announce, plants=plants_at(args, scenario))
 
 
-def connect_plant(args: argparse.Namespace, scenario: Scenario) -> PlantGateway | None:
-    """The plant on OPC UA that ``--plant`` names (None: simulate it here)."""
+def plants_at(args: argparse.Namespace, scenario: Scenario
+              ) -> Callable[[int], PlantGateway] | None:
+    """The copies of the plant ``--plant`` names, one a run (None: simulate them here)."""
     if not args.plant:
         return None
-    if not args.no_alone:
-        raise CliError("--plant: each controller alone needs a plant of its own; add "
-                       "--no-alone")
     from cloudapc.site.opcua import OpcUaGateway, PlantLinkError
 
-    try:
-        return OpcUaGateway(args.plant, scenario.model, scenario.disturbance_measured)
-    except PlantLinkError as exc:
-        raise CliError(f"--plant {args.plant}: {exc}") from None
+    def plant(i: int) -> PlantGateway:
+        try:
+            return OpcUaGateway(args.plant, scenario.model, scenario.disturbance_measured, i)
+        except PlantLinkError as exc:
+            raise CliError(f"--plant {args.plant}: {exc}") from None
+
+    return plant
 
 
 def sandbox_settings(args: argparse.Namespace, scenario: Scenario) -> SandboxSettings:
@@ -207,8 +203,9 @@ def add_parsers(sub: Subparsers) -> None:
                    help="skip running each controller alone (the seed's Table 2 rows)")
     p.add_argument("--plant", metavar="URL",
                    help="run on the plant `plant serve --stepped` serves at this OPC UA "
-                        "endpoint (opc.tcp://...) instead of simulating it here; needs "
-                        "--no-alone (docs/deployment.md)")
+                        "endpoint (opc.tcp://...) instead of simulating it here, a copy for "
+                        "the platform and one for each controller alone (--instances; "
+                        "docs/deployment.md)")
     p.add_argument("--no-oracle", action="store_true",
                    help="skip replaying each horizon on the true plant (docs/oracle.md): "
                         "faster, without the shadows' agreement and the regret")

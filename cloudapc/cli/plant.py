@@ -39,7 +39,7 @@ def cmd_plant_serve(args: argparse.Namespace) -> int:
     pace = "stepped" if args.stepped else "realtime"
     try:
         server = PlantServer(scenario, args.host, args.port, pace,
-                             1.0 if args.speed is None else args.speed)
+                             1.0 if args.speed is None else args.speed, args.instances)
     except ValueError as exc:
         raise CliError(f"plant serve: {exc}") from None
 
@@ -51,7 +51,8 @@ def cmd_plant_serve(args: argparse.Namespace) -> int:
                            ) from None
         how = "stepped: it advances when the site calls Step" if pace == "stepped" else (
             f"in real time x {server.speed:g}")
-        print(f"serving the plant {scenario.plant} of {scenario.name} at {server.url} "
+        copies = f"{args.instances} copies of " if args.instances > 1 else ""
+        print(f"serving {copies}the plant {scenario.plant} of {scenario.name} at {server.url} "
               f"({how}; {scenario.n_samples} samples)", flush=True)
         try:
             await server.run()
@@ -82,6 +83,9 @@ def add_parsers(sub: Subparsers) -> None:
     pace.add_argument("--speed", type=float, metavar="N",
                       help="real time, N times faster (default: real time, 7.2 s a sample "
                            "for the surge tank)")
+    s.add_argument("--instances", type=int, default=1, metavar="N",
+                   help="serve N copies of the plant, one a run: the platform's and each "
+                        "controller alone's (default 1)")
     s.add_argument("--allow-insecure-network", action="store_true",
                    help="DEVELOPMENT: listen on a non-loopback address without OPC UA security")
     s.set_defaults(func=cmd_plant_serve)

@@ -30,27 +30,21 @@ from asyncua import Server, ua, uamethod
 from cloudapc.model import PlantModel, Signal
 from cloudapc.scenarios import Scenario
 from cloudapc.site import PlantGateway, simulated
-from cloudapc.site.opcua import PLANT_URI, node
+from cloudapc.site.opcua import PLANT_URI, instance_name, node
 
 log = logging.getLogger("cloudapc.plant")
 
 #: seconds in the plant's time unit, for the real-time pace
 SECONDS = {"h": 3600.0, "min": 60.0, "s": 1.0}
+#: the most copies of the plant one server serves
+MAX_INSTANCES = 64
 
 
-class PlantServer:
-    """``scenario``'s plant on ``opc.tcp://host:port/cloudapc``, at ``pace`` (``stepped`` or
-    ``realtime``, ``speed`` times faster than the plant)."""
+class ServedPlant:
+    """One instance of the scenario's plant in the address space, under the object named by
+    ``prefix`` (the plant's name; ``<plant>/<i>`` for instance ``i > 0``)."""
 
-    def __init__(self, scenario: Scenario, host: str = "127.0.0.1", port: int = 4840,
-                 pace: str = "stepped", speed: float = 1.0) -> None:
-        if pace not in ("stepped", "realtime"):
-            raise ValueError(f"pace {pace!r}: stepped or realtime")
-        if not (speed > 0 and math.isfinite(speed)):
-            raise ValueError(f"speed {speed}: a positive number")
-        if scenario.model.time_unit not in SECONDS:
-            raise ValueError(f"plant {scenario.model.name!r}: time unit "
-                             f"{scenario.model.time_unit!r} is none of {', '.join(SECONDS)}")
+    def __init__(self, scenario: Scenario, prefix: str, pace: str) -> None:
         sc = self.scenario = scenario
         self.model: PlantModel = sc.model
         gains = sc.input_gains()
@@ -58,25 +52,16 @@ class PlantServer:
                       else self.model)
         self.plant: PlantGateway = simulated(self.model, true_plant, sc.disturbance_samples(),
                                              sc.disturbance_measured, sc.faults)
-        where = f"[{host}]" if ":" in host else host  # an IPv6 address in a URL
-        self.url = f"opc.tcp://{where}:{port}/cloudapc"
-        self.pace, self.speed = pace, speed
+        self.prefix, self.pace = prefix, pace
         self.k = 0
         self.N = sc.n_samples
-        self.server = Server()
         self.nodes: dict[str, Any] = {}
         self.lock = asyncio.Lock()
 
-    async def start(self) -> None:
-        """Build the address space and start serving sample 0."""
-        s = self.server
-        await s.init()
-        s.allow_remote_admin(False)  # no client may write past the access levels below
-        s.set_endpoint(self.url)
-        s.set_server_name(f"cloudapc simulated plant: {self.scenario.name}")
-        ns = await s.register_namespace(PLANT_URI)
+    async def build(self, objects: Any, ns: int) -> None:
+        """Its object, variables and ``Step``, at sample 0."""
         m = self.model
-        obj = await s.nodes.objects.add_object(node(ns, m.name), m.name)
+        obj = await objects.add_object(node(ns, self.prefix), self.prefix)
         add = self._adder(obj, ns)
         for sig in m.outputs:
             await add(("outputs", sig.name), sig)
@@ -91,20 +76,22 @@ class PlantServer:
             await add(("simulation", "states", sig.name), sig)
         for sig in m.outputs:
             await add(("simulation", "outputs", sig.name), sig)
-        self.nodes["sample"] = await obj.add_variable(node(ns, m.name, "sample"), "sample", 0,
-                                                      ua.VariantType.Int64)
-        self.nodes["mode"] = await obj.add_variable(node(ns, m.name, "mode"), "mode", self.pace)
-        await obj.add_method(node(ns, m.name, "Step"), "Step", uamethod(self._step),
+        self.nodes["sample"] = await obj.add_variable(node(ns, self.prefix, "sample"), "sample",
+                                                      0, ua.VariantType.Int64)
+        self.nodes["mode"] = await obj.add_variable(node(ns, self.prefix, "mode"), "mode",
+                                                    self.pace)
+        await obj.add_method(node(ns, self.prefix, "Step"), "Step", uamethod(self._step),
                              [ua.VariantType.Int64], [ua.VariantType.Int64])
-        await s.start()
-        u0 = m.u_nominal.tolist()
-        for sig, v in zip(m.inputs, u0, strict=True):
+
+    async def begin(self) -> None:
+        u0 = self.model.u_nominal.tolist()
+        for sig, v in zip(self.model.inputs, u0, strict=True):
             await self._set(("inputs", sig.name), v)
         await self._publish(u0)
 
     def _adder(self, obj: Any, ns: int) -> Callable[..., Any]:
         async def add(path: tuple[str, ...], sig: Signal) -> Any:
-            v = await obj.add_variable(node(ns, self.model.name, *path), ".".join(path),
+            v = await obj.add_variable(node(ns, self.prefix, *path), ".".join(path),
                                        float(sig.nominal), ua.VariantType.Double)
             unit = ua.EUInformation(DisplayName=ua.LocalizedText(sig.unit),
                                     Description=ua.LocalizedText(sig.description or sig.name))
@@ -139,11 +126,18 @@ class PlantServer:
                 await self._set(("simulation", "outputs", sig.name), v)
         await self.nodes["sample"].write_value(self.k, ua.VariantType.Int64)
 
-    async def _advance(self) -> None:
+    async def advance(self) -> None:
         """Sample ``k`` with the commands written now; the plant moves to ``k + 1``."""
+        async with self.lock:
+            if self.k >= self.N:
+                return
+            await self._advance()
+
+    async def _advance(self) -> None:
         u = [float(await self.nodes[f"inputs.{s.name}"].read_value()) for s in self.model.inputs]
         if not all(math.isfinite(v) for v in u):  # a plant holds its valves on nonsense
-            log.warning("sample %d: non-finite command %s held at the last positions", self.k, u)
+            log.warning("%s sample %d: non-finite command %s held at the last positions",
+                        self.prefix, self.k, u)
             u = [float(await self.nodes[f"inputs.{s.name}.position"].read_value())
                  for s in self.model.inputs]
         positions = self.plant.act(self.k, u)
@@ -153,25 +147,65 @@ class PlantServer:
     async def _step(self, parent: Any, k: int) -> Any:
         async with self.lock:
             if self.pace != "stepped":
-                log.warning("Step(%d) refused: the plant runs in real time", k)
+                log.warning("%s Step(%d) refused: the plant runs in real time", self.prefix, k)
                 return ua.StatusCode(ua.UInt32(ua.StatusCodes.BadNotSupported))
             if k != self.k or self.k >= self.N:
-                log.warning("Step(%d) refused: the plant is at sample %d of %d", k, self.k,
-                            self.N)
+                log.warning("%s Step(%d) refused: the plant is at sample %d of %d",
+                            self.prefix, k, self.k, self.N)
                 return ua.StatusCode(ua.UInt32(ua.StatusCodes.BadInvalidArgument))
             await self._advance()
             return self.k
+
+
+class PlantServer:
+    """``instances`` copies of ``scenario``'s plant on ``opc.tcp://host:port/cloudapc``, at
+    ``pace`` (``stepped`` or ``realtime``, ``speed`` times faster than the plant). A copy per
+    run: the platform's, and each controller alone's (the seed's Table 2)."""
+
+    def __init__(self, scenario: Scenario, host: str = "127.0.0.1", port: int = 4840,
+                 pace: str = "stepped", speed: float = 1.0, instances: int = 1) -> None:
+        if pace not in ("stepped", "realtime"):
+            raise ValueError(f"pace {pace!r}: stepped or realtime")
+        if not (speed > 0 and math.isfinite(speed)):
+            raise ValueError(f"speed {speed}: a positive number")
+        if not 1 <= instances <= MAX_INSTANCES:
+            raise ValueError(f"instances {instances}: 1 to {MAX_INSTANCES}")
+        if scenario.model.time_unit not in SECONDS:
+            raise ValueError(f"plant {scenario.model.name!r}: time unit "
+                             f"{scenario.model.time_unit!r} is none of {', '.join(SECONDS)}")
+        self.scenario, self.model = scenario, scenario.model
+        where = f"[{host}]" if ":" in host else host  # an IPv6 address in a URL
+        self.url = f"opc.tcp://{where}:{port}/cloudapc"
+        self.pace, self.speed = pace, speed
+        self.plants = [ServedPlant(scenario, instance_name(self.model.name, i), pace)
+                       for i in range(instances)]
+        self.server = Server()
+
+    async def start(self) -> None:
+        """Build the address space and start serving sample 0."""
+        s = self.server
+        await s.init()
+        s.allow_remote_admin(False)  # no client may write past the access levels below
+        s.set_endpoint(self.url)
+        s.set_server_name(f"cloudapc simulated plant: {self.scenario.name}")
+        ns = await s.register_namespace(PLANT_URI)
+        for plant in self.plants:
+            await plant.build(s.nodes.objects, ns)
+        await s.start()
+        for plant in self.plants:
+            await plant.begin()
 
     async def run(self) -> None:
         """Serve until cancelled; in real time, advance every sample time over ``speed``."""
         period = self.model.dt * SECONDS[self.model.time_unit] / self.speed
         loop = asyncio.get_running_loop()
-        t0 = loop.time()
+        t0, k = loop.time(), 0
         while True:
-            if self.pace == "realtime" and self.k < self.N:
-                await asyncio.sleep(max(0.0, t0 + (self.k + 1) * period - loop.time()))
-                async with self.lock:
-                    await self._advance()
+            if self.pace == "realtime" and k < self.scenario.n_samples:
+                k += 1
+                await asyncio.sleep(max(0.0, t0 + k * period - loop.time()))
+                for plant in self.plants:
+                    await plant.advance()
             else:
                 await asyncio.sleep(3600)
 

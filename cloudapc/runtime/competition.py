@@ -214,7 +214,7 @@ def compete(
     ledger: Ledger | None = None,
     conformance: bool = False,
     announce: Callable[[list[str]], None] | None = None,
-    plant: PlantGateway | None = None,
+    plants: Callable[[int], PlantGateway] | None = None,
 ) -> Competition:
     """Run the platform on ``scenario`` with the named controllers (all installed by default).
 
@@ -226,12 +226,9 @@ def compete(
     between handovers against the slowest admitted closed loop and raises
     ``SwitchingTooFast`` (a ``ScenarioError``) before anything runs if it is too short
     (docs/stability.md). Without ``conformance``, or in process, nothing is measured and
-    ``Competition.stability`` says the guard was not checked. ``plant``: the platform run's
-    plant (default the scenario's, simulated here); a real one cannot also run each
-    controller alone."""
-    if plant is not None and alone:
-        raise ValueError("each controller alone needs a plant of its own: run on a connected "
-                         "plant without the runs alone (--no-alone)")
+    ``Competition.stability`` says the guard was not checked. ``plants(i)``: the plant of run
+    ``i`` (0 the platform's, then each controller alone's; default the scenario's, simulated
+    here), closed when the competition ends."""
     shared, spec = vendor_model(scenario, ledger)
     hosting = hosting_for(scenario, hosting)
     isolated = None if hosting.in_process else isolation(hosting.sandbox)  # fails closed
@@ -241,9 +238,13 @@ def compete(
     stability = a.stability
 
     labels, groups = _open_groups(chosen, alone, spec, hosting, plugins, refused)
+    gateways: list[PlantGateway | None] = [None] * len(labels)
     recorder = None
-    if ledger is not None:
-        try:
+    try:
+        if plants is not None:
+            for i in range(len(labels)):
+                gateways[i] = plants(i)
+        if ledger is not None:
             recorder = ledger.begin_run(scenario, _vendor_entries(
                 groups[0], plugins, signatures, refused), settings={
                     "hosting": {s.name: s.hosting for s in groups[0]},
@@ -254,14 +255,13 @@ def compete(
                     else "not checked",
                     "stability": stability.as_json(),
                     "vendor_model": shared.as_json()})
-        except BaseException:
-            for group in groups:
-                close_sessions(group)
-            raise
+    except BaseException:
+        _close(groups, gateways)
+        raise
 
     def one(label: str, sessions: list[Session]) -> RunResult:
         return _run_one(scenario, spec, label, sessions, ledger, recorder, progress,
-                        plant if label == "platform" else None)
+                        gateways[labels.index(label)])
 
     try:
         if hosting.in_process:  # all in this process: threads would only share one core
@@ -272,8 +272,7 @@ def compete(
                            for label, g in zip(labels, groups, strict=True)]
                 results = [f.result() for f in futures]
     finally:
-        for group in groups:
-            close_sessions(group)
+        _close(groups, gateways)
     return Competition(platform=results[0], alone=dict(zip(labels[1:], results[1:], strict=True)),
                        signatures=signatures, refused=refused, conformance=checked,
                        stability=stability,
@@ -281,6 +280,14 @@ def compete(
                        ledger_write_ns=[] if recorder is None else recorder.write_ns,
                        scaled_for_vendors=hosting.scale_for_vendors, isolation=isolated,
                        vendor_model=shared)
+
+
+def _close(groups: list[list[Session]], gateways: list[PlantGateway | None]) -> None:
+    for group in groups:
+        close_sessions(group)
+    for g in gateways:
+        if g is not None:
+            g.close()
 
 
 def _open_groups(chosen: list[str], alone: bool, spec: PlantSpec, hosting: Hosting,
@@ -312,7 +319,7 @@ def _run_one(scenario: Scenario, spec: PlantSpec, label: str, sessions: list[Ses
     try:
         if label != "platform":
             return run(scenario, sessions, initial=label, compete=False, progress=tick,
-                       spec=spec)
+                       spec=spec, plant=plant)
         if recorder is None or ledger is None:  # no ratings, but a prediction still chooses
             return run(scenario, sessions, first_controller(scenario, sessions, RatingBook()),
                        progress=tick, spec=spec, plant=plant)

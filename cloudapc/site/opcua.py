@@ -49,9 +49,15 @@ def node(ns: int, plant: str, *path: str) -> str:
     return f"ns={ns};s=" + ".".join((plant, *path))
 
 
-def served_map(model: PlantModel, ns: int, measured: bool) -> NodeMap:
-    """Where ``plant serve`` puts every signal of ``model`` (namespace index ``ns``)."""
-    p = model.name
+def instance_name(plant: str, instance: int) -> str:
+    """The object of copy ``instance`` of ``plant`` on a ``plant serve --instances`` server."""
+    return plant if instance == 0 else f"{plant}/{instance}"
+
+
+def served_map(model: PlantModel, ns: int, measured: bool, instance: int = 0) -> NodeMap:
+    """Where ``plant serve`` puts every signal of copy ``instance`` of ``model`` (namespace
+    index ``ns``)."""
+    p = instance_name(model.name, instance)
     return NodeMap(
         outputs={s.name: node(ns, p, "outputs", s.name) for s in model.outputs},
         inputs={s.name: node(ns, p, "inputs", s.name) for s in model.inputs},
@@ -66,9 +72,9 @@ def served_map(model: PlantModel, ns: int, measured: bool) -> NodeMap:
 
 
 class OpcUaGateway:
-    """The stepped, simulated plant ``plant serve`` serves at ``url``."""
+    """Copy ``instance`` of the stepped, simulated plant ``plant serve`` serves at ``url``."""
 
-    def __init__(self, url: str, model: PlantModel, measured: bool,
+    def __init__(self, url: str, model: PlantModel, measured: bool, instance: int = 0,
                  timeout_s: float = 10.0) -> None:
         from asyncua import sync  # imported here: only a site on OPC UA needs it
 
@@ -82,15 +88,14 @@ class OpcUaGateway:
                                  ) from None
         try:
             self._prepare(served_map(model, self.client.get_namespace_index(PLANT_URI),
-                                     measured))
-            got = self._read()  # every node once: a missing or bad one is named now
-        except PlantLinkError:
-            self.close()
-            raise
+                                     measured, instance))
+            got = self._read(strict=True)  # every node once: a missing one is named now
         except Exception as exc:
             self.close()
-            raise PlantLinkError(f"the plant at {url} is not a cloudapc plant of "
-                                 f"{model.name!r}: {exc or type(exc).__name__}") from None
+            what = (f"copy {instance} of the plant" if instance else "the plant")
+            raise PlantLinkError(f"{url} serves no {what} {model.name!r} (`plant serve "
+                                 f"--instances N` serves N copies): {exc or type(exc).__name__}"
+                                 ) from None
         if got["mode"] != "stepped":
             self.close()
             raise PlantLinkError(f"the plant at {url} runs in {got['mode']!r} time: running "
@@ -123,17 +128,20 @@ class OpcUaGateway:
         self._commands = [get(m.inputs[s.name]) for s in self.model.inputs]
         self._plant_node, self._step = get(m.plant), get(m.step)
 
-    def _read(self) -> dict[str, Any]:
+    def _read(self, strict: bool = False) -> dict[str, Any]:
         """Every node in one request. A signal whose status is not Good reads as NaN (the site
-        finds it faulty); the counter and pace must be Good."""
+        finds it faulty); the counter and pace must be Good, and with ``strict`` every node."""
         try:
             values = self.client.read_attributes(self._nodes)
         except Exception as exc:
             raise PlantLinkError(f"the plant at {self.url} did not answer a read: "
                                  f"{exc or type(exc).__name__}") from None
         got: dict[str, Any] = {}
-        for name, dv in zip(self._names, values, strict=True):
+        for name, node_, dv in zip(self._names, self._nodes, values, strict=True):
             good = dv.StatusCode is None or dv.StatusCode.is_good()
+            if strict and not good:
+                raise PlantLinkError(f"node {node_.nodeid.to_string()} ({name}) reads "
+                                     f"{dv.StatusCode.name}")
             v = dv.Value.Value if dv.Value is not None else None
             if name in ("sample", "mode"):
                 if not good or v is None:

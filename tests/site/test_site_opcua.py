@@ -17,7 +17,7 @@ import pytest
 from asyncua import sync, ua
 
 from cloudapc.ledger import Ledger
-from cloudapc.report import table3
+from cloudapc.report import table2, table3
 from cloudapc.runtime import Competition, compete
 from cloudapc.scenarios import load_scenario
 from cloudapc.site.opcua import PLANT_URI, OpcUaGateway, PlantLinkError, served_map
@@ -48,7 +48,9 @@ def _serve(*args: str) -> tuple[subprocess.Popen[str], str]:
 
 @pytest.fixture(scope="module")
 def served() -> Iterator[str]:
-    proc, url = _serve("--stepped")
+    """The case study's plant, stepped, a copy for the platform and one for each of the four
+    controllers alone."""
+    proc, url = _serve("--stepped", "--instances", "5")
     yield url
     proc.terminate()
     proc.wait(timeout=30)
@@ -56,12 +58,9 @@ def served() -> Iterator[str]:
 
 @pytest.fixture(scope="module")
 def through_opcua(served: str) -> Competition:
-    """The case study's platform run on the plant served in another process."""
-    plant = OpcUaGateway(served, CASE_STUDY.model, CASE_STUDY.disturbance_measured)
-    try:
-        return compete(CASE_STUDY, alone=False, plant=plant)
-    finally:
-        plant.close()
+    """The case study's competition on the plant served in another process."""
+    return compete(CASE_STUDY, plants=lambda i: OpcUaGateway(
+        served, CASE_STUDY.model, CASE_STUDY.disturbance_measured, i))
 
 
 def test_a_stepped_run_through_opcua_is_the_simulations(through_opcua: Competition,
@@ -79,7 +78,11 @@ def test_a_stepped_run_through_opcua_is_the_simulations(through_opcua: Competiti
         assert ha.oracle is not None and hb.oracle is not None
         assert ha.oracle.winner == hb.oracle.winner and ha.oracle.agrees == hb.oracle.agrees
     assert a.sse_total == pytest.approx(b.sse_total, rel=1e-9)
-    # Table 3 as printed, whole (Table 2's platform row is the same run's SSE)
+    assert set(through_opcua.alone) == set(case_study.alone)
+    for name, r in case_study.alone.items():  # each controller alone on a copy of its own
+        np.testing.assert_allclose(through_opcua.alone[name].y, r.y, rtol=0, atol=1e-9)
+    # Tables 2 and 3 as printed, whole
+    assert _text(table2(through_opcua)) == _text(table2(case_study))
     assert _text(table3(through_opcua)) == _text(table3(case_study))
 
 
@@ -137,10 +140,8 @@ def test_a_plant_that_is_not_there_is_one_line() -> None:
     url = f"opc.tcp://127.0.0.1:{_free_port()}/cloudapc"
     with pytest.raises(PlantLinkError, match="cannot reach the plant at opc.tcp://127.0.0.1"):
         OpcUaGateway(url, CASE_STUDY.model, True, timeout_s=2.0)
-    for args, line in (
-            (["--plant", url], "--plant: each controller alone needs a plant of its own; add "
-                               "--no-alone"),
-            (["--plant", url, "--no-alone"], f"--plant {url}: cannot reach the plant at {url}")):
+    for args, line in ((["--plant", url, "--no-alone"],
+                        f"--plant {url}: cannot reach the plant at {url}"),):
         proc = subprocess.run([sys.executable, "-m", "cloudapc.cli", "compete", "--no-ledger",
                                *args], cwd=ROOT, capture_output=True, text=True, timeout=120,
                               env={**os.environ, "COLUMNS": "500"})
@@ -162,7 +163,6 @@ def test_a_plant_that_goes_away_ends_the_run_in_one_line_and_the_ledger_says_so(
     short = ROOT / "tests" / "data" / "short.toml"
     proc, url = _serve("--stepped", "--scenario", str(short))
     sc = load_scenario(short)
-    plant = OpcUaGateway(url, sc.model, sc.disturbance_measured, timeout_s=5.0)
 
     def progress(label: str, k: int) -> None:
         if k == 100:  # the plant server dies between two samples
@@ -173,12 +173,21 @@ def test_a_plant_that_goes_away_ends_the_run_in_one_line_and_the_ledger_says_so(
         with Ledger(tmp_path / "l.db") as led:
             with pytest.raises(PlantLinkError, match=f"the plant at {url} (did not answer|"
                                                       f"refused the move for sample 100)"):
-                compete(sc, ["lmpc"], alone=False, plant=plant, ledger=led, progress=progress)
+                compete(sc, ["lmpc"], alone=False, ledger=led, progress=progress,
+                        plants=lambda i: OpcUaGateway(url, sc.model, sc.disturbance_measured,
+                                                      i, timeout_s=5.0))
             (end,) = led.rows("SELECT status, detail FROM run_ends")
             assert end["status"] == "failed" and "PlantLinkError" in end["detail"]
             assert len(led.rows("SELECT * FROM horizons")) == 0  # killed in the first horizon
             assert led.verify()[0].ok
     finally:
-        plant.close()
         if proc.poll() is None:
             proc.kill()
+
+
+def test_a_competition_needs_a_copy_of_the_plant_for_every_run(served: str) -> None:
+    """Five copies served; a sixth is named as missing, in one line, before anything runs."""
+    OpcUaGateway(served, CASE_STUDY.model, True, 4).close()
+    with pytest.raises(PlantLinkError, match=r"serves no copy 5 of the plant 'surge-tank' "
+                                             r"\(`plant serve --instances N` serves N copies\)"):
+        OpcUaGateway(served, CASE_STUDY.model, True, 5)

@@ -6,7 +6,9 @@ and it records its gains; the second hands its vendors the model with those gain
     python benchmarks/vendor_model.py [--only FILE]
 
 Per scenario and run: the model the vendors were given, the platform's whole-run total, each
-reference vendor's total alone, and the agreement with the oracle. Every figure is a simulated
+reference vendor's total alone, the agreement with the oracle, and the site faults the site's
+checks found while the modified inverse ran alone (on the noise-free plant every one is a
+false alarm: the scenarios inject no fault). Every figure is a simulated
 run's, the same on any machine (sandboxed vendors, CPU-time budgets).
 """
 
@@ -27,8 +29,8 @@ EXTRA = '\n[selector]\ncalibrate = true\nvendor_model = "calibrated"\n'
 def main(argv: list[str]) -> None:
     names = [argv[argv.index("--only") + 1]] if "--only" in argv else SCENARIOS
     print("| scenario | vendors given | platform | " + " | ".join(f"{v} alone" for v in VENDORS)
-          + " | agreement |")
-    print("|---|---|---|" + "---|" * len(VENDORS) + "---|")
+          + " | agreement | site faults, inverse alone |")
+    print("|---|---|---|" + "---|" * len(VENDORS) + "---|---|")
     for name in names:
         with tempfile.TemporaryDirectory() as tmp, Ledger(Path(tmp) / "ledger.db") as ledger:
             for _ in range(2):
@@ -40,7 +42,8 @@ def main(argv: list[str]) -> None:
                 print(f"| {name.removesuffix('.toml')} | {given} | "
                       f"{c.platform.sse_total:.5f} | "
                       + " | ".join(f"{c.alone[v].sse_total:.5f}" for v in VENDORS)
-                      + f" | {'-' if agreement is None else f'{agreement:.0%}'} |", flush=True)
+                      + f" | {'-' if agreement is None else f'{agreement:.0%}'} | "
+                      f"{c.alone['inverse'].count('site-fault')} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -1,7 +1,8 @@
 """A scenario's simulated plant served on OPC UA (``cloudapc-market plant serve``;
 docs/deployment.md).
 
-The plant object ``<plant>`` in the namespace :data:`~cloudapc.site.opcua.PLANT_URI` holds a
+The plant object ``<plant>`` (copy ``i`` of ``--instances N``: ``<plant>/<i>``, each with its
+own state, counter and faults) in the namespace :data:`~cloudapc.site.opcua.PLANT_URI` holds a
 variable per measured output (``outputs.<name>``) and measured disturbance
 (``disturbances.<name>``), a writable command per input (``inputs.<name>``) with its position
 read back (``inputs.<name>.position``), each with its engineering unit and range (the

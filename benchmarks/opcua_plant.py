@@ -61,9 +61,8 @@ def main(argv: list[str]) -> None:
         finally:
             proc.terminate()
             proc.wait(timeout=30)
-        gains = sc.input_gains()
-        here.append(_per_sample(simulated(sc.model, sc.model.with_input_gains(gains),
-                                          sc.disturbance_samples(), True, sc.faults), n, u))
+        here.append(_per_sample(simulated(sc.model, sc.true_plant, sc.disturbance_samples(),
+                                          True, sc.faults), n, u))
     a, b = statistics.median(over), statistics.median(here)
     print(f"per sample, median of {rounds} rounds of {n}: OPC UA (stepped, another process) "
           f"{a * 1e3:.2f} ms, in process {b * 1e6:.1f} us, ratio {a / b:.0f}")

@@ -48,11 +48,9 @@ class ServedPlant:
     def __init__(self, scenario: Scenario, prefix: str, pace: str) -> None:
         sc = self.scenario = scenario
         self.model: PlantModel = sc.model
-        gains = sc.input_gains()
-        true_plant = (self.model.with_input_gains(gains) if any(g != 1.0 for g in gains)
-                      else self.model)
-        self.plant: PlantGateway = simulated(self.model, true_plant, sc.disturbance_samples(),
-                                             sc.disturbance_measured, sc.faults)
+        self.plant: PlantGateway = simulated(self.model, sc.true_plant,
+                                             sc.disturbance_samples(), sc.disturbance_measured,
+                                             sc.faults)
         self.prefix, self.pace = prefix, pace
         self.k = 0
         self.N = sc.n_samples

@@ -118,8 +118,7 @@ class Loop:
         self.initial, self.compete, self.recorder = initial, compete, recorder
         self.local = self.by_name[LOCAL_PI_NAME]
         self.spec = scenario_spec(sc) if spec is None else spec
-        gains = sc.input_gains()
-        true_plant = model.with_input_gains(gains) if any(g != 1.0 for g in gains) else model
+        true_plant = sc.true_plant
         self.N, self.Ne, self.dt = sc.n_samples, sc.horizon_samples, model.dt
         self.d = sc.disturbance_samples()
         self.r = sc.setpoint_samples()

@@ -343,6 +343,14 @@ class Scenario(BaseModel):
     def input_gains(self) -> tuple[float, ...]:
         return tuple(self.mismatch.get(s.name, 1.0) for s in self.model.inputs)
 
+    @property
+    def true_plant(self) -> PlantModel:
+        """The real plant of a simulated run: the model with the scenario's mismatch (the
+        model itself where there is none)."""
+        gains = self.input_gains()
+        model = self.model
+        return model.with_input_gains(gains) if any(g != 1.0 for g in gains) else model
+
     def disturbance_samples(self) -> np.ndarray:
         """``d (N, n_d)``: each disturbance at every sample time, nominal where not given."""
         p = self.model

@@ -60,6 +60,23 @@ def _name(cn: str) -> x509.Name:
     return x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, cn)])
 
 
+def _builder(subject: x509.Name, issuer: x509.Name,
+             key: ed25519.Ed25519PrivateKey) -> x509.CertificateBuilder:
+    """A certificate for ``key`` named ``subject``, issued by ``issuer``, valid from five
+    minutes ago (clocks differ) for ``VALID_DAYS``."""
+    now = datetime.datetime.now(datetime.UTC)
+    return (x509.CertificateBuilder().subject_name(subject).issuer_name(issuer)
+            .public_key(key.public_key()).serial_number(x509.random_serial_number())
+            .not_valid_before(now - datetime.timedelta(minutes=5))
+            .not_valid_after(now + datetime.timedelta(days=VALID_DAYS)))
+
+
+def _save(cert: x509.Certificate, cert_path: Path, key: ed25519.Ed25519PrivateKey,
+          key_path: Path) -> None:
+    _write_key(key_path, key)
+    cert_path.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+
+
 def make_authority(folder: Path) -> Identity:
     """A new operator authority in ``folder`` (``ca.pem``, ``ca.key``); refuses to overwrite."""
     folder.mkdir(parents=True, exist_ok=True)
@@ -68,17 +85,12 @@ def make_authority(folder: Path) -> Identity:
         raise LinkKeyError(f"{folder} already holds an authority (ca.pem); use it, or choose "
                            f"another folder")
     key = ed25519.Ed25519PrivateKey.generate()
-    now = datetime.datetime.now(datetime.UTC)
-    cert = (x509.CertificateBuilder().subject_name(_name(CA_NAME)).issuer_name(_name(CA_NAME))
-            .public_key(key.public_key()).serial_number(x509.random_serial_number())
-            .not_valid_before(now - datetime.timedelta(minutes=5))
-            .not_valid_after(now + datetime.timedelta(days=VALID_DAYS))
+    cert = (_builder(_name(CA_NAME), _name(CA_NAME), key)
             .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
             .add_extension(x509.KeyUsage(False, False, False, False, False, True, True, False,
                                          False), critical=True)
             .sign(key, None))
-    _write_key(key_path, key)
-    cert_path.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    _save(cert, cert_path, key, key_path)
     return Identity(cert_path, key_path, cert_path)
 
 
@@ -106,13 +118,8 @@ def issue(folder: Path, cn: str, addresses: tuple[str, ...] = ()) -> Identity:
     if cert_path.exists() or key_path.exists():
         raise LinkKeyError(f"{cert_path} exists already: {cn} has a certificate")
     key = ed25519.Ed25519PrivateKey.generate()
-    now = datetime.datetime.now(datetime.UTC)
     server = cn == CLOUD_NAME
-    builder = (x509.CertificateBuilder().subject_name(_name(cn))
-               .issuer_name(ca_cert.subject).public_key(key.public_key())
-               .serial_number(x509.random_serial_number())
-               .not_valid_before(now - datetime.timedelta(minutes=5))
-               .not_valid_after(now + datetime.timedelta(days=VALID_DAYS))
+    builder = (_builder(_name(cn), ca_cert.subject, key)
                .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
                .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH if server
                                                      else ExtendedKeyUsageOID.CLIENT_AUTH]),
@@ -125,9 +132,7 @@ def issue(folder: Path, cn: str, addresses: tuple[str, ...] = ()) -> Identity:
             except ValueError:
                 alt.append(x509.DNSName(a))
         builder = builder.add_extension(x509.SubjectAlternativeName(alt), critical=False)
-    cert = builder.sign(ca_key, None)
-    _write_key(key_path, key)
-    cert_path.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    _save(builder.sign(ca_key, None), cert_path, key, key_path)
     return Identity(cert_path, key_path, ca_cert_path)
 
 

@@ -156,28 +156,34 @@ def vendor_model(scenario: Scenario, ledger: Ledger | None) -> tuple[VendorModel
     ``vendor_model = "calibrated"`` the gains the ledger's latest finished calibrated run of
     this scenario ended with, those known to within ``SHARE_STD`` (none yet: the nominal
     model, and this run's calibration is the next one's)."""
+    vm = _shared(scenario, ledger)
+    if vm.gains is not None:
+        try:
+            return vm, scenario_spec(scenario, vm.gains)
+        except ValueError as exc:  # gains this model cannot take (the plant was changed since)
+            assert vm.source is not None
+            vm = VendorModel(vm.asked, vm.source, None,
+                             f"run {vm.source.run_id}'s gains do not fit: {exc}")
+    return vm, scenario_spec(scenario)
+
+
+def _shared(scenario: Scenario, ledger: Ledger | None) -> VendorModel:
+    """The gains :func:`vendor_model` would share, before any spec is made of them."""
     asked = scenario.selector.vendor_model
-    nominal = scenario_spec(scenario)
     if asked == "nominal":
-        return VendorModel(asked), nominal
+        return VendorModel(asked)
     if ledger is None:
-        return VendorModel(asked, why="no ledger to take the calibrated gains from"), nominal
+        return VendorModel(asked, why="no ledger to take the calibrated gains from")
     got = ledger.calibrated_gains(scenario.name, scenario.plant)
     if got is None:
         return VendorModel(asked, why=f"the ledger holds no finished calibrated run of "
                                       f"{scenario.name} yet (this run's gains are for the "
-                                      f"next)"), nominal
+                                      f"next)")
     gains = {n: g for n, g in got.gains.items() if got.std.get(n, 1.0) < SHARE_STD}
     loose = sorted(set(got.gains) - set(gains))
     why = (f"{', '.join(loose)} not known to within {SHARE_STD:g} in run {got.run_id}: "
            "nominal" if loose else "")
-    if not gains:
-        return VendorModel(asked, got, None, why), nominal
-    try:
-        return VendorModel(asked, got, gains, why), scenario_spec(scenario, gains)
-    except ValueError as exc:  # gains this model cannot take (the plant was changed since)
-        return VendorModel(asked, got, None, f"run {got.run_id}'s gains do not fit: {exc}"), \
-            nominal
+    return VendorModel(asked, got, gains or None, why)
 
 
 @dataclass

@@ -66,3 +66,56 @@ class HorizonRecord:
     judged: tuple[Judgement, ...] = ()
     oracle: OracleRecord | None = None
     gains: dict[str, tuple[float, float]] | None = None
+
+
+Vector = tuple[float, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class Acted:
+    """What the site did over sample ``k``: the controller that drove the plant (after any
+    fallback), the fallback it made and for whose fault (``"site"``: its own checks or the
+    link; ``"vendor"``: the cloud said so), whether the safety layer clamped the move, the
+    signals still faulty afterwards, and the events of it (fallback, clamp, actuator faults, an
+    output past a hard bound)."""
+
+    k: int
+    controller: str
+    fallback: Literal["site", "vendor"] | None
+    clamped: bool
+    faulty: frozenset[str]
+    events: tuple[Event, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class SiteReport:
+    """What the site tells the cloud at sample ``k`` (docs/deployment.md): the checked outputs
+    (its stand-in where a sensor is faulty) and which are faulty, the input applied over the
+    last sample, the measured disturbance (None where none is measured), whether the link was
+    down while the site lived this sample, the truth behind the readings (a simulation's only),
+    the events of its checks at ``k`` and what it did over the sample before (None at the
+    first)."""
+
+    k: int
+    y: Vector
+    faulty: frozenset[str]
+    u_prev: Vector
+    d: Vector | None
+    link_down: bool
+    truth_x: Vector | None
+    truth_y: Vector | None
+    events: tuple[Event, ...]
+    acted: Acted | None
+
+
+@dataclass(frozen=True, slots=True)
+class CloudMove:
+    """The cloud's answer for sample ``k``: the controller it wants in control, that
+    controller's move (None: none, or the site's local PI), and why the site should take the
+    plant from it (a fault of the vendor, or its judgement on the real plant; None: no
+    reason)."""
+
+    k: int
+    controller: str
+    u: Vector | None
+    fallback: str | None = None

@@ -4,6 +4,7 @@ each horizon on the true plant (``oracle``), what a run leaves behind (``records
 competition with its admission and ledger (``competition``)."""
 
 from cloudapc.records import Event, HorizonRecord, OracleRecord
+from cloudapc.runtime.cloud import CloudLoop, policy_of
 from cloudapc.runtime.competition import (
     Admitted,
     Competition,
@@ -11,7 +12,7 @@ from cloudapc.runtime.competition import (
     compete,
     hosting_for,
 )
-from cloudapc.runtime.loop import Loop, Progress, policy_of, run
+from cloudapc.runtime.loop import Progress, run
 from cloudapc.runtime.records import RunResult
 from cloudapc.runtime.sessions import (
     Hosting,
@@ -25,7 +26,7 @@ from cloudapc.runtime.sessions import (
 from cloudapc.selector import output_bounds, shadow_move
 
 __all__ = [
-    "Admitted", "Competition", "Event", "HorizonRecord", "Hosting", "Loop", "OracleRecord",
+    "Admitted", "Competition", "Event", "HorizonRecord", "CloudLoop", "Hosting", "OracleRecord",
     "Progress", "RunResult",
     "admit_controllers", "close_sessions", "compete", "controller_names", "hosting_for",
     "open_session_groups", "open_sessions", "output_bounds", "policy_of", "run", "scenario_spec",

@@ -19,7 +19,7 @@ from cloudapc.protocol import Observation
 from cloudapc.scenarios import Scenario
 from cloudapc.selector import (
     Clamp,
-    DisturbanceObserver,
+    DisturbanceTracker,
     IndexAccumulator,
     output_bounds,
     shadow_move,
@@ -45,23 +45,26 @@ class ShadowBank:
             self.Y[n][0] = [self.x[n][i] for i in self.out]
         self.D = np.empty((N, model.n_d))  # the disturbance that drove them
         calibrate = sc.selector.calibrate and bool(model.uncertain_gains)
-        self.observer = (DisturbanceObserver(model, gains=model.uncertain_gains if calibrate
-                                             else (), estimate_d=not sc.disturbance_measured)
-                         if calibrate or not sc.disturbance_measured else None)
+        self.tracker = DisturbanceTracker(model, model.uncertain_gains if calibrate else (),
+                                          sc.disturbance_measured)
         self.shadow_model = model  # the selector's model: calibrated as the gains are learnt
         self.G = np.full((N, model.n_u), np.nan)  # the gains as calibrated after each reading
         self.G_std = np.full((N, model.n_u), np.nan)
         self.resync_due = False  # selector.resync_shadows, at the sample after a horizon
-        self.d = model.d_nominal.tolist()  # the disturbance over this sample, as known
+
+    @property
+    def d(self) -> list[float]:
+        """The disturbance over this sample, as known."""
+        return self.tracker.d
 
     @property
     def calibrated(self) -> bool:
-        return self.observer is not None and bool(self.observer.calibrated)
+        return self.tracker.calibrated
 
     def gains_now(self) -> dict[str, tuple[float, float]] | None:
         """Every calibrated input's gain and its standard deviation as estimated now (None:
         not calibrating)."""
-        obs = self.observer
+        obs = self.tracker.observer
         if obs is None or not obs.calibrated:
             return None
         g, std = obs.gains, obs.gain_std
@@ -70,28 +73,18 @@ class ShadowBank:
     def sense(self, k: int, y: Sequence[float], u_applied: Sequence[float],
               sensor_fault: bool, site_fault: bool, measured: Sequence[float] | None) -> None:
         """The site's checked reading ``y`` at ``k``: every copy set to it when a resync is due,
-        the observer advanced over the last sample with ``u_applied`` and corrected (never with
-        the site's stand-in for a faulty reading; the gains frozen during any ``site_fault``),
-        the model recalibrated; ``measured``: the disturbance, where the site measures it."""
+        the disturbance tracked (``DisturbanceTracker.sense``), the model recalibrated."""
         if self.resync_due and not sensor_fault:  # every shadow copy set to the measured plant
             for n in self.names:
                 for j, i in enumerate(self.out):
                     self.x[n][i] = y[j]
                 self.u[n] = list(u_applied)
         self.resync_due = False
-        obs = self.observer
-        if obs is not None:
-            if k > 0:
-                obs.predict(u_applied, self.d)
-            if not sensor_fault:
-                obs.correct(y, freeze_gains=site_fault)
-            if obs.calibrated:
-                self.shadow_model = self.model.with_input_gains(obs.gains)
-                self.G[k], self.G_std[k] = obs.gains, obs.gain_std
-        if measured is not None:
-            self.d = list(measured)
-        elif obs is not None:
-            self.d = obs.d
+        self.tracker.sense(k, y, u_applied, sensor_fault, site_fault, measured)
+        obs = self.tracker.observer
+        if obs is not None and obs.calibrated:
+            self.shadow_model = self.model.with_input_gains(obs.gains)
+            self.G[k], self.G_std[k] = obs.gains, obs.gain_std
 
     def observation(self, name: str, k: int, t: float, r: tuple[float, ...]) -> Observation:
         """What ``name``'s shadow loop sees at ``k``."""

@@ -143,3 +143,36 @@ class DisturbanceObserver:
             self.P = 0.5 * (P + P.T)
         else:  # the disturbance alone: the short form, as the figures were measured with
             self.P = A @ self.P
+
+
+class DisturbanceTracker:
+    """The disturbance over the current sample as the site's readings tell it: measured, or
+    estimated by a :class:`DisturbanceObserver` (which also calibrates the ``gains``, given any).
+    Both halves of the loop keep one from the same readings: the site for its checks'
+    predictions, the selector for its shadows (and its calibrated model)."""
+
+    def __init__(self, model: PlantModel, gains: Sequence[int], measured: bool) -> None:
+        self.observer = (DisturbanceObserver(model, gains=gains, estimate_d=not measured)
+                         if gains or not measured else None)
+        self.d = model.d_nominal.tolist()
+
+    @property
+    def calibrated(self) -> bool:
+        return self.observer is not None and bool(self.observer.calibrated)
+
+    def sense(self, k: int, y: Sequence[float], u_applied: Sequence[float],
+              sensor_fault: bool, site_fault: bool, measured: Sequence[float] | None) -> None:
+        """The checked reading ``y`` at ``k``: the observer advanced over the last sample with
+        ``u_applied`` and corrected (never with the site's stand-in for a faulty reading; the
+        gains frozen during any ``site_fault``); ``measured``: the disturbance, where the site
+        measures it."""
+        obs = self.observer
+        if obs is not None:
+            if k > 0:
+                obs.predict(u_applied, self.d)
+            if not sensor_fault:
+                obs.correct(y, freeze_gains=site_fault)
+        if measured is not None:
+            self.d = list(measured)
+        elif obs is not None:
+            self.d = obs.d

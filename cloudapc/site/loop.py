@@ -1,0 +1,246 @@
+"""The site's half of the loop (DESIGN.md, the seed's Fig. 1): what runs at the plant.
+
+Once per sample ``k`` (:meth:`SiteLoop.sample`): read the plant through its gateway and check
+every reading (:meth:`SiteLoop.sense`), report it to the cloud over the link and wait for the
+cloud's move until the deadline, then move the plant (:meth:`SiteLoop.act`): the cloud's
+controller's move, checked and clamped by the safety layer, or, at any fault (a reading the site
+does not trust, no move by the deadline, a link that is down, the cloud's word), the local PI's,
+within the same sample. The site never applies a move it has not checked, nor one for another
+sample (the link refuses those).
+
+The cloud's half (``cloudapc/runtime/cloud.py``) never touches the plant: it learns what the
+site did from the next report. Control goes from the local PI to a vendor only at a horizon's
+start, where the cloud's selector decides; the site refuses any other switch to a vendor.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Literal, Protocol
+
+from cloudapc.model.spec import plant_spec
+from cloudapc.protocol import Observation, PlantSpec
+from cloudapc.records import Acted, CloudMove, Event, EventKind, SiteReport
+from cloudapc.scenarios import Scenario
+from cloudapc.selector import DisturbanceTracker, output_bounds
+from cloudapc.site.gateway import PlantGateway
+from cloudapc.site.local_pi import LOCAL_PI_NAME, LocalPI
+from cloudapc.site.monitor import Reading, SiteMonitor
+from cloudapc.site.safety import SafetyLayer
+
+
+class CloudLink(Protocol):
+    """The site's link to the cloud: in process (``cloudapc/link/local.py``) or the real one
+    (``cloudapc/link/site.py``)."""
+
+    def down(self, k: int) -> bool:
+        """Whether the link is down as the site lives sample ``k`` (it may redial here)."""
+        ...
+
+    def exchange(self, report: SiteReport) -> CloudMove | None:
+        """Report, and the cloud's checked move for the report's sample; None when none came
+        by the deadline, or the link is down."""
+        ...
+
+
+class SiteLoop:
+    """One site's run of ``scenario`` on ``plant``, linked to the cloud by ``link``.
+    ``initial``: the controller in control at the start (the cloud's choice; a vendor for a
+    run of that controller alone). ``spec``: what the local PI is designed from (default the
+    scenario's nominal spec; ``compete`` hands it the spec the vendors have)."""
+
+    def __init__(self, scenario: Scenario, plant: PlantGateway, link: CloudLink,
+                 initial: str = LOCAL_PI_NAME, spec: PlantSpec | None = None) -> None:
+        self.scenario = sc = scenario
+        self.model = model = sc.model
+        self.plant, self.link = plant, link
+        self.dt, self.Ne, self.N = model.dt, sc.horizon_samples, sc.n_samples
+        self.r = sc.setpoint_samples()
+        self.monitor = SiteMonitor(model, sc.site.sensor_tolerance, sc.site.clear_samples)
+        self.safety = SafetyLayer(model.u_min.tolist(), model.u_max.tolist(),
+                                  model.du_max.tolist())
+        calibrate = sc.selector.calibrate and bool(model.uncertain_gains)
+        self.tracker = DisturbanceTracker(model, model.uncertain_gains if calibrate else (),
+                                          sc.disturbance_measured)
+        self.pi = LocalPI()
+        self.pi.init(spec if spec is not None else plant_spec(model, sc.W_e, sc.W_u))
+        self.bounds = output_bounds(model)
+        self.output_names = {s.name for s in model.outputs}
+        self.active = initial
+        self.pending = initial == LOCAL_PI_NAME  # the local PI back-initialises at its first
+        self.u_applied = model.u_nominal.tolist()
+        self.link_down = self.link_was_down = False
+        self.acted: Acted | None = None  # the last sample's, for the next report
+        self.seen: Reading | None = None
+        self.obs: Observation | None = None
+
+    def event(self, events: list[Event], k: int, kind: EventKind, controller: str,
+              detail: str = "", verdict: str | None = None, active: bool = False) -> None:
+        events.append(Event(k, k * self.dt, kind, controller, detail, verdict, active))
+
+    def sample(self, k: int) -> None:
+        """Sample ``k``: sense, report, move."""
+        report = self.sense(k)
+        self.act(k, self.link.exchange(report))
+
+    def finish(self) -> SiteReport:
+        """After the last sample: the final reading, checked, reported (no move is due)."""
+        N = self.N
+        sensed = self.plant.sense(N)
+        y = self.monitor.sensors(sensed.y, self.u_applied, self.tracker.d).y
+        truth = self.plant.truth()
+        report = SiteReport(N, tuple(y), self.monitor.faulty, tuple(self.u_applied), None,
+                            self.link_down, None if truth is None else tuple(truth.x),
+                            None if truth is None else tuple(truth.y), (), self.acted)
+        self.link.exchange(report)
+        return report
+
+    # -- sensing ---------------------------------------------------------------------------
+    def sense(self, k: int) -> SiteReport:
+        """Read and check the plant at ``k`` (docs/faults.md); the report for the cloud."""
+        limits = self.scenario.limits_from(k)
+        if limits is not None:  # the site enforces them; the local PI plans within them
+            self.safety.u_min, self.safety.u_max = list(limits.u_min), list(limits.u_max)
+            self.safety.du_max = list(limits.du_max)
+            self.pi.constraints(limits)
+        events: list[Event] = []
+        sensed = self.plant.sense(k)
+        mon = self.monitor
+        seen = (mon.first(sensed.y) if k == 0 else
+                mon.sensors(sensed.y, self.u_applied, self.tracker.d))
+        for f in seen.found:
+            self.event(events, k, "site-fault", "site", f.text())
+        for name in seen.cleared:
+            self.event(events, k, "fault-cleared", "site",
+                       f"{name}: readings pass every check again")
+        self.link_down = self.link.down(k)
+        if self.link_down != self.link_was_down:
+            self.event(events, k, "site-fault" if self.link_down else "fault-cleared", "site",
+                       "link to the cloud lost: no answer within the sample (watchdog)"
+                       if self.link_down else "link to the cloud back")
+            self.link_was_down = self.link_down
+        truth = self.plant.truth()
+        if truth is None:  # a real plant: a hard bound is watched on the checked readings
+            self.bound_check(events, k, seen.y)
+        d = sensed.d if self.scenario.disturbance_measured else None
+        self.tracker.sense(k, seen.y, self.u_applied, bool(seen.faulty & self.output_names),
+                           bool(seen.faulty) or self.link_down, d)
+        self.seen = seen
+        self.obs = Observation.model_construct(k=k, t=k * self.dt, y=tuple(seen.y),
+                                               r=tuple(self.r[k].tolist()),
+                                               u_prev=tuple(self.u_applied))
+        report = SiteReport(k, tuple(seen.y), seen.faulty, tuple(self.u_applied),
+                            None if d is None else tuple(d), self.link_down,
+                            None if truth is None else tuple(truth.x),
+                            None if truth is None else tuple(truth.y), tuple(events),
+                            self.acted)
+        self.acted = None
+        return report
+
+    def bound_check(self, events: list[Event], k: int, y: Sequence[float]) -> None:
+        """The plant outside a hard bound under the controller in control: an incident."""
+        if not all(lo <= v <= hi for v, lo, hi in zip(y, *self.bounds, strict=True)):
+            self.event(events, k, "output-bound", self.active, f"y = {list(y)}", active=True)
+
+    # -- moving the plant ------------------------------------------------------------------
+    def act(self, k: int, move: CloudMove | None) -> None:
+        """The real move over ``k``: the cloud's controller's, else the local PI's after a
+        fallback in this sample; clamped by the safety layer and applied to the plant."""
+        seen, obs = self.seen, self.obs
+        assert seen is not None and obs is not None  # sensed first
+        events: list[Event] = []
+        if move is not None and not self.follow(k, move.controller, events):
+            move = None
+        mode = "observe" if self.active != LOCAL_PI_NAME else (
+            "handover" if self.pending else "step")
+        self.pending = False
+        local = self.local_pi(k, obs, mode, events)
+        real = local if self.active == LOCAL_PI_NAME else (
+            move.u if move is not None else None)
+        why, fallback = self.fallback_reason(seen, move)
+        if why is not None:
+            real = self.fall_back(k, obs, why, events)
+        if real is None:  # the local PI itself failed: hold the input, the safest move there is
+            real = self.u_applied
+        applied, clamped = self.safety.clamp(real, self.u_applied)
+        if clamped:
+            self.event(events, k, "clamp", self.active, f"{list(real)} -> {applied}",
+                       active=True)
+        moved = self.plant.act(k, applied)  # where the actuators really went
+        act = self.monitor.actuators(applied, moved)
+        for f in act.found:
+            self.event(events, k, "site-fault", "site", f.text())
+        for name in act.cleared:
+            self.event(events, k, "fault-cleared", "site", f"{name}: follows its command again")
+        self.u_applied = moved
+        after = self.plant.truth()
+        if after is not None:
+            self.bound_check(events, k + 1, after.y)
+        self.acted = Acted(k, self.active, fallback, clamped, self.monitor.faulty,
+                           tuple(events))
+
+    def follow(self, k: int, controller: str, events: list[Event]) -> bool:
+        """The cloud's choice of controller: the local PI at once, a vendor only at a
+        horizon's start (where the selector decides). False: refused, no move taken."""
+        if controller == self.active:
+            return True
+        if controller == LOCAL_PI_NAME:
+            self.active, self.pending = LOCAL_PI_NAME, True
+            return True
+        if k % self.Ne != 0:
+            self.event(events, k, "site-fault", "site",
+                       f"the cloud named {controller} in control mid-horizon (sample {k}): "
+                       f"refused, {self.active} keeps the plant")
+            return False
+        self.active = controller
+        return True
+
+    def fallback_reason(self, seen: Reading, move: CloudMove | None
+                        ) -> tuple[str | None, Literal["site", "vendor"] | None]:
+        """Why the local PI must take the plant from a vendor now, and for whose fault."""
+        active = self.active
+        if active == LOCAL_PI_NAME:
+            return None, None
+        if seen.faulty:
+            vendors = move is not None and move.u is not None
+            return (f"site fault on {', '.join(sorted(seen.faulty))}",
+                    "site" if vendors or self.link_down else "vendor")
+        if self.link_down:
+            return f"watchdog: no move from {active} (link to the cloud lost)", "site"
+        if move is None:
+            return f"watchdog: no move from {active} by the deadline", "site"
+        if move.fallback is not None:
+            return move.fallback, "vendor"
+        if move.u is None:
+            return f"after a fault of {active}", "vendor"
+        return None, None
+
+    def local_pi(self, k: int, obs: Observation, mode: str, events: list[Event]
+                 ) -> list[float] | None:
+        """The local PI's real law at ``k`` (it follows the plant while a vendor drives); its
+        move, None when it only observes or failed."""
+        try:
+            if mode == "observe":
+                self.pi.observe(obs)
+                return None
+            if mode == "handover":
+                self.pi.handover(obs)
+            u = list(self.pi.step(obs))
+        except Exception as exc:  # trusted code; should it fail, the input is held
+            self.event(events, k, "fault", LOCAL_PI_NAME, f"{type(exc).__name__}: {exc}"[:500],
+                       "crash", active=self.active == LOCAL_PI_NAME)
+            return None
+        why = self.safety.valid(u)
+        if why is not None:
+            self.event(events, k, "fault", LOCAL_PI_NAME, why, "non-finite",
+                       active=self.active == LOCAL_PI_NAME)
+            return None
+        return u
+
+    def fall_back(self, k: int, obs: Observation, why: str, events: list[Event]
+                  ) -> list[float] | None:
+        """The plant goes to the local PI within this sample, back-initialised from the applied
+        input; its move (None if it failed)."""
+        self.event(events, k, "fallback", LOCAL_PI_NAME, why, active=True)
+        self.active = LOCAL_PI_NAME
+        return self.local_pi(k, obs, "handover", events)

@@ -7,7 +7,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from cloudapc.cli import analyze, bench, compete, ledger, link, plant, store, vendor
+from cloudapc.cli import analyze, bench, compete, ledger, link, plant, site, store, vendor
 from cloudapc.cli.common import CliError
 from cloudapc.conformance.kit import KitError
 from cloudapc.ledger import LedgerError
@@ -25,7 +25,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Competing advanced process control: run vendors' controllers against a "
                     "plant and hand the plant to the best.")
     sub = parser.add_subparsers(dest="command", required=True)
-    for group in (compete, ledger, store, vendor, analyze, plant, link, bench):  # --help order
+    # in --help order
+    for group in (compete, ledger, store, vendor, analyze, plant, site, link, bench):
         group.add_parsers(sub)
     return parser
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import gc
 import ipaddress
 import logging
 import math
@@ -52,6 +53,8 @@ def cmd_plant_serve(args: argparse.Namespace) -> int:
         how = "stepped: it advances when the site calls Step" if pace == "stepped" else (
             f"in real time x {server.speed:g}")
         copies = f"{args.instances} copies of " if args.instances > 1 else ""
+        gc.collect()
+        gc.freeze()  # what was made to start is kept: no collector pass over it mid-run
         print(f"serving {copies}the plant {scenario.plant} of {scenario.name} at {server.url} "
               f"({how}; {scenario.n_samples} samples)", flush=True)
         try:

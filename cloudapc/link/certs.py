@@ -175,3 +175,15 @@ def peer_name(cert: dict[str, object] | None) -> str | None:
             if key == "commonName":
                 return str(value)
     return None
+
+
+def identity_in(folder: Path, cn: str) -> Identity:
+    """The identity ``cn`` that ``link issue`` wrote into ``folder``, with its authority's
+    certificate; LinkKeyError naming the missing file."""
+    stem = cn.replace(":", "_")
+    me = Identity(folder / f"{stem}.pem", folder / f"{stem}.key", folder / "ca.pem")
+    for path in (me.cert, me.key, me.ca):
+        if not path.is_file():
+            raise LinkKeyError(f"{path} is missing: make it with `cloudapc-market link issue "
+                               f"--dir {folder}` (the authority's folder)")
+    return me

@@ -21,9 +21,8 @@ import logging
 import ssl
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, Protocol
 
 from pydantic import ValidationError
 from websockets.exceptions import ConnectionClosed, InvalidHandshake
@@ -31,7 +30,8 @@ from websockets.sync.client import ClientConnection, connect
 from websockets.sync.server import Server, ServerConnection, serve
 
 from cloudapc.link.certs import Identity, cloud_context, peer_name, site_context, site_name
-from cloudapc.link.messages import Hello, Move, Numbering, Refused, Report, parse
+from cloudapc.link.messages import Hello, Move, Numbering, Refused, Report, Welcome, parse
+from cloudapc.records import CloudMove, SiteReport
 
 log = logging.getLogger("cloudapc.link")
 
@@ -60,9 +60,10 @@ class SiteLink:
     keys ``me``."""
 
     def __init__(self, url: str, me: Identity, site: str, scenario: str,
-                 open_timeout_s: float = 10.0) -> None:
+                 open_timeout_s: float = 10.0, alone: str | None = None,
+                 pace: Literal["stepped", "realtime"] = "stepped") -> None:
         self.url, self.me, self.site, self.scenario = url, me, site, scenario
-        self.open_timeout_s = open_timeout_s
+        self.open_timeout_s, self.alone, self.pace = open_timeout_s, alone, pace
         self.conn: ClientConnection | None = None
         self.seq = Numbering()
         self.refused = Refusals()
@@ -71,9 +72,10 @@ class SiteLink:
     def up(self) -> bool:
         return self.conn is not None
 
-    def dial(self, k: int) -> None:
-        """Connect and say hello, the next report being for sample ``k``; LinkDown if the
-        cloud cannot be reached or refuses this site."""
+    def dial(self, k: int) -> int:
+        """Connect and say hello, the next report being for sample ``k``; the sample the cloud
+        wants reported next (``k``, or an earlier one it missed). LinkDown if the cloud cannot
+        be reached or refuses this site."""
         site_name(self.site)  # a name a certificate can carry
         self.close()  # a new connection replaces the old one
         if not self.url.startswith("wss://"):
@@ -86,36 +88,57 @@ class SiteLink:
             raise LinkDown(f"cannot reach the cloud at {self.url}: {exc}") from None
         self.seq = Numbering()
         try:
-            conn.send(Hello(site=self.site, scenario=self.scenario, k=k).model_dump_json())
-        except ConnectionClosed as exc:
-            raise LinkDown(f"the cloud at {self.url} closed the link: {exc}") from None
+            conn.send(Hello(site=self.site, scenario=self.scenario, k=k, alone=self.alone,
+                            pace=self.pace).model_dump_json())
+            welcome = parse(conn.recv(timeout=self.open_timeout_s))
+            if not isinstance(welcome, Welcome) or welcome.k > k:
+                raise Refused(f"a {welcome.kind} message where a welcome for sample {k} or "
+                              f"before was due")
+        except (ConnectionClosed, TimeoutError, Refused) as exc:
+            conn.close()
+            raise LinkDown(f"the cloud at {self.url} did not welcome this site: "
+                           f"{exc or type(exc).__name__}") from None
         self.conn = conn
+        return welcome.k
 
-    def exchange(self, k: int, y: tuple[float, ...], faulty: tuple[str, ...],
-                 u_prev: tuple[float, ...], d: tuple[float, ...] | None,
-                 deadline_s: float) -> Move | None:
-        """Report sample ``k`` and wait until ``deadline_s`` for the move for it; None when no
-        acceptable move came (the reason logged); a late move for an earlier sample is
-        dropped on the way. LinkDown when the link is lost."""
+    def send(self, report: SiteReport) -> bool:
+        """Send ``report`` without waiting for its move (a sample the cloud missed); False
+        where the site's own values are not sound (refused here, never sent). LinkDown when the
+        link is lost."""
         conn = self.conn
         if conn is None:
             raise LinkDown("the link is not up")
         try:
-            report = Report(seq=self.seq.next(), k=k, y=y, faulty=faulty, u_prev=u_prev, d=d)
+            message = Report.of(self.seq.next(), report)
         except ValidationError as exc:  # the site's own values: never sent, never waited for
-            self.refused.refuse("site", f"its report of sample {k} is not sound: "
+            self.refused.refuse("site", f"its report of sample {report.k} is not sound: "
                                         f"{exc.errors()[0]['msg']}")
-            return None
-        end = time.monotonic() + deadline_s
+            return False
         try:
-            conn.send(report.model_dump_json())
+            conn.send(message.model_dump_json())
+        except ConnectionClosed as exc:
+            self.conn = None
+            raise LinkDown(f"the link to {self.url} was lost: {exc}") from None
+        return True
+
+    def exchange(self, report: SiteReport, deadline_s: float) -> CloudMove | None:
+        """Report sample ``k`` and wait until ``deadline_s`` for the move for it; None when no
+        acceptable move came (the reason logged); a late move for an earlier sample is
+        dropped on the way. LinkDown when the link is lost."""
+        k = report.k
+        end = time.monotonic() + deadline_s
+        if not self.send(report):
+            return None
+        conn = self.conn
+        assert conn is not None
+        try:
             while True:
                 left = end - time.monotonic()
                 if left <= 0:
                     raise TimeoutError
                 move = self._take(conn.recv(timeout=left), k)
                 if move is not False:
-                    return move
+                    return None if move is None else move.cloud_move()
         except TimeoutError:
             self.refused.refuse("cloud", f"no move for sample {k} within {deadline_s:g} s")
             return None
@@ -168,17 +191,28 @@ def _logging_handshakes(ctx: ssl.SSLContext, refused: Refusals) -> ssl.SSLContex
     return ctx
 
 
-#: what the cloud answers a site's report with: the controller it wants and its move
-Answer = Callable[[str, Report], tuple[str, tuple[float, ...] | None]]
+class CloudService(Protocol):
+    """What the cloud does with a known site's link (``cloudapc/runtime/serve.py``)."""
+
+    def hello(self, site: str, hello: Hello) -> int:
+        """Site ``site`` connected, about to report sample ``hello.k``: the sample it should
+        report next (earlier ones the cloud missed, if it is still in their run). Raise
+        Refused to turn it away."""
+        ...
+
+    def answer(self, site: str, report: Report) -> CloudMove | None:
+        """The move for the site's report (None: no move, the site's local PI keeps the
+        plant). Raise Refused for a report the cloud will not take."""
+        ...
 
 
 class CloudListener:
     """The cloud's end: listens on ``host:port`` with the keys ``me`` for the ``sites`` it
-    knows (by name), and answers each report with ``answer(site, report)``."""
+    knows (by name), and hands each known site's hello and reports to ``service``."""
 
     def __init__(self, host: str, port: int, me: Identity, sites: set[str],
-                 answer: Answer) -> None:
-        self.sites, self.answer = set(sites), answer
+                 service: CloudService) -> None:
+        self.sites, self.service = set(sites), service
         self.refused = Refusals()
         self.connected: dict[str, ServerConnection] = {}
         self.lock = threading.Lock()
@@ -206,18 +240,20 @@ class CloudListener:
             hello = parse(conn.recv(timeout=10))
             if not isinstance(hello, Hello) or hello.site != name:
                 raise Refused(f"its hello does not name it: {hello!r:.200}")
+            with self.lock:  # one connection a site: the newest (a site that restarted)
+                old = self.connected.get(name)
+                self.connected[name] = conn
+            if old is not None:
+                log.warning("site %s: a new connection replaces the one before", name)
+                old.close(1008, "replaced by a new connection of this site")
+            k = self.service.hello(name, hello)
+            conn.send(Welcome(k=k).model_dump_json())
         except (Refused, TimeoutError, ConnectionClosed) as exc:
             self.refused.refuse(f"site {name}", str(exc) or "no hello")
             conn.close(1008, "bad hello")
             return
-        with self.lock:  # one connection a site: the newest (a site that restarted)
-            old = self.connected.get(name)
-            self.connected[name] = conn
-        if old is not None:
-            log.warning("site %s: a new connection replaces the one before", name)
-            old.close(1008, "replaced by a new connection of this site")
         try:
-            self._serve_site(conn, name, hello.k)
+            self._serve_site(conn, name, k)
         finally:
             with self.lock:
                 if self.connected.get(name) is conn:
@@ -235,12 +271,13 @@ class CloudListener:
                 seq.accept(msg.seq)
                 if msg.k > k:  # the site could not report some: it is where it says
                     log.warning("site %s: samples %d to %d not reported", name, k, msg.k - 1)
+                move = self.service.answer(name, msg)
             except Refused as exc:
                 self.refused.refuse(f"site {name}", str(exc))
                 continue
-            controller, u = self.answer(name, msg)
-            conn.send(Move(seq=seq.next(), k=msg.k, controller=controller, u=u)
-                      .model_dump_json())
+            if move is not None:
+                conn.send(Move(seq=seq.next(), k=msg.k, controller=move.controller, u=move.u,
+                               fallback=move.fallback).model_dump_json())
             k = msg.k + 1
 
     def close(self) -> None:

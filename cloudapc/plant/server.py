@@ -15,7 +15,10 @@ which a real plant has not: the figures of a run and the oracle use it.
 Paces: ``stepped`` advances one sample when the site calls ``Step(k)`` after writing its move
 (a stale or future ``k`` is refused), which makes a run through real processes
 deterministic; ``realtime`` advances every sample time (7.2 s for the surge tank) divided by
-``speed``, holding whatever commands are written then.
+``speed``, holding whatever commands are written then. In real time the plant also counts the
+samples whose commands were not written while the sample was current (``late``: the site's
+move came after the plant had moved on, or never), by the server's own timestamp of each
+write, and says how long a sample lasts (``period``, seconds).
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import asyncio
 import logging
 import math
 from collections.abc import Callable
+from datetime import UTC, datetime
 from typing import Any
 
 from asyncua import Server, ua, uamethod
@@ -45,14 +49,17 @@ class ServedPlant:
     """One instance of the scenario's plant in the address space, under the object named by
     ``prefix`` (the plant's name; ``<plant>/<i>`` for instance ``i > 0``)."""
 
-    def __init__(self, scenario: Scenario, prefix: str, pace: str) -> None:
+    def __init__(self, scenario: Scenario, prefix: str, pace: str, period_s: float = 0.0
+                 ) -> None:
         sc = self.scenario = scenario
         self.model: PlantModel = sc.model
         self.plant: PlantGateway = simulated(self.model, sc.true_plant,
                                              sc.disturbance_samples(), sc.disturbance_measured,
                                              sc.faults)
-        self.prefix, self.pace = prefix, pace
+        self.prefix, self.pace, self.period_s = prefix, pace, period_s
         self.k = 0
+        self.late = 0  # real time: samples whose commands were not written during them
+        self.began = datetime.now(UTC)  # when the current sample was published
         self.N = sc.n_samples
         self.nodes: dict[str, Any] = {}
         self.lock = asyncio.Lock()
@@ -79,6 +86,11 @@ class ServedPlant:
                                                       0, ua.VariantType.Int64)
         self.nodes["mode"] = await obj.add_variable(node(ns, self.prefix, "mode"), "mode",
                                                     self.pace)
+        self.nodes["period"] = await obj.add_variable(node(ns, self.prefix, "period"),
+                                                      "period", float(self.period_s),
+                                                      ua.VariantType.Double)
+        self.nodes["late"] = await obj.add_variable(node(ns, self.prefix, "late"), "late", 0,
+                                                    ua.VariantType.Int64)
         await obj.add_method(node(ns, self.prefix, "Step"), "Step", uamethod(self._step),
                              [ua.VariantType.Int64], [ua.VariantType.Int64])
 
@@ -124,6 +136,15 @@ class ServedPlant:
             for sig, v in zip(m.outputs, truth.y, strict=True):
                 await self._set(("simulation", "outputs", sig.name), v)
         await self.nodes["sample"].write_value(self.k, ua.VariantType.Int64)
+        self.began = datetime.now(UTC)
+
+    async def commanded(self) -> bool:
+        """A command was written since the current sample was published."""
+        for sig in self.model.inputs:
+            dv = await self.nodes[f"inputs.{sig.name}"].read_data_value()
+            if dv.ServerTimestamp is not None and dv.ServerTimestamp >= self.began:
+                return True
+        return False
 
     async def advance(self) -> None:
         """Sample ``k`` with the commands written now; the plant moves to ``k + 1``."""
@@ -133,7 +154,15 @@ class ServedPlant:
             await self._advance()
 
     async def _advance(self) -> None:
-        u = [float(await self.nodes[f"inputs.{s.name}"].read_value()) for s in self.model.inputs]
+        commands = [await self.nodes[f"inputs.{s.name}"].read_data_value()
+                    for s in self.model.inputs]
+        if self.pace == "realtime" and any(
+                dv.ServerTimestamp is None or dv.ServerTimestamp < self.began for dv in commands):
+            self.late += 1  # the site wrote nothing while this sample was current
+            await self.nodes["late"].write_value(self.late, ua.VariantType.Int64)
+            log.warning("%s sample %d: no command written during it (%d late)", self.prefix,
+                        self.k, self.late)
+        u = [float(dv.Value.Value) for dv in commands]
         if not all(math.isfinite(v) for v in u):  # a plant holds its valves on nonsense
             log.warning("%s sample %d: non-finite command %s held at the last positions",
                         self.prefix, self.k, u)
@@ -176,7 +205,9 @@ class PlantServer:
         where = f"[{host}]" if ":" in host else host  # an IPv6 address in a URL
         self.url = f"opc.tcp://{where}:{port}/cloudapc"
         self.pace, self.speed = pace, speed
-        self.plants = [ServedPlant(scenario, instance_name(self.model.name, i), pace)
+        self.period_s = scenario.model.dt * SECONDS[scenario.model.time_unit] / speed
+        self.plants = [ServedPlant(scenario, instance_name(self.model.name, i), pace,
+                                   self.period_s if pace == "realtime" else 0.0)
                        for i in range(instances)]
         self.server = Server()
 
@@ -195,9 +226,13 @@ class PlantServer:
             await plant.begin()
 
     async def run(self) -> None:
-        """Serve until cancelled; in real time, advance every sample time over ``speed``."""
-        period = self.model.dt * SECONDS[self.model.time_unit] / self.speed
+        """Serve until cancelled; in real time, advance every sample time over ``speed``, from
+        the first command a site writes (the plant waits at sample 0 for its site)."""
+        period = self.period_s
         loop = asyncio.get_running_loop()
+        if self.pace == "realtime":
+            while not any([await p.commanded() for p in self.plants]):
+                await asyncio.sleep(0.005)
         t0, k = loop.time(), 0
         while True:
             if self.pace == "realtime" and k < self.scenario.n_samples:

@@ -66,8 +66,13 @@ class CloudLoop:
 
     def __init__(self, scenario: Scenario, sessions: Sequence[Session], initial: str,
                  compete: bool, recorder: RunRecorder | None, ratings: RatingBook | None,
-                 spec: PlantSpec | None = None) -> None:
+                 spec: PlantSpec | None = None, start: int = 0, oracle: bool = True) -> None:
+        """``start``: the first sample the site reports (a cloud that restarted takes a
+        site's run up where the site is; the shadows start from the site's reading).
+        ``oracle``: replay each horizon on the true plant where the site knows it and the
+        scenario asks for it (not for a plant in real time: a replay takes seconds)."""
         self.started = time.perf_counter()
+        self.start = start
         self.scenario = sc = scenario
         self.model = model = sc.model
         self.sessions = list(sessions)
@@ -96,9 +101,11 @@ class CloudLoop:
         #: each horizon replayed on the true plant (docs/oracle.md): a simulation's only, made
         #: at the first report, which says whether the site knows the truth
         self.oracle: Oracle | None = None
+        self.replays = oracle
 
         self.bank = ShadowBank(sc, [s.name for s in sessions] if compete else [])
         self.shadows = self.bank.names
+        self.bank.resync_due = start > 0
         self.acc = {s.name: IndexAccumulator(sc.W_e, sc.W_u, sc.Psi) for s in sessions}
         self.clamps = dict.fromkeys(self.by_name, 0)
         self.excluded: set[str] = set()  # a verdict this horizon: no more ticks until restart
@@ -113,7 +120,7 @@ class CloudLoop:
         self.Y = np.full((N + 1, model.n_y), np.nan)  # the true outputs (else the checked)
         self.U = np.full((N, model.n_u), np.nan)
         self.Y_site = np.full((N + 1, model.n_y), np.nan)
-        self.active_log: list[str] = []
+        self.active_log: list[str] = [""] * start  # "": a sample before this cloud's
         self.horizons: list[HorizonRecord] = []
         self.events: list[Event] = []
         self.clock = _Clock()
@@ -151,10 +158,10 @@ class CloudLoop:
         """The site's report of sample ``k``: what it did over ``k - 1`` taken in, then the
         move for ``k`` (None after the last sample)."""
         k = rep.k
-        if rep.acted is not None:
-            self.acted(rep)
-        elif k == 0:
+        if k == self.start:
             self.first(rep)
+        elif rep.acted is not None:
+            self.acted(rep)
         if k >= self.N:
             self.Y_site[k] = rep.y
             return None
@@ -184,8 +191,10 @@ class CloudLoop:
         """The run's first report: the outputs it starts from; the oracle where the site knows
         the truth (a simulation)."""
         sc = self.scenario
-        self.Y[0] = rep.truth_y if rep.truth_y is not None else rep.y
-        if self.compete and sc.selector.oracle and rep.truth_x is not None:
+        self.Y[rep.k] = rep.truth_y if rep.truth_y is not None else rep.y
+        self.u_applied = list(rep.u_prev)
+        if (self.compete and self.replays and sc.selector.oracle and rep.truth_x is not None
+                and rep.k == 0):
             self.oracle = Oracle(sc, sc.true_plant, self.policy, self.budget, self.d, self.r)
 
     def acted(self, rep: SiteReport) -> None:
@@ -328,7 +337,7 @@ class CloudLoop:
                          and self.initial not in self.retired)
             decision = Decision(winner=self.initial if give_back else self.active,
                                 handover=give_back)
-        ran = self.active_log[h * Ne:(h + 1) * Ne]  # the controller that ran most of it
+        ran = [a for a in self.active_log[h * Ne:(h + 1) * Ne] if a]  # who ran most of it
         record = HorizonRecord(index=h, start=h * self.scenario.horizon_h,
                                end=(h + 1) * self.scenario.horizon_h,
                                active=max(dict.fromkeys(ran), key=ran.count),

@@ -18,6 +18,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Literal, Protocol
 
+import numpy as np
+
 from cloudapc.model.spec import plant_spec
 from cloudapc.protocol import Observation, PlantSpec
 from cloudapc.records import Acted, CloudMove, Event, EventKind, SiteReport
@@ -73,6 +75,12 @@ class SiteLoop:
         self.acted: Acted | None = None  # the last sample's, for the next report
         self.seen: Reading | None = None
         self.obs: Observation | None = None
+        # the site's own record of the run: the outputs (true, where a simulation says; else
+        # as checked), the inputs applied, who drove each sample, and every event of the site
+        self.Y = np.full((self.N + 1, model.n_y), np.nan)
+        self.U = np.full((self.N, model.n_u), np.nan)
+        self.active_log: list[str] = []
+        self.events: list[Event] = []
 
     def event(self, events: list[Event], k: int, kind: EventKind, controller: str,
               detail: str = "", verdict: str | None = None, active: bool = False) -> None:
@@ -89,6 +97,7 @@ class SiteLoop:
         sensed = self.plant.sense(N)
         y = self.monitor.sensors(sensed.y, self.u_applied, self.tracker.d).y
         truth = self.plant.truth()
+        self.Y[N] = y if truth is None else truth.y
         report = SiteReport(N, tuple(y), self.monitor.faulty, tuple(self.u_applied), None,
                             self.link_down, None if truth is None else tuple(truth.x),
                             None if truth is None else tuple(truth.y), (), self.acted)
@@ -122,6 +131,8 @@ class SiteLoop:
         truth = self.plant.truth()
         if truth is None:  # a real plant: a hard bound is watched on the checked readings
             self.bound_check(events, k, seen.y)
+        self.Y[k] = seen.y if truth is None else truth.y
+        self.events.extend(events)
         d = sensed.d if self.scenario.disturbance_measured else None
         self.tracker.sense(k, seen.y, self.u_applied, bool(seen.faulty & self.output_names),
                            bool(seen.faulty) or self.link_down, d)
@@ -176,6 +187,9 @@ class SiteLoop:
         after = self.plant.truth()
         if after is not None:
             self.bound_check(events, k + 1, after.y)
+        self.U[k] = moved
+        self.active_log.append(self.active)
+        self.events.extend(events)
         self.acted = Acted(k, self.active, fallback, clamped, self.monitor.faulty,
                            tuple(events))
 

@@ -4,14 +4,17 @@
 Where each signal lives on the server is a :class:`NodeMap`, as ``cloudapc-market plant serve``
 lays it out (:func:`served_map`). Each sample is three requests: the readings (one read of
 every node), the move (one write of every command), and the plant's ``Step`` method, which
-advances the simulation one sample. For now the gateway runs a stepped, simulated plant only:
-it is what makes a run through real processes the simulation's to the last bit. A real
-plant (its own node ids, no truth, its own pace) comes with the site process of issue 15.
+advances the simulation one sample: a stepped run through real processes is the simulation's
+to the last bit. A plant in real time (``plant serve --speed N``) moves by its own clock: the
+site waits for each sample, writes its move while the sample is current, and the plant counts
+the samples it got no move in (``late``). For now the gateway runs a simulated plant, whose
+node ids it knows; a real plant's own node ids are not mapped yet (docs/deployment.md).
 """
 
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -38,6 +41,8 @@ class NodeMap:
     disturbances: dict[str, str]
     sample: str
     mode: str
+    period: str
+    late: str
     plant: str  # the plant object, parent of ``step``
     step: str
     true_states: dict[str, str]
@@ -64,7 +69,8 @@ def served_map(model: PlantModel, ns: int, measured: bool, instance: int = 0) ->
         positions={s.name: node(ns, p, "inputs", s.name, "position") for s in model.inputs},
         disturbances=({s.name: node(ns, p, "disturbances", s.name) for s in model.disturbances}
                       if measured else {}),
-        sample=node(ns, p, "sample"), mode=node(ns, p, "mode"), plant=node(ns, p),
+        sample=node(ns, p, "sample"), mode=node(ns, p, "mode"), period=node(ns, p, "period"),
+        late=node(ns, p, "late"), plant=node(ns, p),
         step=node(ns, p, "Step"),
         true_states={s.name: node(ns, p, "simulation", "states", s.name) for s in model.states},
         true_outputs={s.name: node(ns, p, "simulation", "outputs", s.name)
@@ -72,13 +78,17 @@ def served_map(model: PlantModel, ns: int, measured: bool, instance: int = 0) ->
 
 
 class OpcUaGateway:
-    """Copy ``instance`` of the stepped, simulated plant ``plant serve`` serves at ``url``."""
+    """Copy ``instance`` of the simulated plant ``plant serve`` serves at ``url``: stepped,
+    or with ``realtime`` also one that runs by its own clock."""
 
     def __init__(self, url: str, model: PlantModel, measured: bool, instance: int = 0,
-                 timeout_s: float = 10.0) -> None:
+                 timeout_s: float = 10.0, realtime: bool = False) -> None:
         from asyncua import sync  # imported here: only a site on OPC UA needs it
 
         self.model, self.measured, self.url = model, measured, url
+        self.read_ns: list[int] = []  # what each read and each write of the plant took
+        self.write_ns: list[int] = []
+        self.busy_s: list[float] = []  # real time: from seeing a sample to its move written
         self.client = sync.Client(url, timeout=timeout_s)
         try:
             self.client.connect()
@@ -96,12 +106,21 @@ class OpcUaGateway:
             raise PlantLinkError(f"{url} serves no {what} {model.name!r} (`plant serve "
                                  f"--instances N` serves N copies): {exc or type(exc).__name__}"
                                  ) from None
-        if got["mode"] != "stepped":
+        self.pace = str(got["mode"])
+        if self.pace != "stepped" and not realtime:
             self.close()
-            raise PlantLinkError(f"the plant at {url} runs in {got['mode']!r} time: running "
-                                 f"on it needs `plant serve --stepped` (real time comes with "
-                                 f"the site process)")
+            raise PlantLinkError(f"the plant at {url} runs in {self.pace!r} time: `compete "
+                                 f"--plant` needs `plant serve --stepped` (a plant in real time "
+                                 f"is the site process's: `cloudapc-market site`)")
+        self.period_s = float(got["period"])
+        if self.pace != "stepped" and not (self.period_s > 0):
+            self.close()
+            raise PlantLinkError(f"the plant at {url} runs in real time with a period of "
+                                 f"{self.period_s} s")
         self.k_read = int(got["sample"])
+        self.seen_at = time.monotonic()  # when the site first saw the plant at k_read
+        #: real time: the samples the site found the plant already past (it fell behind)
+        self.behind: list[int] = []
 
     def _prepare(self, m: NodeMap) -> None:
         get = self.client.get_node
@@ -121,6 +140,8 @@ class OpcUaGateway:
             want(f"p:{s.name}", m.positions[s.name])
         want("sample", m.sample)
         want("mode", m.mode)
+        want("period", m.period)
+        want("late", m.late)
         for s in self.model.states:
             want(f"x:{s.name}", m.true_states[s.name])
         for s in self.model.outputs:
@@ -131,8 +152,10 @@ class OpcUaGateway:
     def _read(self, strict: bool = False) -> dict[str, Any]:
         """Every node in one request. A signal whose status is not Good reads as NaN (the site
         finds it faulty); the counter and pace must be Good, and with ``strict`` every node."""
+        t0 = time.perf_counter_ns()
         try:
             values = self.client.read_attributes(self._nodes)
+            self.read_ns.append(time.perf_counter_ns() - t0)
         except Exception as exc:
             raise PlantLinkError(f"the plant at {self.url} did not answer a read: "
                                  f"{exc or type(exc).__name__}") from None
@@ -143,7 +166,7 @@ class OpcUaGateway:
                 raise PlantLinkError(f"node {node_.nodeid.to_string()} ({name}) reads "
                                      f"{dv.StatusCode.name}")
             v = dv.Value.Value if dv.Value is not None else None
-            if name in ("sample", "mode"):
+            if name in ("sample", "mode", "period", "late"):
                 if not good or v is None:
                     raise PlantLinkError(f"the plant at {self.url}: its {name} reads "
                                          f"{dv.StatusCode}")
@@ -156,11 +179,47 @@ class OpcUaGateway:
     def _floats(self, prefix: str, names: Sequence[str]) -> list[float]:
         return [self.last[f"{prefix}:{n}"] for n in names]
 
+    @property
+    def late(self) -> int:
+        """Real time: the samples the plant got no move in, as it counted them."""
+        return int(self.last["late"])
+
+    def _reread(self) -> None:
+        """Read again; where the plant has moved on, the sample began at the latest when this
+        read started (taken as its start: an estimate early by at most one read, never late,
+        so that the wait for the next sample cannot creep behind the plant's clock)."""
+        before, started = self.k_read, time.monotonic()
+        self._read()
+        self.k_read = int(self.last["sample"])
+        if self.k_read != before:
+            self.seen_at = started
+
+    def _wait_for(self, k: int) -> None:
+        """Real time: read until the plant is at sample ``k`` or past it: asleep until just
+        before the sample is due, then a read every 1 % of the period. PlantLinkError if its
+        clock stops."""
+        period = self.period_s
+        due = self.seen_at + (k - self.k_read) * period
+        give_up = time.monotonic() + (k - self.k_read + 5) * period + 10.0
+        time.sleep(max(0.0, due - 0.05 * period - time.monotonic()))
+        self._reread()
+        while self.k_read < k:
+            if time.monotonic() > give_up:
+                raise PlantLinkError(f"the plant at {self.url} stopped at sample "
+                                     f"{self.k_read}: its clock no longer runs")
+            time.sleep(period / 100)
+            self._reread()
+
     def sense(self, k: int) -> Sensed:
-        if self.k_read != k:
+        if self.pace != "stepped":
+            if self.k_read < k:
+                self._wait_for(k)
+            if self.k_read > k:  # the plant moved on before the site was ready for it
+                self.behind.append(k)
+        elif self.k_read != k:
             self._read()
             self.k_read = int(self.last["sample"])
-        if self.k_read != k:
+        if self.pace == "stepped" and self.k_read != k:
             raise PlantLinkError(f"the plant is at sample {self.k_read}, the site at {k}: "
                                  f"another site is driving it, or it was restarted")
         d = (self._floats("d", [s.name for s in self.model.disturbances])
@@ -168,16 +227,24 @@ class OpcUaGateway:
         return Sensed(self._floats("y", [s.name for s in self.model.outputs]), d)
 
     def act(self, k: int, u: Sequence[float]) -> list[float]:
-        """Write the move, then ``Step(k)``: the plant refuses a step for any other sample, so
-        a move never reaches a sample it was not made for."""
+        """Write the move; stepped, then ``Step(k)`` (the plant refuses a step for any other
+        sample, so a move never reaches a sample it was not made for); in real time, wait for
+        the plant to move on. Where the actuators were over the sample, read back."""
+        t0 = time.perf_counter_ns()
         try:
             self.client.write_values(self._commands, [float(v) for v in u])
-            self._plant_node.call_method(self._step, k)
+            self.write_ns.append(time.perf_counter_ns() - t0)
+            self.busy_s.append(time.monotonic() - self.seen_at)
+            if self.pace == "stepped":
+                self._plant_node.call_method(self._step, k)
         except Exception as exc:
             raise PlantLinkError(f"the plant at {self.url} refused the move for sample {k}: "
                                  f"{exc or type(exc).__name__}") from None
-        self._read()
-        self.k_read = int(self.last["sample"])
+        if self.pace == "stepped":
+            self._read()
+            self.k_read = int(self.last["sample"])
+        else:
+            self._wait_for(k + 1)
         return self._floats("p", [s.name for s in self.model.inputs])
 
     def truth(self) -> Truth:

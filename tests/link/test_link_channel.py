@@ -10,7 +10,7 @@ import logging
 import os
 import stat
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -26,9 +26,35 @@ from cloudapc.link.certs import (
     site_name,
 )
 from cloudapc.link.channel import CloudListener, LinkDown, SiteLink
-from cloudapc.link.messages import Hello, Move, Report
+from cloudapc.link.messages import Hello, Move, Report, Welcome
+from cloudapc.records import CloudMove, SiteReport
 
 Y, U = (10.0, 1.4), (600.0, 150.0)
+Answer = Callable[[str, Report], tuple[str, tuple[float, ...] | None]]
+
+
+class Service:
+    """A cloud that welcomes a site at the sample it says and answers each report with what
+    ``answer`` gives."""
+
+    def __init__(self, answer: Answer) -> None:
+        self.answer_of = answer
+
+    def hello(self, site: str, hello: Hello) -> int:
+        return hello.k
+
+    def answer(self, site: str, report: Report) -> CloudMove:
+        controller, u = self.answer_of(site, report)
+        return CloudMove(report.k, controller, u)
+
+
+def listen(keys: dict[str, Identity], answer: Answer) -> CloudListener:
+    return CloudListener("127.0.0.1", 0, keys["cloud"], {"tank"}, Service(answer))
+
+
+def report(k: int, y: tuple[float, ...] = Y, d: tuple[float, ...] | None = None
+           ) -> SiteReport:
+    return SiteReport(k, y, frozenset(), U, d, False, None, None, (), None)
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +77,7 @@ def cloud(keys: dict[str, Identity]) -> Iterator[CloudListener]:
     def answer(site: str, r: Report) -> tuple[str, tuple[float, ...] | None]:
         return "lmpc", tuple(v + 1.0 for v in r.u_prev)
 
-    listener = CloudListener("127.0.0.1", 0, keys["cloud"], {"tank"}, answer).start()
+    listener = listen(keys, answer).start()
     yield listener
     listener.close()
 
@@ -66,8 +92,8 @@ def test_a_known_site_gets_the_move_for_each_sample(cloud: CloudListener,
     site.dial(0)
     try:
         for k in range(3):
-            move = site.exchange(k, Y, (), U, (1.5,), deadline_s=5.0)
-            assert move is not None and (move.k, move.seq) == (k, k + 1)
+            move = site.exchange(report(k, d=(1.5,)), deadline_s=5.0)
+            assert move is not None and move.k == k  # numbered 1, 2, 3: in sequence
             assert move.controller == "lmpc" and move.u == (601.0, 151.0)
     finally:
         site.close()
@@ -100,7 +126,7 @@ def test_an_unknown_site_is_refused_and_logged(cloud: CloudListener, keys: dict[
     with caplog.at_level(logging.WARNING, logger="cloudapc.link"):
         with pytest.raises(LinkDown, match="unknown site"):  # at its hello, or its report
             site.dial(0)
-            site.exchange(0, Y, (), U, None, deadline_s=5.0)
+            site.exchange(report(0), deadline_s=5.0)
     assert cloud.refused.reasons == ["127.0.0.1: refused: unknown site 'site:other'"]
     assert "unknown site 'site:other'" in caplog.text
 
@@ -110,6 +136,7 @@ def _raw(cloud: CloudListener, keys: dict[str, Identity]):  # type: ignore[no-un
     conn = connect(_url(cloud), ssl=site_context(keys["tank"]), compression=None, proxy=None,
                    legacy=True)
     conn.send(Hello(site="tank", scenario="case-study", k=0).model_dump_json())
+    assert Welcome.model_validate_json(conn.recv(timeout=5)).k == 0
     return conn
 
 
@@ -146,7 +173,7 @@ def test_the_site_refuses_a_move_for_another_sample_and_a_replayed_one(
     def answer(site: str, r: Report) -> tuple[str, tuple[float, ...] | None]:
         return "lmpc", U
 
-    listener = CloudListener("127.0.0.1", 0, keys["cloud"], {"tank"}, answer)
+    listener = listen(keys, answer)
     original = listener._serve_site
 
     def wrong(conn, name, k):  # type: ignore[no-untyped-def]
@@ -166,9 +193,9 @@ def test_the_site_refuses_a_move_for_another_sample_and_a_replayed_one(
     site = SiteLink(f"wss://127.0.0.1:{listener.port}", keys["tank"], "tank", "case-study")
     try:
         site.dial(0)
-        assert site.exchange(0, Y, (), U, None, deadline_s=5.0) is None
-        assert site.exchange(1, Y, (), U, None, deadline_s=5.0) is None
-        assert site.exchange(2, Y, (), U, None, deadline_s=5.0) is None
+        assert site.exchange(report(0), deadline_s=5.0) is None
+        assert site.exchange(report(1), deadline_s=5.0) is None
+        assert site.exchange(report(2), deadline_s=5.0) is None
     finally:
         site.close()
         listener.close()
@@ -183,11 +210,11 @@ def test_no_move_by_the_deadline_is_no_move(keys: dict[str, Identity]) -> None:
         time.sleep(0.5)
         return "lmpc", U
 
-    listener = CloudListener("127.0.0.1", 0, keys["cloud"], {"tank"}, slow).start()
+    listener = listen(keys, slow).start()
     site = SiteLink(f"wss://127.0.0.1:{listener.port}", keys["tank"], "tank", "case-study")
     try:
         site.dial(0)
-        assert site.exchange(0, Y, (), U, None, deadline_s=0.05) is None
+        assert site.exchange(report(0), deadline_s=0.05) is None
         assert site.refused.reasons == ["cloud: refused: no move for sample 0 within 0.05 s"]
     finally:
         site.close()
@@ -232,11 +259,11 @@ def test_the_operator_makes_the_keys_with_the_projects_commands(tmp_path: Path) 
     me = Identity(ops / "site_tank.pem", ops / "site_tank.key", ops / "ca.pem")
     cloud_id = Identity(ops / "cloud.pem", ops / "cloud.key", ops / "ca.pem")
     listener = CloudListener("127.0.0.1", 0, cloud_id, {"tank"},
-                             lambda s, r: ("local-pi", None)).start()
+                             Service(lambda s, r: ("local-pi", None))).start()
     try:  # the keys the commands made carry a real link
         site = SiteLink(f"wss://127.0.0.1:{listener.port}", me, "tank", "case-study")
         site.dial(0)
-        move = site.exchange(0, Y, (), U, None, deadline_s=5.0)
+        move = site.exchange(report(0), deadline_s=5.0)
         assert move is not None and move.controller == "local-pi" and move.u is None
         site.close()
     finally:
@@ -254,11 +281,11 @@ def test_after_a_late_move_the_site_takes_the_next_ones(keys: dict[str, Identity
             time.sleep(0.3)
         return "lmpc", (float(r.k), 0.0)
 
-    listener = CloudListener("127.0.0.1", 0, keys["cloud"], {"tank"}, once_slow).start()
+    listener = listen(keys, once_slow).start()
     site = SiteLink(f"wss://127.0.0.1:{listener.port}", keys["tank"], "tank", "case-study")
     try:
         site.dial(0)
-        got = [site.exchange(k, Y, (), U, None, deadline_s=0.1 if k == 1 else 5.0)
+        got = [site.exchange(report(k), deadline_s=0.1 if k == 1 else 5.0)
                for k in range(5)]
     finally:
         site.close()
@@ -274,9 +301,9 @@ def test_a_report_the_site_could_not_send_does_not_wedge_the_cloud(
     site = SiteLink(_url(cloud), keys["tank"], "tank", "case-study")
     site.dial(0)
     try:
-        assert site.exchange(0, Y, (), U, None, deadline_s=5.0) is not None
-        assert site.exchange(1, (float("nan"), 1.4), (), U, None, deadline_s=5.0) is None
-        move = site.exchange(2, Y, (), U, None, deadline_s=5.0)  # the cloud resyncs to 2
+        assert site.exchange(report(0), deadline_s=5.0) is not None
+        assert site.exchange(report(1, (float("nan"), 1.4)), deadline_s=5.0) is None
+        move = site.exchange(report(2), deadline_s=5.0)  # the cloud resyncs to 2
         assert move is not None and move.k == 2
     finally:
         site.close()
@@ -290,12 +317,12 @@ def test_a_sites_new_connection_replaces_its_old_one(cloud: CloudListener,
     first = SiteLink(_url(cloud), keys["tank"], "tank", "case-study")
     second = SiteLink(_url(cloud), keys["tank"], "tank", "case-study")
     first.dial(0)
-    assert first.exchange(0, Y, (), U, None, deadline_s=5.0) is not None
+    assert first.exchange(report(0), deadline_s=5.0) is not None
     second.dial(1)
     try:
-        assert second.exchange(1, Y, (), U, None, deadline_s=5.0) is not None
+        assert second.exchange(report(1), deadline_s=5.0) is not None
         with pytest.raises(LinkDown, match="lost"):
-            first.exchange(1, Y, (), U, None, deadline_s=5.0)
+            first.exchange(report(1), deadline_s=5.0)
     finally:
         first.close()
         second.close()

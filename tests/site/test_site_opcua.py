@@ -118,17 +118,25 @@ def test_the_plant_publishes_units_ranges_and_refuses_a_stale_step(served: str) 
                 0, ua.VariantType.Int64)))
 
 
-def test_in_real_time_the_plant_moves_on_by_itself_and_compete_will_not_drive_it() -> None:
+def test_in_real_time_the_plant_waits_for_its_site_then_moves_on_by_itself() -> None:
+    """A plant in real time stands at sample 0 until a command is written, then moves every
+    period whatever the site does, counting each sample no command was written in; ``compete
+    --plant`` will not drive it (the site process does)."""
     proc, url = _serve("--speed", "360")  # 7.2 s / 360 = 20 ms a sample, 60 s in all
     try:
         with sync.Client(url) as client:
-            node = client.get_node(served_map(CASE_STUDY.model,
-                                              client.get_namespace_index(PLANT_URI),
-                                              True).sample)
-            first = node.read_value()
+            nodes = served_map(CASE_STUDY.model, client.get_namespace_index(PLANT_URI), True)
+            sample, late = client.get_node(nodes.sample), client.get_node(nodes.late)
+            assert client.get_node(nodes.period).read_value() == pytest.approx(0.02)
+            time.sleep(0.3)
+            assert sample.read_value() == 0  # waiting for its site
+            client.get_node(nodes.inputs["q_i"]).write_value(ua.DataValue(ua.Variant(
+                600.0, ua.VariantType.Double)))
             time.sleep(0.5)
-            assert node.read_value() >= first + 5
-        with pytest.raises(PlantLinkError, match="runs in 'realtime' time: running on it "
+            moved, missed = sample.read_value(), late.read_value()
+            assert moved >= 10
+            assert moved - 2 <= missed <= moved  # one command, in sample 0: the rest late
+        with pytest.raises(PlantLinkError, match="runs in 'realtime' time: `compete --plant` "
                                                  "needs `plant serve --stepped`"):
             OpcUaGateway(url, CASE_STUDY.model, True)
     finally:

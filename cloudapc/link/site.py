@@ -1,0 +1,106 @@
+"""The site's end of the real link (``SiteLoop``'s ``CloudLink``, docs/deployment.md): the
+connection of ``channel.py`` kept up, its reports kept until the cloud answers them.
+
+The site never waits for the link. The first connection is made before the run starts (a run
+begins with the cloud); after a loss the site dials again in the background, once every
+``redial_s``, while its local PI keeps the plant. Every report is kept until a move for it (or
+a later sample) arrives: when the link is back, the cloud says where it stopped and the site
+sends what it missed first (a cloud that restarted has lost its run and wants none of them).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+from cloudapc.link.channel import LinkDown, SiteLink
+from cloudapc.records import CloudMove, SiteReport
+
+log = logging.getLogger("cloudapc.link")
+
+
+class RemoteLink:
+    """``link``, with a watchdog ``deadline_s`` for each sample's move."""
+
+    def __init__(self, link: SiteLink, deadline_s: float, redial_s: float = 1.0) -> None:
+        self.link, self.deadline_s, self.redial_s = link, deadline_s, redial_s
+        self.up = False
+        self.kept: list[SiteReport] = []  # not yet answered by the cloud
+        self.sent = 0  # how many of them went out on this connection
+        self.dialer: threading.Thread | None = None
+        self.welcomed: int | None = None  # a background dial got through: the sample wanted
+        self.last_dial = -float("inf")
+        self.why = ""  # why the link is down, the last time it was
+        self.losses = 0
+        self.round_ns: list[int] = []  # each sample's report-to-move round trip
+
+    def connect(self, k: int, timeout_s: float) -> None:
+        """The first connection, at sample ``k``: dialled until it is up or ``timeout_s`` has
+        passed (LinkDown, with the last reason)."""
+        end = time.monotonic() + timeout_s
+        while True:
+            try:
+                self.link.dial(k)
+                self.up, self.sent = True, 0
+                return
+            except LinkDown as exc:
+                if time.monotonic() + self.redial_s > end:
+                    raise
+                log.info("site: %s; dialling again", exc)
+                time.sleep(self.redial_s)
+
+    def down(self, k: int) -> bool:
+        if self.welcomed is not None:  # the background dial got through: from what it wants
+            want, self.welcomed = self.welcomed, None
+            self.kept = [r for r in self.kept if r.k >= want]
+            self.up, self.sent = True, 0
+            log.warning("site: the link to the cloud is back at sample %d (the cloud "
+                        "wants sample %d on)", k, want)
+        if self.up:
+            return False
+        now = time.monotonic()
+        if (self.dialer is None or not self.dialer.is_alive()) and (
+                now - self.last_dial >= self.redial_s):
+            self.last_dial = now
+            self.dialer = threading.Thread(target=self._dial, args=(k,), daemon=True,
+                                           name="cloudapc-site-dial")
+            self.dialer.start()
+        return True
+
+    def _dial(self, k: int) -> None:
+        try:
+            self.welcomed = self.link.dial(k)
+        except LinkDown as exc:
+            self.why = str(exc)
+
+    def exchange(self, report: SiteReport) -> CloudMove | None:
+        self.kept.append(report)
+        if not self.up or report.link_down:
+            return None
+        try:
+            while self.sent < len(self.kept) - 1:  # what the cloud missed, first
+                self.link.send(self.kept[self.sent])
+                self.sent += 1
+            self.sent += 1
+            t0 = time.perf_counter_ns()
+            move = self.link.exchange(report, self.deadline_s)
+            if move is not None:
+                self.round_ns.append(time.perf_counter_ns() - t0)
+        except LinkDown as exc:
+            self.lost(str(exc))
+            return None
+        if move is not None:  # the cloud has answered every report up to this one
+            self.kept.clear()
+            self.sent = 0
+        return move
+
+    def lost(self, why: str) -> None:
+        self.up, self.why = False, why
+        self.losses += 1
+        self.link.close()
+        log.warning("site: %s; the local PI keeps the plant, dialling again", why)
+
+    def close(self) -> None:
+        self.link.close()
+        self.up = False

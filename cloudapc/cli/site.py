@@ -73,6 +73,9 @@ def cmd_site(args: argparse.Namespace) -> int:
                 if k % 50 == 0 or k == n - 1:
                     bar.update(task, completed=k + 1, active=site.active)
         site.finish()
+        if link.kept and not link.flush(min(30.0, args.connect_timeout)):
+            err.print(f"site: the cloud did not get the run's last {len(link.kept)} reports "
+                      f"({link.why}): its ledger leaves the run unfinished")
         summary = _summary(scenario, site, link, plant)
     finally:
         plant.close()

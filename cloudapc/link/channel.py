@@ -205,6 +205,10 @@ class CloudService(Protocol):
         plant). Raise Refused for a report the cloud will not take."""
         ...
 
+    def settle(self, site: str) -> None:
+        """The move has gone out: the work that can wait for the next report (the ledger)."""
+        ...
+
 
 class CloudListener:
     """The cloud's end: listens on ``host:port`` with the keys ``me`` for the ``sites`` it
@@ -252,6 +256,11 @@ class CloudListener:
             self.refused.refuse(f"site {name}", str(exc) or "no hello")
             conn.close(1008, "bad hello")
             return
+        except Exception as exc:  # the cloud could not start its run: the site is told
+            log.exception("site %s: its run could not start", name)
+            self.refused.refuse(f"site {name}", f"its run could not start: {exc}"[:300])
+            conn.close(1011, "the cloud could not start the run")
+            return
         try:
             self._serve_site(conn, name, k)
         finally:
@@ -276,8 +285,13 @@ class CloudListener:
                 self.refused.refuse(f"site {name}", str(exc))
                 continue
             if move is not None:
-                conn.send(Move(seq=seq.next(), k=msg.k, controller=move.controller, u=move.u,
-                               fallback=move.fallback).model_dump_json())
+                try:
+                    conn.send(Move(seq=seq.next(), k=msg.k, controller=move.controller,
+                                   u=move.u, fallback=move.fallback).model_dump_json())
+                except ConnectionClosed:  # the site is gone: it keeps its reports to resend
+                    return
+                finally:
+                    self.service.settle(name)
             k = msg.k + 1
 
     def close(self) -> None:

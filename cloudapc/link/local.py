@@ -6,25 +6,34 @@ each report marked as lived without it, so that it scores nothing over them; the
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
+from typing import Protocol
 
 from cloudapc.model import PlantModel
 from cloudapc.records import CloudMove, SiteReport
 from cloudapc.site.faults import FaultInjector, FaultLike
 
 
-class InProcessLink:
-    """``answer``: the cloud's half (``CloudLoop.sample``); ``faults``: the scenario's, of
-    which this link takes ``link-loss``."""
+class Cloud(Protocol):
+    """The cloud's half of the loop (``cloudapc/runtime/cloud.py``)."""
 
-    def __init__(self, answer: Callable[[SiteReport], CloudMove | None], model: PlantModel,
-                 faults: Sequence[FaultLike]) -> None:
-        self.answer = answer
+    def sample(self, report: SiteReport) -> CloudMove | None: ...
+
+    def settle(self) -> None: ...
+
+
+class InProcessLink:
+    """``cloud``: the cloud's half; ``faults``: the scenario's, of which this link takes
+    ``link-loss``."""
+
+    def __init__(self, cloud: Cloud, model: PlantModel, faults: Sequence[FaultLike]) -> None:
+        self.cloud = cloud
         self.faults = FaultInjector(model, faults)
 
     def down(self, k: int) -> bool:
         return self.faults.link_down(k)
 
     def exchange(self, report: SiteReport) -> CloudMove | None:
-        move = self.answer(report)
+        move = self.cloud.sample(report)
+        self.cloud.settle()  # the move is the site's once this returns
         return None if report.link_down else move

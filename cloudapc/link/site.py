@@ -10,6 +10,7 @@ sends what it missed first (a cloud that restarted has lost its run and wants no
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 import time
@@ -94,6 +95,27 @@ class RemoteLink:
             self.kept.clear()
             self.sent = 0
         return move
+
+    def flush(self, timeout_s: float) -> bool:
+        """After the run: the reports the cloud has not answered, the last one included,
+        delivered if the cloud still holds the run and can be reached within ``timeout_s``;
+        whether it took them."""
+        end = time.monotonic() + timeout_s
+        while self.kept and time.monotonic() < end:
+            last = self.kept[-1]
+            if not self.up:
+                try:
+                    want = self.link.dial(last.k)
+                except LinkDown as exc:
+                    self.why = str(exc)
+                    time.sleep(min(self.redial_s, max(0.0, end - time.monotonic())))
+                    continue
+                self.kept = [r for r in self.kept if r.k >= want]
+                self.up, self.sent = True, 0
+            self.kept.pop()  # sent again, as lived with the link up to the end
+            if self.exchange(dataclasses.replace(last, link_down=False)) is not None:
+                return True
+        return not self.kept
 
     def lost(self, why: str) -> None:
         self.up, self.why = False, why

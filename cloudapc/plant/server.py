@@ -135,8 +135,8 @@ class ServedPlant:
                 await self._set(("simulation", "states", sig.name), v)
             for sig, v in zip(m.outputs, truth.y, strict=True):
                 await self._set(("simulation", "outputs", sig.name), v)
+        self.began = datetime.now(UTC)  # before the counter: a site quick to write is in time
         await self.nodes["sample"].write_value(self.k, ua.VariantType.Int64)
-        self.began = datetime.now(UTC)
 
     async def commanded(self) -> bool:
         """A command was written since the current sample was published."""

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -136,6 +137,8 @@ class CloudLoop:
         self.paused = 0             # samples of this horizon the shadows were not scored
         self.pause = False          # the last sample's shadows were not scored
         self.obs: Observation | None = None  # the last sample's real observation
+        self.unwritten: list[tuple[HorizonRecord, list[Event], list[Any], dict[str, float | None]]
+                             ] = []  # horizons closed, for the ledger (settle)
 
     def event(self, k: int, kind: EventKind, controller: str, detail: str = "",
               verdict: str | None = None, active: bool = False) -> None:
@@ -152,6 +155,12 @@ class CloudLoop:
         if name != LOCAL_PI_NAME:
             self.by_name[name].stop()
             self.excluded.add(name)
+
+    def resume_under_local_pi(self) -> None:
+        """A run taken up mid-way (``start``): the site's local PI has the plant (it lost the
+        link to the cloud before), and a controller alone gets it back at a horizon's end."""
+        self.active, self.site_fallback, self.pending_handover = LOCAL_PI_NAME, True, True
+        self.last_switch = self.start
 
     # -- one report -----------------------------------------------------------------------
     def sample(self, rep: SiteReport) -> CloudMove | None:
@@ -217,6 +226,10 @@ class CloudLoop:
             self.local.submit(Tick(k=k, shadow=None, real=self.obs, mode="handover"),
                               self.budget)
             self.local.collect()  # the site's own copy moved the plant
+        if a.controller != self.active and a.fallback is None:  # the site kept its own
+            self.event(k, "handover-held", self.active,
+                       f"the site kept {a.controller}: the move for sample {k} did not reach "
+                       f"it in time")
         self.active = a.controller
         if a.clamped:
             self.clamps[a.controller] += 1
@@ -367,9 +380,16 @@ class CloudLoop:
         self.real_record.skip(LOCAL_PI_NAME)
         new_events = self.events[self.recorded:]
         self.recorded = len(self.events)
-        if self.recorder is not None:  # the whole horizon in one transaction, as it ends
-            self.recorder.horizon(record, new_events, paid, used)
+        if self.recorder is not None:  # the whole horizon in one transaction, once the move
+            self.unwritten.append((record, new_events, paid, used))  # is out (settle)
         self.ratings.add(record, new_events, [(p.vendor, p.currency, p.amount) for p in paid])
+
+    def settle(self) -> None:
+        """Write what the last report closed into the ledger, after the move for it has gone
+        to the site: a horizon's one transaction takes longer than a sample's deadline
+        allows in real time."""
+        while self.unwritten and self.recorder is not None:
+            self.recorder.horizon(*self.unwritten.pop(0))
 
     def replay(self, k: int, winner: str) -> OracleRecord | None:
         """The oracle's replay of the horizon ending at ``k``; a session whose copy broke its
@@ -450,6 +470,7 @@ class CloudLoop:
         self.last_switch = k
 
     def result(self) -> RunResult:
+        self.settle()
         N = self.N
         return RunResult(
             scenario=self.scenario, controllers=[s.name for s in self.sessions],

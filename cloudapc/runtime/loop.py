@@ -50,7 +50,7 @@ def run(
     cloud = CloudLoop(sc, sessions, initial, compete, recorder, ratings, spec)
     if plant is None:
         plant = simulated(sc.model, sc.true_plant, cloud.d, sc.disturbance_measured, sc.faults)
-    site = SiteLoop(sc, plant, InProcessLink(cloud.sample, sc.model, sc.faults), initial,
+    site = SiteLoop(sc, plant, InProcessLink(cloud, sc.model, sc.faults), initial,
                     cloud.spec)
     for k in range(sc.n_samples):
         site.sample(k)

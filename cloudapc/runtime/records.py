@@ -45,8 +45,11 @@ class RunResult:
 
     @property
     def sse(self) -> np.ndarray:
-        """Per-output SSE over samples 1..N on the real plant (eq. min sse total), ``(n_y,)``."""
-        return sse_per_output(self.r[1:], self.y[1:])
+        """Per-output SSE over samples 1..N on the real plant (eq. min sse total), ``(n_y,)``;
+        over those the run has (a cloud that took a site's run up mid-way has no earlier
+        ones)."""
+        seen = np.isfinite(self.y[1:]).all(axis=1)
+        return sse_per_output(self.r[1:][seen], self.y[1:][seen])
 
     @property
     def sse_total(self) -> float:

@@ -74,17 +74,20 @@ class CloudService:
                           f"{self.scenario.name!r}")
         with self.lock:
             run = self.runs.get(site)
-            if run is None and hello.k >= self.scenario.n_samples:
-                raise Refused(f"its run is over (sample {hello.k}) and this cloud holds none")
-            if (run is not None and run.alone == hello.alone
-                    and run.next_k <= hello.k and hello.k > 0):
-                log.info("site %s: back at sample %d, its run goes on from %d", site, hello.k,
-                         run.next_k)
-                return run.next_k
-            if run is not None:
-                self.end(run, "failed", f"the site started again at sample {hello.k}")
-            self.runs[site] = self.start(site, hello)
-            return hello.k
+        if run is None and hello.k >= self.scenario.n_samples:
+            raise Refused(f"its run is over (sample {hello.k}) and this cloud holds none")
+        if run is not None:
+            with run.lock:  # its old connection may still be in a sample
+                if run.alone == hello.alone and run.next_k <= hello.k and hello.k > 0:
+                    log.info("site %s: back at sample %d, its run goes on from %d", site,
+                             hello.k, run.next_k)
+                    return run.next_k
+                with self.lock:
+                    self.end(run, "failed", f"the site started again at sample {hello.k}")
+        new = self.start(site, hello)  # admission and sandboxes: seconds, outside the locks
+        with self.lock:
+            self.runs[site] = new
+        return hello.k
 
     def start(self, site: str, hello: Hello) -> SiteRun:
         """A new run for ``site`` from sample ``hello.k``."""
@@ -119,6 +122,8 @@ class CloudService:
                 initial, compete = LOCAL_PI_NAME, True
             loop = CloudLoop(sc, sessions, initial, compete, recorder, book, spec,
                              start=hello.k, oracle=hello.pace == "stepped")
+            if hello.k > 0:  # the site has its local PI in control since it lost the link
+                loop.resume_under_local_pi()
         except BaseException:
             close_sessions(sessions)
             raise
@@ -136,6 +141,11 @@ class CloudService:
             rep = report.site_report(loop.dt)
             if rep.k != run.next_k:
                 raise Refused(f"a report for sample {rep.k}, this run wants {run.next_k}")
+            a = rep.acted
+            if rep.k > loop.start and (a is None or a.k != rep.k - 1
+                                       or a.controller not in loop.by_name):
+                raise Refused(f"a report for sample {rep.k} that does not say what the site "
+                              f"did over sample {rep.k - 1} with a controller of this run")
             if len(rep.y) != loop.model.n_y or len(rep.u_prev) != loop.model.n_u:
                 raise Refused(f"a report of {len(rep.y)} outputs and {len(rep.u_prev)} inputs, "
                               f"the plant has {loop.model.n_y} and {loop.model.n_u}")
@@ -154,6 +164,18 @@ class CloudService:
             if self.finished is not None:
                 self.finished(site, result)
             return CloudMove(rep.k, loop.active, None, "the run is over")
+
+    def settle(self, site: str) -> None:
+        with self.lock:
+            run = self.runs.get(site)
+        if run is None:
+            return
+        with run.lock:
+            try:
+                run.loop.settle()
+            except Exception as exc:  # the ledger could not take it: the run cannot go on
+                with self.lock:
+                    self.end(run, "failed", f"the ledger: {type(exc).__name__}: {exc}")
 
     def end(self, run: SiteRun, status: str, why: str = "",
             result: RunResult | None = None) -> None:

@@ -15,6 +15,8 @@ start, where the cloud's selector decides; the site refuses any other switch to 
 
 from __future__ import annotations
 
+import logging
+import math
 from collections.abc import Sequence
 from typing import Literal, Protocol
 
@@ -25,10 +27,19 @@ from cloudapc.protocol import Observation, PlantSpec
 from cloudapc.records import Acted, CloudMove, Event, EventKind, SiteReport
 from cloudapc.scenarios import Scenario
 from cloudapc.selector import DisturbanceTracker, output_bounds
-from cloudapc.site.gateway import PlantGateway
+from cloudapc.site.gateway import PlantGateway, Truth
 from cloudapc.site.local_pi import LOCAL_PI_NAME, LocalPI
 from cloudapc.site.monitor import Reading, SiteMonitor
 from cloudapc.site.safety import SafetyLayer
+
+log = logging.getLogger("cloudapc.site")
+
+
+def _finite(truth: Truth | None) -> Truth | None:
+    """A simulation's truth, where every value of it is a number."""
+    if truth is None or not all(math.isfinite(v) for v in (*truth.x, *truth.y)):
+        return None
+    return truth
 
 
 class CloudLink(Protocol):
@@ -94,9 +105,10 @@ class SiteLoop:
     def finish(self) -> SiteReport:
         """After the last sample: the final reading, checked, reported (no move is due)."""
         N = self.N
+        self.link_down = self.link.down(N)
         sensed = self.plant.sense(N)
         y = self.monitor.sensors(sensed.y, self.u_applied, self.tracker.d).y
-        truth = self.plant.truth()
+        truth = _finite(self.plant.truth())
         self.Y[N] = y if truth is None else truth.y
         report = SiteReport(N, tuple(y), self.monitor.faulty, tuple(self.u_applied), None,
                             self.link_down, None if truth is None else tuple(truth.x),
@@ -128,12 +140,12 @@ class SiteLoop:
                        "link to the cloud lost: no answer within the sample (watchdog)"
                        if self.link_down else "link to the cloud back")
             self.link_was_down = self.link_down
-        truth = self.plant.truth()
+        truth = _finite(self.plant.truth())
         if truth is None:  # a real plant: a hard bound is watched on the checked readings
             self.bound_check(events, k, seen.y)
         self.Y[k] = seen.y if truth is None else truth.y
+        d = self.disturbance(events, k, sensed.d)
         self.events.extend(events)
-        d = sensed.d if self.scenario.disturbance_measured else None
         self.tracker.sense(k, seen.y, self.u_applied, bool(seen.faulty & self.output_names),
                            bool(seen.faulty) or self.link_down, d)
         self.seen = seen
@@ -147,6 +159,18 @@ class SiteLoop:
                             self.acted)
         self.acted = None
         return report
+
+    def disturbance(self, events: list[Event], k: int, d: Sequence[float] | None
+                    ) -> list[float] | None:
+        """The measured disturbance at ``k`` (None where none is measured); a reading that is
+        not a number is replaced by the last one known, and said."""
+        if not self.scenario.disturbance_measured or d is None:
+            return None
+        if all(math.isfinite(v) for v in d):
+            return list(d)
+        self.event(events, k, "site-fault", "site", f"disturbance reading {list(d)}: the last "
+                   f"known one, {self.tracker.d}, stands in")
+        return list(self.tracker.d)
 
     def bound_check(self, events: list[Event], k: int, y: Sequence[float]) -> None:
         """The plant outside a hard bound under the controller in control: an incident."""
@@ -165,7 +189,7 @@ class SiteLoop:
         mode = "observe" if self.active != LOCAL_PI_NAME else (
             "handover" if self.pending else "step")
         self.pending = False
-        local = self.local_pi(k, obs, mode, events)
+        local = self.local_pi(k, obs, mode, None)
         real = local if self.active == LOCAL_PI_NAME else (
             move.u if move is not None else None)
         why, fallback = self.fallback_reason(seen, move)
@@ -177,14 +201,16 @@ class SiteLoop:
         if clamped:
             self.event(events, k, "clamp", self.active, f"{list(real)} -> {applied}",
                        active=True)
-        moved = self.plant.act(k, applied)  # where the actuators really went
-        act = self.monitor.actuators(applied, moved)
+        read = self.plant.act(k, applied)  # where the actuators really went
+        act = self.monitor.actuators(applied, read)
+        # a position that does not read as a number: the command stands in for it
+        moved = [m if math.isfinite(m) else a for m, a in zip(read, applied, strict=True)]
         for f in act.found:
             self.event(events, k, "site-fault", "site", f.text())
         for name in act.cleared:
             self.event(events, k, "fault-cleared", "site", f"{name}: follows its command again")
         self.u_applied = moved
-        after = self.plant.truth()
+        after = _finite(self.plant.truth())
         if after is not None:
             self.bound_check(events, k + 1, after.y)
         self.U[k] = moved
@@ -227,12 +253,17 @@ class SiteLoop:
             return move.fallback, "vendor"
         if move.u is None:
             return f"after a fault of {active}", "vendor"
+        unusable = self.safety.valid(move.u)
+        if unusable is not None:  # the link checks its values; the site, that they fit
+            return f"an unusable move from the cloud for {active}: {unusable}", "vendor"
         return None, None
 
-    def local_pi(self, k: int, obs: Observation, mode: str, events: list[Event]
+    def local_pi(self, k: int, obs: Observation, mode: str, events: list[Event] | None
                  ) -> list[float] | None:
         """The local PI's real law at ``k`` (it follows the plant while a vendor drives); its
-        move, None when it only observes or failed."""
+        move, None when it only observes or failed. A failure is an event in ``events`` (None:
+        only logged: in its every-sample tick the cloud's copy of it fails alike, and records
+        it)."""
         try:
             if mode == "observe":
                 self.pi.observe(obs)
@@ -241,15 +272,19 @@ class SiteLoop:
                 self.pi.handover(obs)
             u = list(self.pi.step(obs))
         except Exception as exc:  # trusted code; should it fail, the input is held
-            self.event(events, k, "fault", LOCAL_PI_NAME, f"{type(exc).__name__}: {exc}"[:500],
-                       "crash", active=self.active == LOCAL_PI_NAME)
+            self.pi_failed(events, k, f"{type(exc).__name__}: {exc}"[:500], "crash")
             return None
         why = self.safety.valid(u)
         if why is not None:
-            self.event(events, k, "fault", LOCAL_PI_NAME, why, "non-finite",
-                       active=self.active == LOCAL_PI_NAME)
+            self.pi_failed(events, k, why, "non-finite")
             return None
         return u
+
+    def pi_failed(self, events: list[Event] | None, k: int, why: str, verdict: str) -> None:
+        log.warning("site: the local PI failed at sample %d (%s): %s", k, verdict, why)
+        if events is not None:
+            self.event(events, k, "fault", LOCAL_PI_NAME, why, verdict,
+                       active=self.active == LOCAL_PI_NAME)
 
     def fall_back(self, k: int, obs: Observation, why: str, events: list[Event]
                   ) -> list[float] | None:

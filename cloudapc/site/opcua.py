@@ -230,6 +230,9 @@ class OpcUaGateway:
         """Write the move; stepped, then ``Step(k)`` (the plant refuses a step for any other
         sample, so a move never reaches a sample it was not made for); in real time, wait for
         the plant to move on. Where the actuators were over the sample, read back."""
+        if self.pace != "stepped" and self.k_read != k:  # sample k is gone: never write it
+            self._wait_for(k + 1)
+            return self._floats("p", [s.name for s in self.model.inputs])
         t0 = time.perf_counter_ns()
         try:
             self.client.write_values(self._commands, [float(v) for v in u])

@@ -34,8 +34,11 @@ class SafetyLayer:
     def clamp(self, u: Sequence[float], u_prev: Sequence[float]) -> tuple[list[float], bool]:
         """The move limited to bounds and rate limits; the flag tells whether it was clamped.
         A move that is not :meth:`valid` is replaced by ``u_prev`` (limited too), flagged."""
+        if self.valid(u_prev) is not None:
+            raise ValueError(f"the input applied last is not usable ({u_prev}): the site "
+                             f"keeps only finite positions")
         if self.valid(u) is not None:
-            return list(u_prev), True  # u_prev is what was applied: valid by construction
+            return list(u_prev), True  # u_prev is what was applied
         out: list[float] = []
         clamped = False
         for v, p, lo, hi, du in zip(u, u_prev, self.u_min, self.u_max, self.du_max, strict=True):

@@ -47,6 +47,9 @@ class Service:
         controller, u = self.answer_of(site, report)
         return CloudMove(report.k, controller, u)
 
+    def settle(self, site: str) -> None:
+        pass
+
 
 def listen(keys: dict[str, Identity], answer: Answer) -> CloudListener:
     return CloudListener("127.0.0.1", 0, keys["cloud"], {"tank"}, Service(answer))

@@ -1,0 +1,117 @@
+"""Real processes for the tests of the site and the cloud (issue 15): the plant server
+(``plant serve``), the cloud (``serve``) and the site (``site``), each a ``cloudapc-market``
+command of its own on 127.0.0.1, with keys made by the project's own functions."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from cloudapc.link.certs import CLOUD_NAME, issue, make_authority, site_name
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def command(*args: str) -> list[str]:
+    return [sys.executable, "-m", "cloudapc.cli", *args]
+
+
+def _started(proc: subprocess.Popen[str], what: str, timeout_s: float = 120.0) -> str:
+    """The first line ``proc`` prints, once it serves; the test fails with its stderr if it
+    stops first."""
+    assert proc.stdout is not None
+    line = proc.stdout.readline()
+    if "serving" not in line:
+        proc.kill()
+        _, err = proc.communicate(timeout=timeout_s)
+        raise AssertionError(f"{what} did not start: {line!r} {err[-3000:]}")
+    return line
+
+
+def plant(*args: str) -> tuple[subprocess.Popen[str], str]:
+    """``plant serve ARGS`` on a free port, once it serves; its URL."""
+    port = free_port()
+    proc = subprocess.Popen(command("plant", "serve", "--port", str(port), *args), cwd=ROOT,
+                            text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    _started(proc, "plant serve")
+    return proc, f"opc.tcp://127.0.0.1:{port}/cloudapc"
+
+
+def keys(folder: Path, *sites: str) -> Path:
+    """An operator authority in ``folder`` with the cloud's identity (127.0.0.1) and each
+    site's."""
+    make_authority(folder)
+    issue(folder, CLOUD_NAME, ("127.0.0.1",))
+    for s in sites:
+        issue(folder, site_name(s))
+    return folder
+
+
+def cloud(ops: Path, ledger: Path, sites: list[str], *args: str, port: int | None = None,
+          log: Path | None = None) -> tuple[subprocess.Popen[str], str]:
+    """``serve`` for ``sites`` with the keys in ``ops``, recording into ``ledger``, once it
+    listens; its URL. Its log (stderr) goes to ``log``."""
+    port = port or free_port()
+    argv = command("serve", "--keys", str(ops), "--port", str(port), "--ledger", str(ledger),
+                   "--verbose", *[a for s in sites for a in ("--site", s)], *args)
+    err = open(log, "a") if log is not None else subprocess.PIPE  # noqa: SIM115
+    proc = subprocess.Popen(argv, cwd=ROOT, text=True, stdout=subprocess.PIPE, stderr=err)
+    _started(proc, "serve")
+    return proc, f"wss://127.0.0.1:{port}"
+
+
+def site(ops: Path, name: str, plant_url: str, cloud_url: str, out: Path, *args: str
+         ) -> subprocess.Popen[str]:
+    """``site`` ``name`` on the plant at ``plant_url``, linked to the cloud at ``cloud_url``,
+    writing its record to ``out``."""
+    return subprocess.Popen(command("site", "--keys", str(ops), "--name", name, "--plant",
+                                    plant_url, "--cloud", cloud_url, "--out", str(out), *args),
+                            cwd=ROOT, text=True, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, env={**os.environ, "COLUMNS": "200"})
+
+
+def finished(proc: subprocess.Popen[str], out: Path, timeout_s: float) -> dict[str, Any]:
+    """The site's record once it has run to its end (the test fails with its stderr if it
+    does not)."""
+    try:
+        _, err = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        _, err = proc.communicate()
+        raise AssertionError(f"the site did not finish in {timeout_s} s: {err[-3000:]}"
+                             ) from None
+    assert proc.returncode == 0, err[-3000:]
+    data: dict[str, Any] = json.loads(out.read_text(encoding="utf-8"))
+    data["stderr"] = err
+    return data
+
+
+def stop(*procs: subprocess.Popen[str]) -> None:
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+    for p in procs:
+        try:
+            p.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            p.kill()
+
+
+def wait_until(what: str, check: Any, timeout_s: float, every_s: float = 0.1) -> None:
+    end = time.monotonic() + timeout_s
+    while not check():
+        if time.monotonic() > end:
+            raise AssertionError(f"not within {timeout_s} s: {what}")
+        time.sleep(every_s)

@@ -1,0 +1,216 @@
+"""The site and the cloud as separate processes (issue 15): the plant served on OPC UA
+(``plant serve``), the site process (``site``) reading and moving it, the cloud process
+(``serve``) running the competition, joined by the link over TLS on 127.0.0.1.
+
+Stepped, a run through the three processes is ``compete``'s to 1e-9 (Tables 2 and 3). In real
+time the site keeps every sample on time; a cloud that is killed or frozen leaves the plant
+under the site's local PI within the sample, and the competition resumes, with a handover only at
+a horizon's end, once the cloud is back."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from site_processes import cloud, finished, keys, plant, site, stop, wait_until
+
+from cloudapc.ledger import Ledger
+from cloudapc.ledger.views import run as run_view
+from cloudapc.runtime import Competition
+from cloudapc.scenarios import load_scenario
+from cloudapc.site import LOCAL_PI_NAME
+
+CASE_STUDY = load_scenario()
+#: what the site itself records (the rest of a run's events are the cloud's)
+SITE_EVENTS = {"site-fault", "fault-cleared", "fallback", "clamp", "output-bound"}
+
+
+def _short(tmp: Path, hours: float) -> Path:
+    """The case study cut to its first ``hours``."""
+    text = (Path(__file__).resolve().parents[2] / "cloudapc/scenarios/case_study.toml"
+            ).read_text(encoding="utf-8")
+    path = tmp / f"case_study_{hours:g}h.toml"
+    path.write_text(text.replace("duration_h = 6.0", f"duration_h = {hours}"),
+                    encoding="utf-8")
+    return path
+
+
+def _site_events(events: list[Any]) -> list[tuple[int, str, str]]:
+    return [(e.k, e.kind, e.controller) for e in events if e.kind in SITE_EVENTS]
+
+
+def test_a_stepped_run_through_the_three_processes_is_competes(
+        case_study: Competition, tmp_path: Path) -> None:
+    """The case study through plant server, site and cloud processes: the platform's run and
+    each controller's run alone (a site each, on a copy of the plant of its own) give the
+    figures of ``compete`` in one process: Table 2 from the sites' records, Table 3 from the
+    cloud's ledger."""
+    alone = list(case_study.alone)
+    names = ["tank"] + [f"tank-{n}" for n in alone]
+    ops = keys(tmp_path / "ops", *names)
+    ledger = tmp_path / "ledger.db"
+    plant_proc, plant_url = plant("--stepped", "--instances", str(len(names)))
+    cloud_proc, cloud_url = cloud(ops, ledger, names, log=tmp_path / "cloud.log")
+    sites = []
+    try:
+        for i, name in enumerate(names):
+            extra = ["--instance", str(i)] + (["--alone", alone[i - 1]] if i else [])
+            sites.append(site(ops, name, plant_url, cloud_url, tmp_path / f"{name}.json",
+                              *extra))
+        records = [finished(p, tmp_path / f"{n}.json", 1500) for p, n in zip(sites, names,
+                                                                             strict=True)]
+    finally:
+        stop(*sites, cloud_proc, plant_proc)
+    runs = [("platform", case_study.platform, records[0])] + [
+        (n, case_study.alone[n], r) for n, r in zip(alone, records[1:], strict=True)]
+    for label, want, got in runs:  # Table 2, and every sample under it
+        np.testing.assert_allclose(got["y"], want.y, rtol=0, atol=1e-9, err_msg=label)
+        np.testing.assert_allclose(got["u"], want.u, rtol=0, atol=1e-9, err_msg=label)
+        assert got["active"] == want.active, label
+        assert [(k, kind, c) for k, kind, c, _ in got["events"]] == _site_events(want.events)
+        assert got["sse_total"] == pytest.approx(want.sse_total, rel=1e-9), label
+    with Ledger(ledger, readonly=True) as book:  # Table 3: the platform's run, recorded
+        (recorded,) = book.runs()
+        view = run_view(book, recorded["id"])
+    assert view["run"]["status"] == "finished"
+    p = case_study.platform
+    assert len(view["horizons"]) == len(p.horizons)
+    for got_h, want_h in zip(view["horizons"], p.horizons, strict=True):
+        assert (got_h["winner"], got_h["active"]) == (want_h.winner, want_h.active)
+        assert set(got_h["scores"]) == set(want_h.scores)
+        for name, s in want_h.scores.items():
+            assert got_h["scores"][name]["total"] == pytest.approx(s.total, rel=1e-9,
+                                                                   abs=1e-12)
+            assert got_h["scores"][name]["eligible"] == s.eligible
+        assert want_h.oracle is not None and got_h["oracle"] is not None
+        assert got_h["oracle"]["winner"] == want_h.oracle.winner
+
+
+def _bounded(scenario: Any, u: np.ndarray) -> None:
+    """Every move the plant got is finite, within the MV bounds and the rate limits."""
+    m = scenario.model
+    assert np.all(np.isfinite(u))
+    assert np.all(u >= m.u_min - 1e-9) and np.all(u <= m.u_max + 1e-9)
+    steps = np.abs(np.diff(np.vstack([m.u_nominal, u]), axis=0))
+    assert np.all(steps <= m.du_max + 1e-6)
+
+
+def test_a_cloud_frozen_then_killed_leaves_the_plant_under_the_local_pi_and_comes_back(
+        tmp_path: Path) -> None:
+    """Real time, 0.1 s a sample, four horizons. After the first horizon the cloud is frozen
+    (SIGSTOP) for a second: the site's watchdog gives the plant to the local PI within the
+    sample, and the vendor gets it back only at a horizon's end. After the second it is killed
+    (SIGKILL) and started again: the local PI keeps the plant, the site dials the new cloud,
+    whose run starts where the site is and hands the plant over at a horizon's end. Every move
+    the plant got was finite and within bounds; the ledger holds every finished horizon and
+    verifies."""
+    scenario_path = _short(tmp_path, 2.0)
+    scenario = load_scenario(scenario_path)
+    Ne, N = scenario.horizon_samples, scenario.n_samples
+    ops = keys(tmp_path / "ops", "tank")
+    ledger, log = tmp_path / "ledger.db", tmp_path / "cloud.log"
+    plant_proc, plant_url = plant("--scenario", str(scenario_path), "--speed", "72")
+    cloud_proc, cloud_url = cloud(ops, ledger, ["tank"], "--scenario", str(scenario_path),
+                                  log=log)
+    port = int(cloud_url.rsplit(":", 1)[1])
+    site_proc = site(ops, "tank", plant_url, cloud_url, tmp_path / "tank.json",
+                     "--scenario", str(scenario_path), "--redial", "0.3")
+
+    def horizons() -> int:
+        if not ledger.exists():
+            return 0
+        with Ledger(ledger, readonly=True) as book:
+            return len(book.rows("SELECT idx FROM horizons"))
+
+    try:
+        wait_until("the first horizon in the ledger", lambda: horizons() >= 1, 120)
+        os.kill(cloud_proc.pid, signal.SIGSTOP)
+        time.sleep(1.0)  # ten samples without a word from the cloud
+        os.kill(cloud_proc.pid, signal.SIGCONT)
+        wait_until("the second horizon in the ledger", lambda: horizons() >= 2, 120)
+        cloud_proc.send_signal(signal.SIGKILL)
+        cloud_proc.wait(timeout=30)
+        cloud_proc, _ = cloud(ops, ledger, ["tank"], "--scenario", str(scenario_path),
+                              port=port, log=log)
+        record = finished(site_proc, tmp_path / "tank.json", 300)
+    finally:
+        stop(site_proc, cloud_proc, plant_proc)
+    active, events = record["active"], record["events"]
+    assert len(active) == N
+    _bounded(scenario, np.array(record["u"]))
+    falls = [(k, detail) for k, kind, _, detail in events if kind == "fallback"]
+    assert len(falls) >= 2, events
+    frozen, killed = falls[0][0], falls[-1][0]
+    assert Ne <= frozen < 2 * Ne and 2 * Ne <= killed < 3 * Ne, falls
+    assert all("watchdog" in d for _, d in falls), falls
+    for start in (frozen, killed):  # the local PI from the fault to a horizon's end at least
+        back = next(k for k in range(start, N) if active[k] != LOCAL_PI_NAME)
+        assert back % Ne == 0, (start, back)
+        assert set(active[start:back]) == {LOCAL_PI_NAME}
+    assert active[-1] != LOCAL_PI_NAME  # the competition resumed after the restart
+    assert any(kind == "site-fault" and "link to the cloud lost" in d
+               for _, kind, _, d in events)
+    assert any(kind == "fault-cleared" and "link to the cloud back" in d
+               for _, kind, _, d in events)
+    with Ledger(ledger, readonly=True) as book:
+        runs = {r["id"]: r for r in book.runs()}
+        verified, problems = book.verify()
+        first, second = (run_view(book, i) for i in sorted(runs))
+    assert problems == [] and verified
+    assert first["run"]["status"] == "incomplete"  # killed: its finished horizons kept
+    assert [h["index"] for h in first["horizons"]] == [0, 1]
+    assert second["run"]["status"] == "finished"
+    assert [h["index"] for h in second["horizons"]] == [2, 3]
+    assert second["run"]["settings"]["from_sample"] > 2 * Ne
+
+
+def test_in_real_time_every_sample_is_on_time(tmp_path: Path) -> None:
+    """Two horizons at 0.1 s a sample (72 times the surge tank's pace): the plant got every
+    move while its sample was current, and the site never found it gone past."""
+    scenario_path = _short(tmp_path, 1.0)
+    ops = keys(tmp_path / "ops", "tank")
+    plant_proc, plant_url = plant("--scenario", str(scenario_path), "--speed", "72")
+    cloud_proc, cloud_url = cloud(ops, tmp_path / "ledger.db", ["tank"], "--scenario",
+                                  str(scenario_path), log=tmp_path / "cloud.log")
+    try:
+        record = finished(site(ops, "tank", plant_url, cloud_url, tmp_path / "tank.json",
+                               "--scenario", str(scenario_path)), tmp_path / "tank.json", 300)
+    finally:
+        stop(cloud_proc, plant_proc)
+    assert record["pace"] == "realtime" and record["period_s"] == pytest.approx(0.1)
+    assert (record["late"], record["behind"]) == (0, [])
+    assert not any(kind == "fallback" for _, kind, _, _ in record["events"])
+    assert len(record["round_ns"]) == 500 + 1  # a move every sample, and the last report taken
+
+
+def test_a_site_with_a_key_the_cloud_does_not_trust_moves_nothing(tmp_path: Path) -> None:
+    """Its certificate signed by another authority: the cloud refuses it at the handshake and
+    logs why, the site says so in one line and never writes to the plant."""
+    ops = keys(tmp_path / "ops")
+    stranger = keys(tmp_path / "stranger", "tank")
+    (stranger / "ca.pem").write_bytes((ops / "ca.pem").read_bytes())  # trusts the operator
+    plant_proc, plant_url = plant("--stepped")
+    log = tmp_path / "cloud.log"
+    cloud_proc, cloud_url = cloud(ops, tmp_path / "ledger.db", ["tank"], log=log)
+    try:
+        proc = site(stranger, "tank", plant_url, cloud_url, tmp_path / "tank.json",
+                    "--connect-timeout", "1")
+        _, err = proc.communicate(timeout=120)
+        from asyncua import sync
+
+        from cloudapc.site.opcua import PLANT_URI, served_map
+        with sync.Client(plant_url) as client:
+            nodes = served_map(CASE_STUDY.model, client.get_namespace_index(PLANT_URI), True)
+            at = client.get_node(nodes.sample).read_value()
+    finally:
+        stop(cloud_proc, plant_proc)
+    assert proc.returncode == 2
+    assert err.strip().splitlines()[-1].startswith("cloudapc-market: error: site: cannot "
+                                                   "reach the cloud"), err
+    assert at == 0
+    assert "TLS handshake failed" in log.read_text(encoding="utf-8")

@@ -84,7 +84,13 @@ SLOW_TESTS = (
 #: file's session and module fixtures are made once (the sandbox tests' fixture install once per
 #: worker that runs them: they look at no machine-wide state but their own platform's cgroups
 #: and their own fixtures' processes, so their files can run side by side).
-SHARED_GROUPS = {"tests/conformance/": "conformance"}
+SHARED_GROUPS = {"tests/conformance/": "conformance",
+                 # the tests of real site, cloud and plant processes: one after another, with
+                 # the case study they are checked against, so that their loads never overlap
+                 # (a sandbox's wall-clock backstop, 1 s, is far above an honest tick, but not
+                 # above a tick starved by a dozen processes on two cores)
+                 "tests/site/test_site_opcua.py": "case-study",
+                 "tests/site/test_site_and_cloud.py": "case-study"}
 
 
 @pytest.hookimpl(tryfirst=True)  # before ``-m`` deselects

@@ -35,7 +35,6 @@ def cmd_site(args: argparse.Namespace) -> int:
     from cloudapc.link.channel import LinkDown, SiteLink
     from cloudapc.link.site import RemoteLink
     from cloudapc.site.loop import SiteLoop
-    from cloudapc.site.opcua import OpcUaGateway
 
     if args.deadline is not None and not (args.deadline > 0):
         raise CliError(f"site --deadline {args.deadline}: give a positive number of seconds")
@@ -46,8 +45,7 @@ def cmd_site(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
                         format=f"site {args.name}: %(message)s")
-    plant = OpcUaGateway(args.plant, scenario.model, scenario.disturbance_measured,
-                         args.instance, realtime=True)
+    plant = _plant(args, scenario)
     deadline = args.deadline if args.deadline is not None else (
         30.0 if plant.pace == "stepped" else 0.5 * plant.period_s)
     pace: Literal["stepped", "realtime"] = "stepped" if plant.pace == "stepped" else "realtime"
@@ -86,6 +84,37 @@ def cmd_site(args: argparse.Namespace) -> int:
     return 0
 
 
+def _plant(args: argparse.Namespace, scenario: Scenario) -> Any:
+    """The plant ``--plant`` serves (``plant serve``), or the one ``--plant-map`` maps."""
+    from cloudapc.site.mapped import (
+        SECONDS,
+        MappedGateway,
+        MappingError,
+        ReconnectingGateway,
+        load_node_map,
+    )
+    from cloudapc.site.opcua import OpcUaGateway
+
+    model, measured = scenario.model, scenario.disturbance_measured
+    if args.plant_map is None:
+        if args.plant is None:
+            raise CliError("site: give --plant URL (a plant `plant serve` serves) or "
+                           "--plant-map FILE (any plant on OPC UA, docs/deployment.md)")
+        return OpcUaGateway(args.plant, model, measured, args.instance, realtime=True)
+    try:
+        url, nodes = load_node_map(Path(args.plant_map), model, measured)
+    except MappingError as exc:
+        raise CliError(str(exc)) from None
+    url = args.plant or url
+    if url is None:
+        raise CliError(f"site: {args.plant_map} names no url: give --plant URL")
+    if not (args.speed > 0):
+        raise CliError(f"site --speed {args.speed}: a positive number of times real time")
+    period = model.dt * SECONDS[model.time_unit] / args.speed
+    return ReconnectingGateway(lambda: MappedGateway(url, nodes, model, measured, period),
+                               model, measured, args.redial)
+
+
 def _summary(scenario: Scenario, site: Any, link: Any, plant: Any) -> dict[str, Any]:
     """The site's own record of the run: SSE on the plant, who drove it, what happened, and
     what each sample cost (the link's round trips, the plant's reads and writes)."""
@@ -101,6 +130,7 @@ def _summary(scenario: Scenario, site: Any, link: Any, plant: Any) -> dict[str, 
         line += (f"; real time, {plant.period_s:g} s a sample: {plant.late} samples the plant "
                  f"got no move in, {len(plant.behind)} the site found it past")
     return {"line": line, "pace": plant.pace, "period_s": plant.period_s,
+            "unread": getattr(plant, "unread", []),
             "late": plant.late if plant.pace != "stepped" else 0, "behind": plant.behind,
             "round_ns": link.round_ns, "read_ns": plant.read_ns, "write_ns": plant.write_ns,
             "busy_s": plant.busy_s,
@@ -160,8 +190,15 @@ def add_parsers(sub: Subparsers) -> None:
     s = sub.add_parser("site", help="the site process: the plant on OPC UA, its checks, "
                                     "safety layer and local PI, linked to the cloud")
     s.add_argument("--scenario", metavar="FILE", help="scenario TOML (default: the case study)")
-    s.add_argument("--plant", required=True, metavar="URL", help="the plant's OPC UA server "
-                   "(opc.tcp://host:port/path; for now one `plant serve --stepped` serves)")
+    s.add_argument("--plant", metavar="URL", help="the plant's OPC UA server "
+                   "(opc.tcp://host:port/path): one `plant serve` serves, stepped or in real "
+                   "time; with --plant-map, any")
+    s.add_argument("--plant-map", metavar="FILE",
+                   help="where the plant's server keeps each signal (TOML, docs/deployment.md):"
+                        " a real plant, paced by the site's own clock")
+    s.add_argument("--speed", type=float, default=1.0, metavar="N",
+                   help="with --plant-map: the site's clock N times faster than the plant's "
+                        "sample time (testing on a simulated plant; default 1)")
     s.add_argument("--instance", type=int, default=0, metavar="I",
                    help="the copy of the plant to run on (default 0)")
     s.add_argument("--cloud", required=True, metavar="URL", help="the cloud (wss://host:port)")

@@ -35,12 +35,11 @@ from asyncua import Server, ua, uamethod
 from cloudapc.model import PlantModel, Signal
 from cloudapc.scenarios import Scenario
 from cloudapc.site import PlantGateway, simulated
+from cloudapc.site.mapped import SECONDS
 from cloudapc.site.opcua import PLANT_URI, instance_name, node
 
 log = logging.getLogger("cloudapc.plant")
 
-#: seconds in the plant's time unit, for the real-time pace
-SECONDS = {"h": 3600.0, "min": 60.0, "s": 1.0}
 #: the most copies of the plant one server serves
 MAX_INSTANCES = 64
 

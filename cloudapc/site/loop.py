@@ -83,6 +83,7 @@ class SiteLoop:
         self.pending = initial == LOCAL_PI_NAME  # the local PI back-initialises at its first
         self.u_applied = model.u_nominal.tolist()
         self.link_down = self.link_was_down = False
+        self.d_sound = True  # the measured disturbance reads as numbers
         self.acted: Acted | None = None  # the last sample's, for the next report
         self.seen: Reading | None = None
         self.obs: Observation | None = None
@@ -166,11 +167,14 @@ class SiteLoop:
         not a number is replaced by the last one known, and said."""
         if not self.scenario.disturbance_measured or d is None:
             return None
-        if all(math.isfinite(v) for v in d):
-            return list(d)
-        self.event(events, k, "site-fault", "site", f"disturbance reading {list(d)}: the last "
-                   f"known one, {self.tracker.d}, stands in")
-        return list(self.tracker.d)
+        sound = all(math.isfinite(v) for v in d)
+        if sound != self.d_sound:
+            self.d_sound = sound
+            self.event(events, k, "fault-cleared" if sound else "site-fault", "site",
+                       "disturbance: readings are numbers again" if sound else
+                       f"disturbance reading {list(d)}: the last known one, {self.tracker.d}, "
+                       f"stands in until it reads a number")
+        return list(d) if sound else list(self.tracker.d)
 
     def bound_check(self, events: list[Event], k: int, y: Sequence[float]) -> None:
         """The plant outside a hard bound under the controller in control: an incident."""

@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from cloudapc.model import PlantModel
@@ -39,14 +39,14 @@ class NodeMap:
     inputs: dict[str, str]
     positions: dict[str, str]
     disturbances: dict[str, str]
-    sample: str
-    mode: str
-    period: str
-    late: str
-    plant: str  # the plant object, parent of ``step``
-    step: str
-    true_states: dict[str, str]
-    true_outputs: dict[str, str]
+    sample: str | None = None  # a simulated plant's (a real plant has none of these)
+    mode: str | None = None
+    period: str | None = None
+    late: str | None = None
+    plant: str | None = None  # the plant object, parent of ``step``
+    step: str | None = None
+    true_states: dict[str, str] = field(default_factory=dict)
+    true_outputs: dict[str, str] = field(default_factory=dict)
 
 
 def node(ns: int, plant: str, *path: str) -> str:
@@ -82,7 +82,10 @@ class OpcUaGateway:
     or with ``realtime`` also one that runs by its own clock."""
 
     def __init__(self, url: str, model: PlantModel, measured: bool, instance: int = 0,
-                 timeout_s: float = 10.0, realtime: bool = False) -> None:
+                 timeout_s: float = 10.0, realtime: bool = False,
+                 nodes: NodeMap | None = None) -> None:
+        """``nodes``: where a plant that is not ``plant serve``'s keeps each signal
+        (``mapped.py``); the rest of the set-up is then the subclass's."""
         from asyncua import sync  # imported here: only a site on OPC UA needs it
 
         self.model, self.measured, self.url = model, measured, url
@@ -98,14 +101,17 @@ class OpcUaGateway:
                                  ) from None
         try:
             self._prepare(served_map(model, self.client.get_namespace_index(PLANT_URI),
-                                     measured, instance))
+                                     measured, instance) if nodes is None else nodes)
             got = self._read(strict=True)  # every node once: a missing one is named now
         except Exception as exc:
             self.close()
             what = (f"copy {instance} of the plant" if instance else "the plant")
             raise PlantLinkError(f"{url} serves no {what} {model.name!r} (`plant serve "
                                  f"--instances N` serves N copies): {exc or type(exc).__name__}"
+                                 if nodes is None else f"{url}: {exc or type(exc).__name__}"
                                  ) from None
+        if nodes is not None:
+            return
         self.pace = str(got["mode"])
         if self.pace != "stepped" and not realtime:
             self.close()
@@ -137,17 +143,19 @@ class OpcUaGateway:
         for s in self.model.disturbances:
             want(f"d:{s.name}", m.disturbances.get(s.name))
         for s in self.model.inputs:
-            want(f"p:{s.name}", m.positions[s.name])
+            want(f"p:{s.name}", m.positions.get(s.name))
         want("sample", m.sample)
         want("mode", m.mode)
         want("period", m.period)
         want("late", m.late)
         for s in self.model.states:
-            want(f"x:{s.name}", m.true_states[s.name])
+            want(f"x:{s.name}", m.true_states.get(s.name))
         for s in self.model.outputs:
-            want(f"t:{s.name}", m.true_outputs[s.name])
+            want(f"t:{s.name}", m.true_outputs.get(s.name))
+        self._truthful = bool(m.true_states)
         self._commands = [get(m.inputs[s.name]) for s in self.model.inputs]
-        self._plant_node, self._step = get(m.plant), get(m.step)
+        self._plant_node = None if m.plant is None else get(m.plant)
+        self._step = None if m.step is None else get(m.step)
 
     def _read(self, strict: bool = False) -> dict[str, Any]:
         """Every node in one request. A signal whose status is not Good reads as NaN (the site
@@ -239,6 +247,7 @@ class OpcUaGateway:
             self.write_ns.append(time.perf_counter_ns() - t0)
             self.busy_s.append(time.monotonic() - self.seen_at)
             if self.pace == "stepped":
+                assert self._plant_node is not None  # a served plant has its Step
                 self._plant_node.call_method(self._step, k)
         except Exception as exc:
             raise PlantLinkError(f"the plant at {self.url} refused the move for sample {k}: "
@@ -250,7 +259,11 @@ class OpcUaGateway:
             self._wait_for(k + 1)
         return self._floats("p", [s.name for s in self.model.inputs])
 
-    def truth(self) -> Truth:
+    def truth(self) -> Truth | None:
+        """The simulation's truth behind the readings; None where the server shows none (a
+        real plant)."""
+        if not self._truthful:
+            return None
         return Truth(self._floats("x", [s.name for s in self.model.states]),
                      self._floats("t", [s.name for s in self.model.outputs]))
 

@@ -40,9 +40,9 @@ def _started(proc: subprocess.Popen[str], what: str, timeout_s: float = 120.0) -
     return line
 
 
-def plant(*args: str) -> tuple[subprocess.Popen[str], str]:
-    """``plant serve ARGS`` on a free port, once it serves; its URL."""
-    port = free_port()
+def plant(*args: str, port: int | None = None) -> tuple[subprocess.Popen[str], str]:
+    """``plant serve ARGS`` on ``port`` (default a free one), once it serves; its URL."""
+    port = port or free_port()
     proc = subprocess.Popen(command("plant", "serve", "--port", str(port), *args), cwd=ROOT,
                             text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     _started(proc, "plant serve")

@@ -11,13 +11,25 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from site_processes import cloud, finished, keys, plant, site, stop, wait_until
+from site_processes import (
+    ROOT,
+    cloud,
+    command,
+    finished,
+    free_port,
+    keys,
+    plant,
+    site,
+    stop,
+    wait_until,
+)
 
 from cloudapc.ledger import Ledger
 from cloudapc.ledger.views import run as run_view
@@ -214,3 +226,89 @@ def test_a_site_with_a_key_the_cloud_does_not_trust_moves_nothing(tmp_path: Path
                                                    "reach the cloud"), err
     assert at == 0
     assert "TLS handshake failed" in log.read_text(encoding="utf-8")
+
+
+def test_a_plant_known_by_its_map_runs_on_the_sites_own_clock_and_is_dialled_again(
+        tmp_path: Path) -> None:
+    """A plant the site knows only by a mapping file (no counter, no Step, no truth; here the
+    simulated one in real time, read through its node ids): the site keeps the pace with its
+    own clock and the cloud scores on its checked readings. The plant's server is killed after
+    the first horizon and started again a second later: the site finds every reading gone at
+    once, gives the plant to the local PI, writes nothing while it cannot read, dials it again
+    and goes on; every move within bounds."""
+    scenario_path = _short(tmp_path, 1.5)
+    scenario = load_scenario(scenario_path)
+    Ne = scenario.horizon_samples
+    ops = keys(tmp_path / "ops", "tank")
+    plant_port = free_port()
+    plant_proc, plant_url = plant("--scenario", str(scenario_path), "--speed", "72",
+                                  port=plant_port)
+    mapping = tmp_path / "plant.toml"
+    at = "ns=2;s=surge-tank."
+    mapping.write_text(f'url = "{plant_url}"\n[outputs]\nv = "{at}outputs.v"\n'
+                       f'rho = "{at}outputs.rho"\n[inputs]\nq_i = "{at}inputs.q_i"\n'
+                       f'q_w = "{at}inputs.q_w"\n[disturbances]\n'
+                       f'rho_i = "{at}disturbances.rho_i"\n', encoding="utf-8")
+    ledger = tmp_path / "ledger.db"
+    cloud_proc, cloud_url = cloud(ops, ledger, ["tank"], "--scenario", str(scenario_path),
+                                  log=tmp_path / "cloud.log")
+
+    def horizons() -> int:
+        if not ledger.exists():
+            return 0
+        with Ledger(ledger, readonly=True) as book:
+            return len(book.rows("SELECT idx FROM horizons"))
+
+    proc = subprocess.Popen(command("site", "--keys", str(ops), "--name", "tank",
+                                    "--plant-map", str(mapping), "--speed", "72", "--redial",
+                                    "0.3", "--cloud", cloud_url, "--scenario",
+                                    str(scenario_path), "--out", str(tmp_path / "tank.json")),
+                            cwd=ROOT, text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        wait_until("the first horizon in the ledger", lambda: horizons() >= 1, 120)
+        plant_proc.send_signal(signal.SIGKILL)
+        plant_proc.wait(timeout=30)
+        time.sleep(1.0)
+        plant_proc, _ = plant("--scenario", str(scenario_path), "--speed", "72",
+                              port=plant_port)
+        record = finished(proc, tmp_path / "tank.json", 300)
+    finally:
+        stop(proc, cloud_proc, plant_proc)
+    assert record["pace"] == "site" and record["period_s"] == pytest.approx(0.1)
+    active, unread = record["active"], record["unread"]
+    assert len(active) == scenario.n_samples
+    _bounded(scenario, np.array(record["u"]))
+    assert unread and Ne <= unread[0] < 2 * Ne and unread[-1] < unread[0] + 100, unread
+    u = np.array(record["u"])
+    assert np.all(u[unread] == u[unread[0] - 1])  # nothing written: the inputs stood still
+    gone = unread[0]
+    assert set(active[gone:2 * Ne]) == {LOCAL_PI_NAME}  # the local PI to the horizon's end
+    said = [(k, kind, d) for k, kind, _, d in record["events"]]
+    assert any(k == gone and kind == "fallback" and "site fault on" in d for k, kind, d in said)
+    assert any(k == gone and kind == "site-fault" and "non-finite" in d for k, kind, d in said)
+    assert any(k > unread[-1] and kind == "fault-cleared" for k, kind, _ in said)
+    assert "answers again" in record["stderr"]
+    with Ledger(ledger, readonly=True) as book:
+        (recorded,) = book.runs()
+        view = run_view(book, recorded["id"])
+    assert view["run"]["status"] == "finished" and len(view["horizons"]) == 3
+    assert all(h["oracle"] is None for h in view["horizons"])  # no truth, no replay
+    assert view["horizons"][1]["winner"] is not None
+
+
+def test_a_mapping_file_that_does_not_map_the_plant_is_one_line(tmp_path: Path) -> None:
+    from cloudapc.site.mapped import MappingError, load_node_map
+
+    m = CASE_STUDY.model
+    bad = tmp_path / "plant.toml"
+    for text, says in (
+            ('[outputs]\nv = "ns=2;s=a"\nrho = "ns=2;s=b"\n[inputs]\nq_i = "ns=2;s=c"\n',
+             r"\[inputs\] lacks q_w"),
+            ('[outputs]\nv = "ns=2;s=a"\nlevel = "x"\n', r"\[outputs\] level: the plant "
+                                                           r"'surge-tank' has no such output"),
+            ('url = "http://x"\n', "is not opc.tcp://"),
+            ('[outputs]\nv = 3\n', "maps signal names to node ids"),
+            ('[pumps]\n', "unknown entries pumps")):
+        bad.write_text(text, encoding="utf-8")
+        with pytest.raises(MappingError, match=says):
+            load_node_map(bad, m, measured=False)

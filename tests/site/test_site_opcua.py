@@ -133,7 +133,8 @@ def test_in_real_time_the_plant_waits_for_its_site_then_moves_on_by_itself() -> 
             client.get_node(nodes.inputs["q_i"]).write_value(ua.DataValue(ua.Variant(
                 600.0, ua.VariantType.Double)))
             time.sleep(0.5)
-            moved, missed = sample.read_value(), late.read_value()
+            missed = late.read_value()  # first: the plant may move on between the two reads
+            moved = sample.read_value()
             assert moved >= 10
             assert moved - 2 <= missed <= moved  # one command, in sample 0: the rest late
         with pytest.raises(PlantLinkError, match="runs in 'realtime' time: `compete --plant` "

@@ -61,7 +61,7 @@ def cmd_site(args: argparse.Namespace) -> int:
     gc.collect()
     gc.freeze()  # what was made to start is kept: no collector pass over it mid-run
     try:
-        site = SiteLoop(scenario, plant, link)
+        site = SiteLoop(scenario, plant, link, u0=getattr(plant, "u_start", None))
         n = scenario.n_samples
         with Progress(TextColumn("site {task.fields[active]:>10}"), BarColumn(),
                       MofNCompleteColumn(), TimeElapsedColumn(), console=err) as bar:
@@ -100,7 +100,13 @@ def _plant(args: argparse.Namespace, scenario: Scenario) -> Any:
         if args.plant is None:
             raise CliError("site: give --plant URL (a plant `plant serve` serves) or "
                            "--plant-map FILE (any plant on OPC UA, docs/deployment.md)")
+        if args.speed is not None:
+            raise CliError("site --speed: the site's own clock is a mapped plant's "
+                           "(--plant-map); a served plant keeps its own")
         return OpcUaGateway(args.plant, model, measured, args.instance, realtime=True)
+    if args.instance:
+        raise CliError("site --instance: copies are `plant serve`'s; a mapped plant is one")
+    speed = 1.0 if args.speed is None else args.speed
     try:
         url, nodes = load_node_map(Path(args.plant_map), model, measured)
     except MappingError as exc:
@@ -108,9 +114,9 @@ def _plant(args: argparse.Namespace, scenario: Scenario) -> Any:
     url = args.plant or url
     if url is None:
         raise CliError(f"site: {args.plant_map} names no url: give --plant URL")
-    if not (args.speed > 0):
-        raise CliError(f"site --speed {args.speed}: a positive number of times real time")
-    period = model.dt * SECONDS[model.time_unit] / args.speed
+    if not (speed > 0):
+        raise CliError(f"site --speed {speed}: a positive number of times real time")
+    period = model.dt * SECONDS[model.time_unit] / speed
     return ReconnectingGateway(lambda: MappedGateway(url, nodes, model, measured, period),
                                model, measured, args.redial)
 
@@ -126,9 +132,14 @@ def _summary(scenario: Scenario, site: Any, link: Any, plant: Any) -> dict[str, 
     line = (f"site: {len(site.active_log)} samples; SSE total {total:.4f}; in control: "
             + ", ".join(f"{n} {100 * s:.0f} %" for n, s in share.items())
             + f"; {kinds.count('fallback')} fallbacks, {link.losses} link losses")
-    if plant.pace != "stepped":
+    if plant.pace == "realtime":
         line += (f"; real time, {plant.period_s:g} s a sample: {plant.late} samples the plant "
                  f"got no move in, {len(plant.behind)} the site found it past")
+    elif plant.pace == "site":
+        unread = getattr(plant, "unread", [])
+        line += (f"; the site's clock, {plant.period_s:g} s a sample: {len(plant.behind)} "
+                 f"begun a sample late; the plant could not be read in {len(unread)} samples "
+                 f"({getattr(plant, 'losses', 0)} losses), nothing written in them")
     return {"line": line, "pace": plant.pace, "period_s": plant.period_s,
             "unread": getattr(plant, "unread", []),
             "late": plant.late if plant.pace != "stepped" else 0, "behind": plant.behind,
@@ -196,7 +207,7 @@ def add_parsers(sub: Subparsers) -> None:
     s.add_argument("--plant-map", metavar="FILE",
                    help="where the plant's server keeps each signal (TOML, docs/deployment.md):"
                         " a real plant, paced by the site's own clock")
-    s.add_argument("--speed", type=float, default=1.0, metavar="N",
+    s.add_argument("--speed", type=float, metavar="N",
                    help="with --plant-map: the site's clock N times faster than the plant's "
                         "sample time (testing on a simulated plant; default 1)")
     s.add_argument("--instance", type=int, default=0, metavar="I",
@@ -213,7 +224,8 @@ def add_parsers(sub: Subparsers) -> None:
     s.add_argument("--connect-timeout", type=float, default=120.0, metavar="S",
                    help="how long to wait for the cloud at the start (default 120)")
     s.add_argument("--redial", type=float, default=1.0, metavar="S",
-                   help="seconds between redials after a link loss (default 1)")
+                   help="seconds between redials of the cloud, and of a mapped plant, after "
+                        "it was lost (default 1)")
     s.add_argument("--out", metavar="FILE", help="write the site's record of the run as JSON")
     s.set_defaults(func=cmd_site)
 

@@ -101,6 +101,10 @@ class RemoteLink:
         delivered if the cloud still holds the run and can be reached within ``timeout_s``;
         whether it took them."""
         end = time.monotonic() + timeout_s
+        if self.dialer is not None:  # a background dial owns the connection until it ends
+            self.dialer.join(timeout=max(0.0, timeout_s))
+        if self.kept:
+            self.down(self.kept[-1].k)  # takes up a connection that background dial made
         while self.kept and time.monotonic() < end:
             last = self.kept[-1]
             if not self.up:

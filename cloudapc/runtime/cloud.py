@@ -218,18 +218,20 @@ class CloudLoop:
         for e in a.events:
             if e.kind == "fault" and e.controller == LOCAL_PI_NAME:
                 self.acc[LOCAL_PI_NAME].faults.append(f"{e.verdict}: {e.detail}")
+        kept = a.controller != self.active and a.fallback is None  # the site kept its own
+        if kept:
+            self.event(k, "handover-held", self.active,
+                       f"the site kept {a.controller}: the move for sample {k} did not reach "
+                       f"it in time")
         if a.fallback is not None:
             self.real_record.skip(LOCAL_PI_NAME)  # its loop took over another's: no measure
             self.site_fallback = a.fallback == "site"
             self.last_switch = k
-            assert self.obs is not None
+        if (a.fallback is not None or kept) and a.controller == LOCAL_PI_NAME:
+            assert self.obs is not None  # this copy follows the site's, which moved the plant
             self.local.submit(Tick(k=k, shadow=None, real=self.obs, mode="handover"),
                               self.budget)
-            self.local.collect()  # the site's own copy moved the plant
-        if a.controller != self.active and a.fallback is None:  # the site kept its own
-            self.event(k, "handover-held", self.active,
-                       f"the site kept {a.controller}: the move for sample {k} did not reach "
-                       f"it in time")
+            self.local.collect()
         self.active = a.controller
         if a.clamped:
             self.clamps[a.controller] += 1

@@ -67,11 +67,18 @@ class CloudService:
         self.finished = finished
         self.runs: dict[str, SiteRun] = {}
         self.lock = threading.Lock()  # over the runs (each run has its own, for its samples)
+        self.hellos: dict[str, threading.Lock] = {}  # one hello of a site at a time
 
     def hello(self, site: str, hello: Hello) -> int:
         if hello.scenario != self.scenario.name:
             raise Refused(f"it runs scenario {hello.scenario!r}, this cloud "
                           f"{self.scenario.name!r}")
+        with self.lock:
+            one_at_a_time = self.hellos.setdefault(site, threading.Lock())
+        with one_at_a_time:  # a site that dials again while its run starts waits for it
+            return self._hello(site, hello)
+
+    def _hello(self, site: str, hello: Hello) -> int:
         with self.lock:
             run = self.runs.get(site)
         if run is None and hello.k >= self.scenario.n_samples:
@@ -158,7 +165,12 @@ class CloudService:
             run.next_k = rep.k + 1
             if rep.k < loop.N:
                 return move
-            result = loop.result()
+            try:
+                result = loop.result()  # the last horizon into the ledger
+            except Exception as exc:
+                with self.lock:
+                    self.end(run, "failed", f"{type(exc).__name__}: {exc}")
+                raise
             with self.lock:
                 self.end(run, "finished", result=result)
             if self.finished is not None:

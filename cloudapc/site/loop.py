@@ -60,10 +60,12 @@ class SiteLoop:
     """One site's run of ``scenario`` on ``plant``, linked to the cloud by ``link``.
     ``initial``: the controller in control at the start (the cloud's choice; a vendor for a
     run of that controller alone). ``spec``: what the local PI is designed from (default the
-    scenario's nominal spec; ``compete`` hands it the spec the vendors have)."""
+    scenario's nominal spec; ``compete`` hands it the spec the vendors have). ``u0``: where
+    the actuators stand at the start (default the nominal inputs: a simulation's start)."""
 
     def __init__(self, scenario: Scenario, plant: PlantGateway, link: CloudLink,
-                 initial: str = LOCAL_PI_NAME, spec: PlantSpec | None = None) -> None:
+                 initial: str = LOCAL_PI_NAME, spec: PlantSpec | None = None,
+                 u0: Sequence[float] | None = None) -> None:
         self.scenario = sc = scenario
         self.model = model = sc.model
         self.plant, self.link = plant, link
@@ -81,7 +83,7 @@ class SiteLoop:
         self.output_names = {s.name for s in model.outputs}
         self.active = initial
         self.pending = initial == LOCAL_PI_NAME  # the local PI back-initialises at its first
-        self.u_applied = model.u_nominal.tolist()
+        self.u_applied = model.u_nominal.tolist() if u0 is None else list(u0)
         self.link_down = self.link_was_down = False
         self.d_sound = True  # the measured disturbance reads as numbers
         self.acted: Acted | None = None  # the last sample's, for the next report

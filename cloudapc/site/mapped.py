@@ -93,27 +93,43 @@ class MappedGateway(OpcUaGateway):
             raise PlantLinkError(f"a sample time of {period_s} s")
         super().__init__(url, model, measured, timeout_s=timeout_s, nodes=nodes)
         self.pace, self.period_s = "site", period_s
-        self.t0: float | None = None  # when sample 0 began
-        self.k_read = 0
+        self.t0: float | None = None  # when sample 0 began (moved on by a late sample)
         self.behind: list[int] = []
+        #: the commands the plant holds as the site connects: where its actuators stand
+        self.u_start = self._commanded()
+
+    def _commanded(self) -> list[float]:
+        try:
+            values = self.client.read_values(self._commands)
+        except Exception as exc:
+            raise PlantLinkError(f"the plant at {self.url}: its commands cannot be read: "
+                                 f"{exc or type(exc).__name__}") from None
+        u = [float(v) if isinstance(v, (int, float)) else math.nan for v in values]
+        if not all(math.isfinite(v) for v in u):
+            raise PlantLinkError(f"the plant at {self.url} holds commands {u}: not numbers")
+        return u
 
     @property
     def late(self) -> int:
         return len(self.behind)
 
     def sense(self, k: int) -> Sensed:
-        """Sample ``k`` begins at ``k`` sample times after the first: the site waits for it
-        (it is behind, and says so, where it began a whole sample ago), then reads."""
+        """Sample ``k`` begins ``k`` sample times after the first: the site waits for it. A
+        sample the site comes to late begins now and moves the clock on with it (counted where
+        it is a whole sample late): the site never runs samples back to back, so that moves are
+        never closer than a sample time (the rate limits hold in time, too)."""
         now = time.monotonic()
         if self.t0 is None:
             self.t0 = now
         due = self.t0 + k * self.period_s
-        if now > due + self.period_s:
-            self.behind.append(k)
-        time.sleep(max(0.0, due - now))
+        if now > due:
+            if now > due + self.period_s:
+                self.behind.append(k)
+            self.t0 += now - due
+        else:
+            time.sleep(due - now)
         self.seen_at = time.monotonic()
         self._read()
-        self.k_read = k
         d = (self._floats("d", [s.name for s in self.model.disturbances])
              if self.measured else None)
         return Sensed(self._floats("y", [s.name for s in self.model.outputs]), d)
@@ -142,7 +158,7 @@ class ReconnectingGateway:
         self.connect, self.model, self.measured = connect, model, measured
         self.redial_s = redial_s
         self.inner: MappedGateway | None = connect()  # the first: a failure is the caller's
-        self.moved = model.u_nominal.tolist()  # where the actuators went, as last read back
+        self.moved = list(self.inner.u_start)  # where the actuators went, as last known
         self.dialer: threading.Thread | None = None
         self.dialled: MappedGateway | None = None
         self.last_dial = -float("inf")
@@ -150,6 +166,7 @@ class ReconnectingGateway:
         self.unread: list[int] = []  # samples it could not read: nothing was written in them
         self.losses = 0
         self.pace, self.period_s = self.inner.pace, self.inner.period_s
+        self.u_start = list(self.moved)
         self.t0: float | None = None
         #: what each connection measured (``OpcUaGateway``'s lists), the closed ones' kept
         self.done: dict[str, list[Any]] = {n: [] for n in KEPT}
@@ -197,7 +214,7 @@ class ReconnectingGateway:
         return Sensed(nan, [math.nan] * self.model.n_d if self.measured else None)
 
     def act(self, k: int, u: Sequence[float]) -> list[float]:
-        if self.inner is not None and (not self.unread or self.unread[-1] != k):
+        if self.inner is not None:  # it answered this sample's read
             try:
                 self.moved = self.inner.act(k, u)
                 return self.moved
@@ -209,6 +226,7 @@ class ReconnectingGateway:
         log.warning("site: %s; nothing is written to it until it answers again", why)
         self.why, self.losses = why, self.losses + 1
         if self.inner is not None:
+            self.t0 = self.inner.t0  # the site's clock goes on without the plant
             for name in KEPT:
                 self.done[name] += getattr(self.inner, name)
             self.inner.close()
@@ -226,13 +244,15 @@ class ReconnectingGateway:
     def _dial(self) -> None:
         try:
             self.dialled = self.connect()
-        except PlantLinkError as exc:
-            self.why = str(exc)
+        except Exception as exc:  # not there yet: the next sample dials again
+            self.why = str(exc) or type(exc).__name__
 
     def truth(self) -> None:
         return None
 
     def close(self) -> None:
+        if self.dialer is not None:
+            self.dialer.join(timeout=30)
         for g in (self.inner, self.dialled):
             if g is not None:
                 g.close()

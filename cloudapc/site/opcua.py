@@ -7,8 +7,8 @@ every node), the move (one write of every command), and the plant's ``Step`` met
 advances the simulation one sample: a stepped run through real processes is the simulation's
 to the last bit. A plant in real time (``plant serve --speed N``) moves by its own clock: the
 site waits for each sample, writes its move while the sample is current, and the plant counts
-the samples it got no move in (``late``). For now the gateway runs a simulated plant, whose
-node ids it knows; a real plant's own node ids are not mapped yet (docs/deployment.md).
+the samples it got no move in (``late``). This gateway knows the node ids ``plant serve``
+lays out; a real plant's own are mapped by a file (``mapped.py``, a subclass of this one).
 """
 
 from __future__ import annotations

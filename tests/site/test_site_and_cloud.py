@@ -42,13 +42,16 @@ CASE_STUDY = load_scenario()
 SITE_EVENTS = {"site-fault", "fault-cleared", "fallback", "clamp", "output-bound"}
 
 
-def _short(tmp: Path, hours: float) -> Path:
-    """The case study cut to its first ``hours``."""
+def _short(tmp: Path, hours: float = 6.0, backstop_ms: int | None = None) -> Path:
+    """The case study cut to its first ``hours``; with ``backstop_ms``, the sandboxes' wall-clock
+    backstop raised to it (it changes nothing unless it fires)."""
     text = (Path(__file__).resolve().parents[2] / "cloudapc/scenarios/case_study.toml"
             ).read_text(encoding="utf-8")
     path = tmp / f"case_study_{hours:g}h.toml"
-    path.write_text(text.replace("duration_h = 6.0", f"duration_h = {hours}"),
-                    encoding="utf-8")
+    text = text.replace("duration_h = 6.0", f"duration_h = {hours}")
+    if backstop_ms is not None:
+        text += f"\n[site]\nbackstop_ms = {backstop_ms}\n"
+    path.write_text(text, encoding="utf-8")
     return path
 
 
@@ -61,17 +64,23 @@ def test_a_stepped_run_through_the_three_processes_is_competes(
     """The case study through plant server, site and cloud processes: the platform's run and
     each controller's run alone (a site each, on a copy of the plant of its own) give the
     figures of ``compete`` in one process: Table 2 from the sites' records, Table 3 from the
-    cloud's ledger."""
+    cloud's ledger. A dozen processes share two cores here: the sandboxes' wall-clock backstop
+    (1 s, far above an honest tick) is raised so that a tick the machine starves is not called
+    a timeout; it changes no figure while it does not fire."""
     alone = list(case_study.alone)
     names = ["tank"] + [f"tank-{n}" for n in alone]
     ops = keys(tmp_path / "ops", *names)
     ledger = tmp_path / "ledger.db"
-    plant_proc, plant_url = plant("--stepped", "--instances", str(len(names)))
-    cloud_proc, cloud_url = cloud(ops, ledger, names, log=tmp_path / "cloud.log")
+    scenario = str(_short(tmp_path, backstop_ms=60_000))
+    plant_proc, plant_url = plant("--stepped", "--instances", str(len(names)), "--scenario",
+                                  scenario)
+    cloud_proc, cloud_url = cloud(ops, ledger, names, "--scenario", scenario,
+                                  log=tmp_path / "cloud.log")
     sites = []
     try:
         for i, name in enumerate(names):
-            extra = ["--instance", str(i)] + (["--alone", alone[i - 1]] if i else [])
+            extra = ["--instance", str(i), "--scenario", scenario] + (
+                ["--alone", alone[i - 1]] if i else [])
             sites.append(site(ops, name, plant_url, cloud_url, tmp_path / f"{name}.json",
                               *extra))
         records = [finished(p, tmp_path / f"{n}.json", 1500) for p, n in zip(sites, names,
@@ -209,22 +218,25 @@ def test_a_site_with_a_key_the_cloud_does_not_trust_moves_nothing(tmp_path: Path
     plant_proc, plant_url = plant("--stepped")
     log = tmp_path / "cloud.log"
     cloud_proc, cloud_url = cloud(ops, tmp_path / "ledger.db", ["tank"], log=log)
-    try:
-        proc = site(stranger, "tank", plant_url, cloud_url, tmp_path / "tank.json",
-                    "--connect-timeout", "1")
-        _, err = proc.communicate(timeout=120)
-        from asyncua import sync
+    from asyncua import sync
 
-        from cloudapc.site.opcua import PLANT_URI, served_map
+    from cloudapc.site.opcua import PLANT_URI, served_map
+    try:
         with sync.Client(plant_url) as client:
             nodes = served_map(CASE_STUDY.model, client.get_namespace_index(PLANT_URI), True)
+            commands = [client.get_node(nodes.inputs[s.name]) for s in CASE_STUDY.model.inputs]
+            before = [c.read_data_value().ServerTimestamp for c in commands]
+            proc = site(stranger, "tank", plant_url, cloud_url, tmp_path / "tank.json",
+                        "--connect-timeout", "1")
+            _, err = proc.communicate(timeout=120)
+            after = [c.read_data_value().ServerTimestamp for c in commands]
             at = client.get_node(nodes.sample).read_value()
     finally:
         stop(cloud_proc, plant_proc)
     assert proc.returncode == 2
     assert err.strip().splitlines()[-1].startswith("cloudapc-market: error: site: cannot "
                                                    "reach the cloud"), err
-    assert at == 0
+    assert after == before and at == 0  # no command written, no step taken
     assert "TLS handshake failed" in log.read_text(encoding="utf-8")
 
 
@@ -280,20 +292,24 @@ def test_a_plant_known_by_its_map_runs_on_the_sites_own_clock_and_is_dialled_aga
     _bounded(scenario, np.array(record["u"]))
     assert unread and Ne <= unread[0] < 2 * Ne and unread[-1] < unread[0] + 100, unread
     u = np.array(record["u"])
-    assert np.all(u[unread] == u[unread[0] - 1])  # nothing written: the inputs stood still
+    back = unread[-1] + 1
+    assert np.any(u[back + 1:] != u[back])  # it writes its moves again once the plant answers
     gone = unread[0]
     assert set(active[gone:2 * Ne]) == {LOCAL_PI_NAME}  # the local PI to the horizon's end
     said = [(k, kind, d) for k, kind, _, d in record["events"]]
     assert any(k == gone and kind == "fallback" and "site fault on" in d for k, kind, d in said)
     assert any(k == gone and kind == "site-fault" and "non-finite" in d for k, kind, d in said)
-    assert any(k > unread[-1] and kind == "fault-cleared" for k, kind, _ in said)
+    for signal_ in ("v", "rho"):  # its checks trust the readings again
+        assert any(k > unread[-1] and kind == "fault-cleared" and d.startswith(f"{signal_}:")
+                   for k, kind, d in said), said
     assert "answers again" in record["stderr"]
     with Ledger(ledger, readonly=True) as book:
         (recorded,) = book.runs()
         view = run_view(book, recorded["id"])
     assert view["run"]["status"] == "finished" and len(view["horizons"]) == 3
     assert all(h["oracle"] is None for h in view["horizons"])  # no truth, no replay
-    assert view["horizons"][1]["winner"] is not None
+    # scored on the site's checked readings: its record of the outputs is the same figure
+    assert view["run"]["sse_total"] == pytest.approx(record["sse_total"], rel=1e-9)
 
 
 def test_a_mapping_file_that_does_not_map_the_plant_is_one_line(tmp_path: Path) -> None:

@@ -22,7 +22,15 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "site"))
 
-from site_processes import cloud, finished, keys, plant, site, stop  # noqa: E402
+from site_processes import (  # noqa: E402
+    cloud,
+    finished,
+    keys,
+    plant,
+    short_case_study,
+    site,
+    stop,
+)
 
 
 def _stats(label: str, values: list[float], period_s: float) -> str:
@@ -37,10 +45,7 @@ def main(argv: list[str]) -> None:
     hours = float(argv[argv.index("--hours") + 1]) if "--hours" in argv else 1.0
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
-        text = (ROOT / "cloudapc/scenarios/case_study.toml").read_text(encoding="utf-8")
-        scenario = tmp / "case_study.toml"
-        scenario.write_text(text.replace("duration_h = 6.0", f"duration_h = {hours}"),
-                            encoding="utf-8")
+        scenario = short_case_study(tmp, hours)
         ops = keys(tmp / "ops", "tank")
         plant_proc, plant_url = plant("--scenario", str(scenario), "--speed", f"{speed:g}")
         cloud_proc, cloud_url = cloud(ops, tmp / "ledger.db", ["tank"], "--scenario",

@@ -49,6 +49,28 @@ def plant(*args: str, port: int | None = None) -> tuple[subprocess.Popen[str], s
     return proc, f"opc.tcp://127.0.0.1:{port}/cloudapc"
 
 
+def short_case_study(folder: Path, hours: float = 6.0, backstop_ms: int | None = None) -> Path:
+    """The case study cut to its first ``hours``; with ``backstop_ms``, the sandboxes' wall-clock
+    backstop raised to it (it changes nothing unless it fires)."""
+    text = (ROOT / "cloudapc/scenarios/case_study.toml").read_text(encoding="utf-8")
+    text = text.replace("duration_h = 6.0", f"duration_h = {hours}")
+    if backstop_ms is not None:
+        text += f"\n[site]\nbackstop_ms = {backstop_ms}\n"
+    path = folder / f"case_study_{hours:g}h.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def horizons_in(ledger: Path) -> int:
+    """How many horizons the ledger holds (0 before it exists)."""
+    from cloudapc.ledger import Ledger
+
+    if not ledger.exists():
+        return 0
+    with Ledger(ledger, readonly=True) as book:
+        return len(book.rows("SELECT idx FROM horizons"))
+
+
 def keys(folder: Path, *sites: str) -> Path:
     """An operator authority in ``folder`` with the cloud's identity (127.0.0.1) and each
     site's."""

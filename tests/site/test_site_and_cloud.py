@@ -24,8 +24,10 @@ from site_processes import (
     command,
     finished,
     free_port,
+    horizons_in,
     keys,
     plant,
+    short_case_study,
     site,
     stop,
     wait_until,
@@ -40,19 +42,6 @@ from cloudapc.site import LOCAL_PI_NAME
 CASE_STUDY = load_scenario()
 #: what the site itself records (the rest of a run's events are the cloud's)
 SITE_EVENTS = {"site-fault", "fault-cleared", "fallback", "clamp", "output-bound"}
-
-
-def _short(tmp: Path, hours: float = 6.0, backstop_ms: int | None = None) -> Path:
-    """The case study cut to its first ``hours``; with ``backstop_ms``, the sandboxes' wall-clock
-    backstop raised to it (it changes nothing unless it fires)."""
-    text = (Path(__file__).resolve().parents[2] / "cloudapc/scenarios/case_study.toml"
-            ).read_text(encoding="utf-8")
-    path = tmp / f"case_study_{hours:g}h.toml"
-    text = text.replace("duration_h = 6.0", f"duration_h = {hours}")
-    if backstop_ms is not None:
-        text += f"\n[site]\nbackstop_ms = {backstop_ms}\n"
-    path.write_text(text, encoding="utf-8")
-    return path
 
 
 def _site_events(events: list[Any]) -> list[tuple[int, str, str]]:
@@ -71,7 +60,7 @@ def test_a_stepped_run_through_the_three_processes_is_competes(
     names = ["tank"] + [f"tank-{n}" for n in alone]
     ops = keys(tmp_path / "ops", *names)
     ledger = tmp_path / "ledger.db"
-    scenario = str(_short(tmp_path, backstop_ms=60_000))
+    scenario = str(short_case_study(tmp_path, backstop_ms=60_000))
     plant_proc, plant_url = plant("--stepped", "--instances", str(len(names)), "--scenario",
                                   scenario)
     cloud_proc, cloud_url = cloud(ops, ledger, names, "--scenario", scenario,
@@ -130,7 +119,7 @@ def test_a_cloud_frozen_then_killed_leaves_the_plant_under_the_local_pi_and_come
     whose run starts where the site is and hands the plant over at a horizon's end. Every move
     the plant got was finite and within bounds; the ledger holds every finished horizon and
     verifies."""
-    scenario_path = _short(tmp_path, 2.0)
+    scenario_path = short_case_study(tmp_path, 2.0)
     scenario = load_scenario(scenario_path)
     Ne, N = scenario.horizon_samples, scenario.n_samples
     ops = keys(tmp_path / "ops", "tank")
@@ -142,18 +131,12 @@ def test_a_cloud_frozen_then_killed_leaves_the_plant_under_the_local_pi_and_come
     site_proc = site(ops, "tank", plant_url, cloud_url, tmp_path / "tank.json",
                      "--scenario", str(scenario_path), "--redial", "0.3")
 
-    def horizons() -> int:
-        if not ledger.exists():
-            return 0
-        with Ledger(ledger, readonly=True) as book:
-            return len(book.rows("SELECT idx FROM horizons"))
-
     try:
-        wait_until("the first horizon in the ledger", lambda: horizons() >= 1, 120)
+        wait_until("the first horizon in the ledger", lambda: horizons_in(ledger) >= 1, 120)
         os.kill(cloud_proc.pid, signal.SIGSTOP)
         time.sleep(1.0)  # ten samples without a word from the cloud
         os.kill(cloud_proc.pid, signal.SIGCONT)
-        wait_until("the second horizon in the ledger", lambda: horizons() >= 2, 120)
+        wait_until("the second horizon in the ledger", lambda: horizons_in(ledger) >= 2, 120)
         cloud_proc.send_signal(signal.SIGKILL)
         cloud_proc.wait(timeout=30)
         cloud_proc, _ = cloud(ops, ledger, ["tank"], "--scenario", str(scenario_path),
@@ -193,7 +176,7 @@ def test_a_cloud_frozen_then_killed_leaves_the_plant_under_the_local_pi_and_come
 def test_in_real_time_every_sample_is_on_time(tmp_path: Path) -> None:
     """Two horizons at 0.1 s a sample (72 times the surge tank's pace): the plant got every
     move while its sample was current, and the site never found it gone past."""
-    scenario_path = _short(tmp_path, 1.0)
+    scenario_path = short_case_study(tmp_path, 1.0)
     ops = keys(tmp_path / "ops", "tank")
     plant_proc, plant_url = plant("--scenario", str(scenario_path), "--speed", "72")
     cloud_proc, cloud_url = cloud(ops, tmp_path / "ledger.db", ["tank"], "--scenario",
@@ -248,7 +231,7 @@ def test_a_plant_known_by_its_map_runs_on_the_sites_own_clock_and_is_dialled_aga
     the first horizon and started again a second later: the site finds every reading gone at
     once, gives the plant to the local PI, writes nothing while it cannot read, dials it again
     and goes on; every move within bounds."""
-    scenario_path = _short(tmp_path, 1.5)
+    scenario_path = short_case_study(tmp_path, 1.5)
     scenario = load_scenario(scenario_path)
     Ne = scenario.horizon_samples
     ops = keys(tmp_path / "ops", "tank")
@@ -265,19 +248,13 @@ def test_a_plant_known_by_its_map_runs_on_the_sites_own_clock_and_is_dialled_aga
     cloud_proc, cloud_url = cloud(ops, ledger, ["tank"], "--scenario", str(scenario_path),
                                   log=tmp_path / "cloud.log")
 
-    def horizons() -> int:
-        if not ledger.exists():
-            return 0
-        with Ledger(ledger, readonly=True) as book:
-            return len(book.rows("SELECT idx FROM horizons"))
-
     proc = subprocess.Popen(command("site", "--keys", str(ops), "--name", "tank",
                                     "--plant-map", str(mapping), "--speed", "72", "--redial",
                                     "0.3", "--cloud", cloud_url, "--scenario",
                                     str(scenario_path), "--out", str(tmp_path / "tank.json")),
                             cwd=ROOT, text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
-        wait_until("the first horizon in the ledger", lambda: horizons() >= 1, 120)
+        wait_until("the first horizon in the ledger", lambda: horizons_in(ledger) >= 1, 120)
         plant_proc.send_signal(signal.SIGKILL)
         plant_proc.wait(timeout=30)
         time.sleep(1.0)

@@ -108,6 +108,8 @@ class PlantModel:
             raise ValueError(f"plant {self.name!r}: uncertain_gains must index inputs")
         if self.input_gains is not None and len(self.input_gains) != self.n_u:
             raise ValueError(f"plant {self.name!r}: one input gain per input is needed")
+        # built once for the equations (four calls a sample for each simulated plant)
+        object.__setattr__(self, "_params", {p.name: p.value for p in self.parameters})
         xdot = self._rhs(self.x_nominal.tolist(), self.u_nominal.tolist(), self.d_nominal.tolist())
         if self.input_gains is None and max(abs(v) for v in xdot) > 1e-9:
             raise ValueError(f"plant {self.name!r}: the nominal point is not an equilibrium")
@@ -187,7 +189,7 @@ class PlantModel:
         """Fast path: floats (or CasADi symbols) in, the same out, no checks."""
         if self.input_gains is not None:
             u = [g * ui for g, ui in zip(self.input_gains, u, strict=True)]
-        return self.equations(x, u, d, self.param_values)
+        return self.equations(x, u, d, self._params)  # type: ignore[attr-defined]
 
     def rhs(self, x: Sequence[float], u: Sequence[float], d: Sequence[float]) -> np.ndarray:
         """``xdot = f(x, u, d)`` in state units per time unit; checks shapes and finiteness."""

@@ -18,14 +18,15 @@ def rk4_step(
     Fast path for the per-sample loop: lists of floats in and out, no validation.
     """
     h = dt / substeps
+    half, sixth = 0.5 * h, h / 6.0  # the same bits as writing them out in each stage
     xs = list(x)
     f = model._rhs
     for _ in range(substeps):
         k1 = f(xs, u, d)
-        k2 = f([a + 0.5 * h * b for a, b in zip(xs, k1, strict=True)], u, d)
-        k3 = f([a + 0.5 * h * b for a, b in zip(xs, k2, strict=True)], u, d)
+        k2 = f([a + half * b for a, b in zip(xs, k1, strict=True)], u, d)
+        k3 = f([a + half * b for a, b in zip(xs, k2, strict=True)], u, d)
         k4 = f([a + h * b for a, b in zip(xs, k3, strict=True)], u, d)
-        xs = [a + h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+        xs = [a + sixth * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
               for a, b1, b2, b3, b4 in zip(xs, k1, k2, k3, k4, strict=True)]
     return xs
 

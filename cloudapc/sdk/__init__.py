@@ -13,14 +13,14 @@ from cloudapc.sdk.mpc import (
     linear_prediction,
 )
 from cloudapc.sdk.mpc_controller import MPCLoop, ObserverMPC
-from cloudapc.sdk.nonlinear import model_function, rk4_function
+from cloudapc.sdk.nonlinear import Compiled, model_function, rk4_function
 from cloudapc.sdk.observer import KalmanObserver, augment, kalman_gain
 from cloudapc.sdk.statespace import StateSpaceController, pi_matrix
 from cloudapc.sdk.tuning import MPCTuning, Ranges
 from cloudapc.sdk.vectors import SpecArrays, index_of, parameter
 
 __all__ = [
-    "CondensedMPC", "FeedbackController", "KalmanObserver", "MPCLoop", "MPCSettings",
+    "Compiled", "CondensedMPC", "FeedbackController", "KalmanObserver", "MPCLoop", "MPCSettings",
     "MPCSolution", "MPCTuning", "ObserverMPC", "Ranges", "SpecArrays", "StateSpaceController",
     "augment", "balancing_input", "blocking_matrix", "cap_while_at_lower", "clamp_move",
     "discretise", "index_of", "kalman_gain", "linear_prediction", "model_function",

@@ -1,4 +1,4 @@
-"""A condensed MPC quadratic programme on OSQP, shared by linear and linearised (RTI) MPC.
+"""A condensed MPC quadratic programme, shared by linear and linearised (RTI) MPC.
 
 The problem is the seed's (section 4.2, eq. MPC problem): over ``N_p`` predictions and ``N_c``
 moves, each held for ``N_b`` samples,
@@ -10,28 +10,28 @@ moves, each held for ``N_b`` samples,
 with predictions linear in the moves, ``Y = y_free + G dU``: constant ``G`` for linear MPC, the
 Jacobian along the current guess for a real-time iteration of nonlinear MPC. Internally moves are
 scaled by the rate limit and the slack by a thousandth of each output's range, so that the
-seed's weights (which span fourteen decades) give OSQP a well-conditioned problem.
+seed's weights (which span fourteen decades) give the solver a well-conditioned problem. The
+QP is dense (12 variables for the seed's horizons) and solved by DAQP by default, or by OSQP
+(``MPCSettings.solver``; :mod:`cloudapc.sdk.qp` says when each fits).
 """
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
-import osqp
-import scipy.sparse as sp
 
 from cloudapc.sdk.constraints import move_limits
-
-#: OSQP statuses whose iterate is used as the move plan.
-USABLE = frozenset({"solved", "solved inaccurate", "maximum iterations reached"})
+from cloudapc.sdk.qp import SOLVERS, USABLE, make_solver
 
 
 @dataclass(frozen=True, slots=True)
 class MPCSettings:
     """Horizons and weights. ``Q`` (per output), ``R`` (per input), ``Psi`` (per output) are the
-    diagonals of the seed's weighting matrices."""
+    diagonals of the seed's weighting matrices. ``eps`` is the solver's tolerance (OSQP's
+    absolute and relative one; DAQP's primal feasibility one), in scaled units."""
 
     N_p: int
     N_c: int
@@ -41,8 +41,11 @@ class MPCSettings:
     Psi: tuple[float, ...]
     eps: float = 1e-6
     max_iter: int = 4000
+    solver: str = "daqp"
 
     def __post_init__(self) -> None:
+        if self.solver not in SOLVERS:
+            raise ValueError(f"unknown QP solver {self.solver!r}: one of {', '.join(SOLVERS)}")
         if min(self.N_p, self.N_c, self.N_b) < 1:
             raise ValueError("N_p, N_c and N_b must be at least 1")
         if self.N_p < self.N_c * self.N_b:
@@ -77,27 +80,6 @@ def linear_prediction(
         for i in range(j + 1):
             H[j * n_y:(j + 1) * n_y, i * n_u:(i + 1) * n_u] = C @ powers[j - i] @ Gamma
     return F, H
-
-
-def _full_csc(M: np.ndarray) -> sp.csc_matrix:
-    """CSC with every entry stored, so that later values can change freely."""
-    m, n = M.shape
-    return sp.csc_matrix((M.flatten(order="F"), np.tile(np.arange(m), n),
-                          np.arange(0, m * n + 1, m)), shape=(m, n))
-
-
-def _triu_index(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Rows and columns of an upper triangle in CSC order (column by column)."""
-    cols = np.concatenate([np.full(j + 1, j) for j in range(n)])
-    rows = np.concatenate([np.arange(j + 1) for j in range(n)])
-    return rows, cols
-
-
-def _triu_csc(P: np.ndarray) -> sp.csc_matrix:
-    n = P.shape[0]
-    rows, _ = _triu_index(n)
-    indptr = np.concatenate([[0], np.cumsum(np.arange(1, n + 1))])
-    return sp.csc_matrix((P[_triu_index(n)], rows, indptr), shape=(n, n))
 
 
 @dataclass(frozen=True, slots=True)
@@ -138,18 +120,34 @@ class CondensedMPC:
         self.Qbar = np.tile(np.asarray(s.Q, float), s.N_p)
         self.Rbar = np.tile(np.asarray(s.R, float), s.N_c)
         self.T = np.kron(np.tril(np.ones((s.N_c, s.N_c))), np.eye(n_u))  # cumulative moves
+        self._P = np.zeros((self.n_z, self.n_z))
+        self._A = self._constraint_matrix()
         self._set_scales(G)
-        P, A = self._matrices(G)
-        P = P * self._cost_scale
-        lower, upper = self._bounds(np.zeros(n_y * s.N_p), np.zeros(n_u))
-        self._qp = osqp.OSQP()
-        self._qp.setup(_triu_csc(P), np.zeros(self.n_z), _full_csc(A), lower, upper, verbose=False,
-                       eps_abs=s.eps, eps_rel=s.eps, max_iter=s.max_iter, polishing=False,
-                       warm_starting=True, adaptive_rho=True)
+        self._write_model(G)
+        lower, upper = self._bounds(np.zeros(n_y * s.N_p), np.zeros(n_u),
+                                    *move_limits(np.zeros(n_u), self.u_min, self.u_max,
+                                                 self.du_max))
+        self._qp = make_solver(s.solver, self._P, self._A, lower, upper, s.eps, s.max_iter)
         self._G = G.copy()
-        self._triu = _triu_index(self.n_z)
+        self._q = np.zeros(self.n_z)
         self.statuses: Counter[str] = Counter()
-        self.solve_times_s: list[float] = []  # OSQP's own solve time of every solve
+        self.solve_times_s: list[float] = []  # the solver's own solve time of every solve
+
+    def _constraint_matrix(self) -> np.ndarray:
+        """``A`` with its constant blocks; :meth:`_write_model` writes the moves' columns of the
+        output rows. Rows: the box on ``z``, the MV bounds, ``y + delta >= y_min``,
+        ``y - delta <= y_max``."""
+        s, n_y, n_dU = self.settings, self.n_y, self.n_dU
+        n_out = n_y * s.N_p
+        A = np.zeros((self.n_z + n_dU + 2 * n_out, self.n_z))
+        A[: self.n_z] = np.eye(self.n_z)
+        A[self.n_z:self.n_z + n_dU, :n_dU] = self.T
+        s_delta = 1e-3 * (self.y_max - self.y_min)
+        Ey = np.tile(np.eye(n_y), (s.N_p, 1)) * s_delta[None, :] / self.s_y[:, None]
+        out = self.n_z + n_dU
+        A[out:out + n_out, n_dU:] = Ey
+        A[out + n_out:, n_dU:] = -Ey
+        return A
 
     def _set_scales(self, G: np.ndarray) -> None:
         """Scale moves by the rate limit and the cost so that the moves' largest curvature is
@@ -175,29 +173,28 @@ class CondensedMPC:
         self._y_min_s = np.tile(self.y_min, s.N_p) / self.s_y
         self._y_max_s = np.tile(self.y_max, s.N_p) / self.s_y
 
-    def _matrices(self, G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        s, n_y = self.settings, self.n_y
+    def _write_model(self, G: np.ndarray) -> None:
+        """Write the blocks of ``P`` and ``A`` that depend on ``G`` and the scales, in place:
+        the moves' block of ``P``, the slack's, and the moves' columns of the output rows."""
+        s, n_dU = self.settings, self.n_dU
         Gs = G * self.S_u[None, :]                                      # per scaled move
-        P = np.zeros((self.n_z, self.n_z))
-        P[: self.n_dU, : self.n_dU] = 2.0 * (Gs.T @ (self.Qbar[:, None] * Gs)
-                                             + np.diag(self.Rbar * self.S_u ** 2))
-        P[self.n_dU:, self.n_dU:] = 2.0 * np.diag(np.asarray(s.Psi) * self.s_delta ** 2)
-        E = np.tile(np.eye(n_y), (s.N_p, 1)) * self.s_delta[None, :]
+        P = self._P
+        P[:n_dU, :n_dU] = (2.0 * self._cost_scale) * (Gs.T @ (self.Qbar[:, None] * Gs))
+        P[:n_dU, :n_dU] += np.diag((2.0 * self._cost_scale) * self.Rbar * self.S_u ** 2)
+        P[n_dU:, n_dU:] = np.diag(
+            (2.0 * self._cost_scale) * np.asarray(s.Psi) * self.s_delta ** 2)
         Gy = Gs / self.s_y[:, None]
-        Ey = E / self.s_y[:, None]
-        A = np.vstack([
-            np.eye(self.n_z),                                                    # box
-            np.hstack([self.T, np.zeros((self.n_dU, n_y))]),                     # MV bounds
-            np.hstack([Gy, Ey]),                                         # y + delta >= y_min
-            np.hstack([Gy, -Ey]),                                        # y - delta <= y_max
-        ])
-        self._q_map = -2.0 * Gs.T * self.Qbar[None, :]                # q = q_map @ (R - y_free)
-        return P, A
+        n_out = self.n_y * s.N_p
+        out = self.n_z + n_dU
+        self._A[out:out + n_out, :n_dU] = Gy
+        self._A[out + n_out:, :n_dU] = Gy
+        self._q_map = (-2.0 * self._cost_scale) * Gs.T * self.Qbar[None, :]  # q = q_map @ e
 
-    def _bounds(self, y_free: np.ndarray, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _bounds(self, y_free: np.ndarray, u_prev: np.ndarray, lo_rate: np.ndarray,
+                hi_rate: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The constraints' bounds in place, for the move box ``lo_rate, hi_rate``."""
         lower, upper = self._lower, self._upper
         first, mv, out_lo, out_hi = self._rows
-        lo_rate, hi_rate = move_limits(u_prev, self.u_min, self.u_max, self.du_max)
         lower[first] = (lo_rate - u_prev) / self.du_max       # first move: bounds too
         upper[first] = (hi_rate - u_prev) / self.du_max
         lo_u = (self.u_min - u_prev) / self.du_max
@@ -218,29 +215,27 @@ class CondensedMPC:
 
     def update_model(self, G: np.ndarray) -> None:
         """New prediction sensitivities (RTI: the Jacobian along the current guess)."""
-        P, A = self._matrices(G)
-        P = P * self._cost_scale
-        self._qp.update(Px=P[self._triu], Ax=A.ravel(order="F"))
-        self._G = G.copy()
+        self._write_model(G)
+        self._qp.update_matrices(self._P, self._A)
+        self._G[...] = G  # a copy: the caller may reuse its array
 
     def solve(self, y_free: np.ndarray, r: np.ndarray, u_prev: np.ndarray) -> MPCSolution:
         """Solve for predictions ``Y = y_free + G dU`` (``y_free (n_y N_p)``) to set-point ``r``."""
         e0 = (np.asarray(r, float)[None, :] - y_free.reshape(-1, self.n_y)).ravel()
-        q = np.zeros(self.n_z)
-        q[: self.n_dU] = (self._q_map @ e0) * self._cost_scale
-        lower, upper = self._bounds(y_free, u_prev)
-        self._qp.update(q=q, l=lower, u=upper)
-        res = self._qp.solve(raise_error=False)
-        status = str(res.info.status)
+        q = self._q  # zero on the slack's columns
+        q[: self.n_dU] = self._q_map @ e0
+        lo, hi = move_limits(u_prev, self.u_min, self.u_max, self.du_max)
+        lower, upper = self._bounds(y_free, u_prev, lo, hi)
+        res = self._qp.solve(q, lower, upper)
+        status = res.status
         self.statuses[status] += 1
-        self.solve_times_s.append(float(res.info.solve_time))
-        z = res.x
+        self.solve_times_s.append(res.solve_time_s)
+        z = res.z
         # at the iteration limit the iterate is still an approximate solution, and the move is
         # clipped into the hard limits below; an infeasibility certificate is not a solution
-        if status not in USABLE or z is None or not np.all(np.isfinite(z)):
+        if status not in USABLE or z is None or not math.isfinite(float(z.sum())):
             z = np.zeros(self.n_z)  # hold the input (within the limits)
         dU = z[: self.n_dU] * self.S_u
-        lo, hi = move_limits(u_prev, self.u_min, self.u_max, self.du_max)
         u = np.minimum(np.maximum(u_prev + dU[: self.n_u], lo), hi)
         return MPCSolution(u=u, dU=dU, delta=z[self.n_dU:] * self.s_delta, status=status,
-                           iterations=int(res.info.iter), solve_time_s=float(res.info.solve_time))
+                           iterations=res.iterations, solve_time_s=res.solve_time_s)

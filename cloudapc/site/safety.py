@@ -25,11 +25,12 @@ class SafetyLayer:
             return "no move"
         if len(u) != len(self.u_min):
             return f"a move needs {len(self.u_min)} values, got {len(u)}"
-        if not all(isinstance(v, numbers.Real) and not isinstance(v, bool) for v in u):
-            return "the move holds something other than numbers"
-        if not all(math.isfinite(v) for v in u):
-            return "the move holds a non-finite value"
-        return None
+        finite = True
+        for v in u:  # floats first: the ABC check below is slow, and a move is floats
+            if type(v) is not float and (not isinstance(v, numbers.Real) or isinstance(v, bool)):
+                return "the move holds something other than numbers"
+            finite = finite and math.isfinite(v)
+        return None if finite else "the move holds a non-finite value"
 
     def clamp(self, u: Sequence[float], u_prev: Sequence[float]) -> tuple[list[float], bool]:
         """The move limited to bounds and rate limits; the flag tells whether it was clamped.

@@ -2,9 +2,10 @@
 
 Predictions integrate the plant's own nonlinear model (deserialised from the spec) with RK4.
 Each sample takes one real-time iteration: the predictions and their Jacobian along the shifted
-last plan come from one CasADi function built once, and the resulting QP is solved by OSQP with a
-warm start. The observer is the linear design's steady-state Kalman gain around the nonlinear
-model, so the disturbance estimate makes the nonlinear predictions offset-free.
+last plan come from one CasADi function built once (called through its buffers, `Compiled`), and
+the resulting QP is solved by DAQP with a warm start. The observer is the linear design's
+steady-state Kalman gain around the nonlinear model, so the disturbance estimate makes the
+nonlinear predictions offset-free.
 """
 
 from __future__ import annotations
@@ -13,7 +14,15 @@ import casadi as ca
 import numpy as np
 
 from cloudapc.protocol import Controller, ControllerInfo, PlantSpec, hookimpl
-from cloudapc.sdk import MPCLoop, MPCTuning, ObserverMPC, Ranges, model_function, rk4_function
+from cloudapc.sdk import (
+    Compiled,
+    MPCLoop,
+    MPCTuning,
+    ObserverMPC,
+    Ranges,
+    model_function,
+    rk4_function,
+)
 
 #: The seed's Q, R, Psi and R_n = 1e-5 I, in the units it tuned them in: the surge tank's v
 #: spans 17 m3 and rho 0.5 t/m3, q_i 900 and q_w 750 m3/h. The seed gives Q_w = I without units;
@@ -48,19 +57,19 @@ class NonlinearMPC(ObserverMPC):
             x = self.F_step(x, u, d)
             ys.append(x[idx])
         Y = ca.vertcat(*ys)
-        self.prediction = ca.Function("prediction", [x0, u_hold, dU, d],
-                                      [Y, ca.jacobian(Y, dU)])
+        self.prediction = Compiled(ca.Function("prediction", [x0, u_hold, dU, d],
+                                               [Y, ca.jacobian(Y, dU)]))
         self.d_nominal = np.array(spec.linear.d0)
 
     def observer_model(self):  # type: ignore[no-untyped-def]
-        F, d = self.F_step, np.array(self.spec.linear.d0)
-        return lambda x, v, u: np.asarray(F(x, u + v, d)).reshape(-1)
+        F, d = Compiled(self.F_step), np.array(self.spec.linear.d0)
+        return lambda x, v, u: F(x, u + v, d)[0]
 
     def initial_sensitivity(self) -> np.ndarray:
         n_u = len(self.arr.u0)
         _, G = self.prediction(self.arr.x0, self.arr.u0, np.zeros(n_u * self.settings.N_c),
                                self.d_nominal)
-        return np.array(G)
+        return G.copy()
 
     def predict(
         self, loop: MPCLoop, x: np.ndarray, v: np.ndarray, u_prev: np.ndarray
@@ -68,9 +77,8 @@ class NonlinearMPC(ObserverMPC):
         n_u = len(u_prev)
         # the last plan shifted by one move (a move spans N_b samples: a guess, not exact)
         guess = np.concatenate([loop.plan[n_u:], np.zeros(n_u)])
-        Y, G = self.prediction(x, u_prev + v, guess, self.d_nominal)
-        G = np.array(G)
-        return np.array(Y).reshape(-1) - G @ guess, G
+        Y, G = self.prediction(x, u_prev + v, guess, self.d_nominal)  # the function's buffers
+        return Y - G @ guess, G
 
 
 @hookimpl

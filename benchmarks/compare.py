@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import statistics
 import subprocess
 import sys
@@ -66,11 +65,8 @@ class Tree:
         """The environment, then the tree's vendors into its store."""
         subprocess.run(["cp", "-al", str(base_venv), str(self.venv)], check=True)
         (site,) = (self.venv / "lib").glob("python*/site-packages")
-        for stale in list(site.glob("__editable__*cloudapc*")) + list(site.glob("cloudapc-*")):
-            if stale.is_dir():
-                shutil.rmtree(stale)
-            else:
-                stale.unlink()
+        for stale in site.glob("__editable__*cloudapc*"):  # the checkout's import hook
+            stale.unlink()  # (cloudapc's metadata stays: plugins' requirements are held to it)
         (site / "cloudapc-tree.pth").write_text(f"{self.source}\n")
         wheels = self.venv / "wheels"
         subprocess.run([self.python, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(wheels),

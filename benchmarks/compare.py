@@ -65,7 +65,7 @@ class Tree:
         """The environment, then the tree's vendors into its store."""
         subprocess.run(["cp", "-al", str(base_venv), str(self.venv)], check=True)
         (site,) = (self.venv / "lib").glob("python*/site-packages")
-        for stale in site.glob("__editable__*cloudapc*"):  # the checkout's import hook
+        for stale in list(site.glob("__editable__*cloudapc*")):  # the checkout's import hook
             stale.unlink()  # (cloudapc's metadata stays: plugins' requirements are held to it)
         (site / "cloudapc-tree.pth").write_text(f"{self.source}\n")
         wheels = self.venv / "wheels"

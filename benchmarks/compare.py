@@ -76,7 +76,8 @@ class Tree:
                         *map(str, sorted(wheels.glob("*.whl")))], check=True, env=self.env,
                        cwd=self.source, stdout=subprocess.DEVNULL)
         where = subprocess.run([self.python, "-c", "import cloudapc; print(cloudapc.__file__)"],
-                               check=True, env=self.env, capture_output=True, text=True)
+                               check=True, env=self.env, capture_output=True, text=True,
+                               cwd=self.source)
         if not where.stdout.startswith(str(self.source)):
             raise SystemExit(f"{self.label}: cloudapc comes from {where.stdout.strip()}, not "
                              f"from {self.source}")

@@ -1,7 +1,23 @@
 """Tables, figures and the JSON report of a competition."""
 
-from cloudapc.report.figures import write_figures
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
 from cloudapc.report.summary import report
 from cloudapc.report.tables import calibration_line, table2, table3
+
+if TYPE_CHECKING:
+    from cloudapc.runtime import Competition
+
+
+def write_figures(c: Competition, out_dir: Path) -> list[Path]:
+    """The figures as PNG (:func:`cloudapc.report.figures.write_figures`). Matplotlib is
+    imported only here: half a second at every start of the command line otherwise."""
+    from cloudapc.report import figures
+
+    return figures.write_figures(c, out_dir)
+
 
 __all__ = ["calibration_line", "report", "table2", "table3", "write_figures"]

@@ -187,7 +187,7 @@ class CloudLoop:
         if pause and self.shadows:
             self.paused += 1
         self.pause = pause
-        self.obs = obs = Observation.model_construct(
+        self.obs = obs = Observation(
             k=k, t=k * self.dt, y=rep.y, r=tuple(self.r[k].tolist()), u_prev=rep.u_prev)
         answers = self.tick(k, obs, pause)
         for name, res in answers.items():
@@ -286,7 +286,7 @@ class CloudLoop:
             mode: Mode = ("observe" if name != self.active else
                           "handover" if self.pending_handover else "step")
             sent[name] = time.perf_counter_ns()
-            s.submit(Tick.model_construct(k=k, shadow=shadow, real=obs, mode=mode), self.budget)
+            s.submit(Tick(k=k, shadow=shadow, real=obs, mode=mode), self.budget)
         answers: dict[str, TickResult] = {}
         for s in live:
             answers[s.name] = res = s.collect()

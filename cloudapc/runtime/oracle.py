@@ -141,7 +141,7 @@ class Oracle:
                 mode: Mode = ("step" if k > st.k or (s.name == st.active and not st.handover)
                               else "handover")
                 obs = shadow_observation(k, k * dt, x[s.name], u[s.name], r, self.out)
-                s.submit(Tick.model_construct(k=k, shadow=None, real=obs, mode=mode), budget)
+                s.submit(Tick(k=k, shadow=None, real=obs, mode=mode), budget)
             d, r_next = self.d[k].tolist(), self.r[k + 1].tolist()
             for s in list(ticking):
                 res = s.collect()

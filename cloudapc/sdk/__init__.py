@@ -13,11 +13,23 @@ from cloudapc.sdk.mpc import (
     linear_prediction,
 )
 from cloudapc.sdk.mpc_controller import MPCLoop, ObserverMPC
-from cloudapc.sdk.nonlinear import Compiled, model_function, rk4_function
 from cloudapc.sdk.observer import KalmanObserver, augment, kalman_gain
 from cloudapc.sdk.statespace import StateSpaceController, pi_matrix
 from cloudapc.sdk.tuning import MPCTuning, Ranges
 from cloudapc.sdk.vectors import SpecArrays, index_of, parameter
+
+#: CasADi is imported by the controllers that use the nonlinear model only (it takes a fifth of a
+#: second to import, at every sandbox start)
+_NONLINEAR = ("Compiled", "model_function", "rk4_function")
+
+
+def __getattr__(name: str) -> object:
+    if name in _NONLINEAR:
+        from cloudapc.sdk import nonlinear
+
+        return getattr(nonlinear, name)
+    raise AttributeError(f"module 'cloudapc.sdk' has no attribute {name!r}")
+
 
 __all__ = [
     "Compiled", "CondensedMPC", "FeedbackController", "KalmanObserver", "MPCLoop", "MPCSettings",

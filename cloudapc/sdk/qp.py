@@ -24,8 +24,6 @@ from typing import Protocol
 
 import daqp
 import numpy as np
-import osqp
-import scipy.sparse as sp
 
 #: the solvers by name: MPCSettings.solver
 SOLVERS = ("daqp", "osqp")
@@ -86,8 +84,10 @@ class DaqpSolver:
                         float(info["solve_time"]))
 
 
-def _full_csc(M: np.ndarray) -> sp.csc_matrix:
+def _full_csc(M: np.ndarray):  # type: ignore[no-untyped-def]
     """CSC with every entry stored, so that later values can change freely."""
+    import scipy.sparse as sp
+
     m, n = M.shape
     return sp.csc_matrix((M.flatten(order="F"), np.tile(np.arange(m), n),
                           np.arange(0, m * n + 1, m)), shape=(m, n))
@@ -105,6 +105,9 @@ class OsqpSolver:
 
     def __init__(self, P: np.ndarray, A: np.ndarray, lower: np.ndarray, upper: np.ndarray,
                  eps: float, max_iter: int) -> None:
+        import osqp  # imported only by a controller that chose it (with its code generator)
+        import scipy.sparse as sp
+
         n = P.shape[0]
         self._triu = _triu_index(n)
         rows, _ = self._triu

@@ -34,9 +34,8 @@ def shadow_observation(k: int, t: float, x: Sequence[float], u: Sequence[float],
                        r: tuple[float, ...], out: Sequence[int]) -> Observation:
     """What a controller's shadow loop sees at sample ``k`` (time ``t``): the copy's state ``x``
     at the output states ``out``, the set-point ``r``, and ``u``, the input the copy applied
-    last. Built from the platform's own floats: no validation on the hot path."""
-    return Observation.model_construct(k=k, t=t, y=tuple(x[i] for i in out), r=r,
-                                       u_prev=tuple(u))
+    last. (pydantic's validating constructor, in Rust, is quicker than ``model_construct``.)"""
+    return Observation(k=k, t=t, y=tuple(x[i] for i in out), r=r, u_prev=tuple(u))
 
 
 def shadow_move(model: PlantModel, safety: Clamp, acc: IndexAccumulator, x: list[float],

@@ -152,9 +152,8 @@ class SiteLoop:
         self.tracker.sense(k, seen.y, self.u_applied, bool(seen.faulty & self.output_names),
                            bool(seen.faulty) or self.link_down, d)
         self.seen = seen
-        self.obs = Observation.model_construct(k=k, t=k * self.dt, y=tuple(seen.y),
-                                               r=tuple(self.r[k].tolist()),
-                                               u_prev=tuple(self.u_applied))
+        self.obs = Observation(k=k, t=k * self.dt, y=tuple(seen.y), r=tuple(self.r[k].tolist()),
+                               u_prev=tuple(self.u_applied))
         report = SiteReport(k, tuple(seen.y), seen.faulty, tuple(self.u_applied),
                             None if d is None else tuple(d), self.link_down,
                             None if truth is None else tuple(truth.x),

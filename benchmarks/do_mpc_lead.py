@@ -61,9 +61,9 @@ def do_mpc_controller(spec, x0: np.ndarray, u0: np.ndarray):  # type: ignore[no-
     settings = TUNING.settings(spec)
     model = do_mpc.model.Model("discrete")
     x = model.set_variable("_x", "x", shape=(2, 1))
-    u_last = model.set_variable("_x", "u_last", shape=(2, 1))  # for the rate limits
+    model.set_variable("_x", "u_last", shape=(2, 1))  # the input applied last: rate limits
     u = model.set_variable("_u", "u", shape=(2, 1))
-    r = model.set_variable("_tvp", "r", shape=(2, 1))
+    model.set_variable("_tvp", "r", shape=(2, 1))  # the set-point, given each step
     step = rk4_function(model_function(spec), spec.dt)
     model.set_rhs("x", step(x, u, ca.DM(spec.linear.d0)))
     model.set_rhs("u_last", u)

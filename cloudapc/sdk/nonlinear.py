@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import casadi as ca
 import numpy as np
+import numpy.typing as npt
 
 from cloudapc.protocol import PlantSpec
 
@@ -63,7 +64,7 @@ class Compiled:
         """A copy with buffers of its own (the function itself is immutable, and shared)."""
         return Compiled(self.function)
 
-    def __call__(self, *args: np.ndarray | float) -> list[np.ndarray]:
+    def __call__(self, *args: npt.ArrayLike) -> list[np.ndarray]:
         for buf, a in zip(self._args, args, strict=True):
             buf[...] = a
         self._eval()

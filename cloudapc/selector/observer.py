@@ -22,6 +22,7 @@ import casadi as ca
 import numpy as np
 
 from cloudapc.model import PlantModel
+from cloudapc.sdk.nonlinear import Compiled
 
 #: Standard deviations as shares of each signal's range: per-sample model error of a state, the
 #: per-sample random-walk step of a disturbance, a measurement's noise. The disturbance's step
@@ -66,8 +67,10 @@ class DisturbanceObserver:
         x_next = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
         z = ca.vertcat(x, d, g) if estimate_d else ca.vertcat(x, g)
         z_next = ca.vertcat(x_next, d, g) if estimate_d else ca.vertcat(x_next, g)
-        self._step = ca.Function("observer_step", [z, u, d_in],
-                                 [z_next, ca.jacobian(z_next, z)])
+        # called through its buffers on arrays allocated once: converting a DM per argument
+        # and the Jacobian back cost more than the step itself (issue 16)
+        self._step = Compiled(ca.Function("observer_step", [z, u, d_in],
+                                          [z_next, ca.jacobian(z_next, z)]))
         span_x = np.array([s.hi - s.lo for s in model.states])
         span_d = np.array([s.hi - s.lo for s in model.disturbances] if estimate_d else [])
         span_y = span_x[list(model.output_states)]
@@ -122,9 +125,8 @@ class DisturbanceObserver:
             if d_prev is None:
                 raise ValueError("a measured disturbance drives the prediction: give d_prev")
             self._d = np.asarray(d_prev, float)
-        z_next, jac = self._step(self.z, list(u_prev), self._d.tolist())
-        F = jac.full()
-        self.z = np.clip(z_next.full().ravel(), self.lo, self.hi)
+        z_next, F = self._step(self.z, u_prev, self._d)  # the function's own arrays
+        self.z = np.clip(z_next, self.lo, self.hi)
         self.P = F @ self.P @ F.T + self.Q
 
     def correct(self, y: Sequence[float], freeze_gains: bool = False) -> None:

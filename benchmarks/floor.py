@@ -4,11 +4,15 @@
 
 Runs the default competition's five runs (the platform with the four controllers, then each
 alone) one after another in process, so that the wall time is the work of one core, and splits
-it: the QP solvers' own time (DAQP's ``solve_time`` of every solve, the oracle's copies
-included), the rest of the controllers' verbs (``step``, ``shadow_step``, ``observe``,
+it: the QP solvers' own time (DAQP's ``solve_time`` of every solve), the rest of the
+controllers' verbs (``step``, ``shadow_step``, ``observe``,
 ``handover``: their observers, predictions and the QP's setting up), and the platform's own
 work (the plant's simulation, the site's checks, the shadows, the selector, the oracle's
 bookkeeping, the sessions' checks). Sandboxed, the wire and the sandboxes come on top.
+
+In process the oracle replays only the controllers that can be deep-copied (the local PI and
+inverse; an MPC holding a solver workspace cannot be, docs/oracle.md): sandboxed, it replays the
+MPCs' copies too (their hosts fork them), so this floor leaves those replays out.
 """
 
 from __future__ import annotations
@@ -65,7 +69,7 @@ def main() -> None:
     for label, chosen, compete in runs:
         sessions = open_sessions(chosen[1:] if compete else chosen, spec,
                                  Hosting(in_process=True))
-        for s in sessions:  # the controllers' classes, so that the oracle's copies count too
+        for s in sessions:  # by class, so that the oracle's copies count too
             cls = type(getattr(s, "controller", None))
             if cls not in patched and cls is not type(None):
                 for verb in VERBS:

@@ -27,7 +27,7 @@ def fresh() -> dict[str, np.ndarray]:
 @pytest.mark.parametrize("name", make_golden.CONTROLLERS)
 def test_trajectory_matches_golden(name: str, fresh: dict[str, np.ndarray]) -> None:
     golden = np.load(DATA / "golden_short.npz")
-    # outputs to 1e-6 of their units; inputs to 1e-3 m3/h (OSQP's tolerance, scaled by the
+    # outputs to 1e-6 of their units; inputs to 1e-3 m3/h (the QP solver's tolerance, scaled by the
     # rate limit, is about 1e-4 m3/h)
     np.testing.assert_allclose(fresh[f"{name}_y"], golden[f"{name}_y"], rtol=0, atol=1e-6)
     np.testing.assert_allclose(fresh[f"{name}_u"], golden[f"{name}_u"], rtol=0, atol=1e-3)

@@ -12,12 +12,12 @@ if TYPE_CHECKING:
     from cloudapc.runtime import Competition
 
 
-def write_figures(c: Competition, out_dir: Path) -> list[Path]:
+def write_figures(c: Competition, directory: Path) -> list[Path]:
     """The figures as PNG (:func:`cloudapc.report.figures.write_figures`). Matplotlib is
     imported only here: half a second at every start of the command line otherwise."""
     from cloudapc.report import figures
 
-    return figures.write_figures(c, out_dir)
+    return figures.write_figures(c, directory)
 
 
 __all__ = ["calibration_line", "report", "table2", "table3", "write_figures"]

@@ -128,7 +128,7 @@ class CondensedMPC:
                                     *move_limits(np.zeros(n_u), self.u_min, self.u_max,
                                                  self.du_max))
         self._qp = make_solver(s.solver, self._P, self._A, lower, upper, s.eps, s.max_iter)
-        self._G = G.copy()
+        self._G = np.array(G, dtype=float)  # a float copy: update_model writes into it
         self._q = np.zeros(self.n_z)
         self.statuses: Counter[str] = Counter()
         self.solve_times_s: list[float] = []  # the solver's own solve time of every solve
@@ -151,7 +151,7 @@ class CondensedMPC:
 
     def _set_scales(self, G: np.ndarray) -> None:
         """Scale moves by the rate limit and the cost so that the moves' largest curvature is
-        one: OSQP's tolerance then means the same whatever the rate limits. (Normalising by the
+        one: the QP's tolerance then means the same whatever the rate limits. (Normalising by the
         slack's curvature instead, far stiffer, solves the moves too coarsely under tight rate
         limits: the loop then cycles.) The slack is scaled by a thousandth of each range."""
         s, n_y = self.settings, self.n_y
@@ -215,6 +215,8 @@ class CondensedMPC:
 
     def update_model(self, G: np.ndarray) -> None:
         """New prediction sensitivities (RTI: the Jacobian along the current guess)."""
+        if np.shape(G) != self._G.shape:
+            raise ValueError(f"G must be {self._G.shape}, got {np.shape(G)}")
         self._write_model(G)
         self._qp.update_matrices(self._P, self._A)
         self._G[...] = G  # a copy: the caller may reuse its array
@@ -231,8 +233,9 @@ class CondensedMPC:
         self.statuses[status] += 1
         self.solve_times_s.append(res.solve_time_s)
         z = res.z
-        # at the iteration limit the iterate is still an approximate solution, and the move is
-        # clipped into the hard limits below; an infeasibility certificate is not a solution
+        # OSQP at its iteration limit still gives an approximate solution (USABLE), and the move
+        # is clipped into the hard limits below; DAQP gives none there (it holds the input), nor
+        # is an infeasibility certificate a solution
         if status not in USABLE or z is None or not math.isfinite(float(z.sum())):
             z = np.zeros(self.n_z)  # hold the input (within the limits)
         dU = z[: self.n_dU] * self.S_u

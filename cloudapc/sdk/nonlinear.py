@@ -65,7 +65,10 @@ class Compiled:
         return Compiled(self.function)
 
     def __call__(self, *args: npt.ArrayLike) -> list[np.ndarray]:
-        for buf, a in zip(self._args, args, strict=True):
-            buf[...] = a
+        for i, (buf, a) in enumerate(zip(self._args, args, strict=True)):
+            if np.size(a) != buf.size:  # never spread a shorter argument across the input
+                raise ValueError(f"{self.function.name()}: input {i} takes {buf.size} values, "
+                                 f"got {np.size(a)}")
+            buf[...] = np.reshape(a, -1)
         self._eval()
         return self.outputs

@@ -8,9 +8,11 @@ whose first ``len(z)`` rows of ``A`` are the identity (bounds on ``z`` itself), 
 workspace from one solve to the next.
 
 - ``daqp`` (the default): a dual active-set method (Arnström, Bemporad, Axehill 2022) on the
-  dense problem. It solves a small condensed MPC QP exactly (to rounding) in a few iterations,
-  warm-started from the last solve's active set, and a new ``P`` or ``A`` costs one small
-  factorisation. Right for dense QPs of tens of variables, which is what condensing gives.
+  dense problem. It solves a small condensed MPC QP to its optimal cost (to rounding) in a few
+  iterations, warm-started from the last solve's active set, and a new ``P`` or ``A`` costs one
+  small factorisation. Right for dense QPs of tens of variables, which is what condensing
+  gives. (Where the optimum is flat, a warm and a cold start may return moves apart by up to
+  about 1e-3 m3/h at the same cost.)
 - ``osqp``: an operator-splitting method (ADMM) on the sparse problem, accurate to its
   tolerance ``eps``. It scales to large sparse QPs (long horizons left uncondensed, many
   outputs) where a dense factorisation would not pay, but a new ``P`` or ``A`` forces a
@@ -77,7 +79,8 @@ class DaqpSolver:
             raise ValueError(f"DAQP refused the new QP matrices (exit flag {flag})")
 
     def solve(self, q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> QPResult:
-        self._model.update(f=q, bupper=upper, blower=lower)
+        if self._model.update(f=q, bupper=upper, blower=lower) < 0:
+            return QPResult(None, "update refused", 0, 0.0)
         x, _, flag, info = self._model.solve()
         status = DAQP_STATUS.get(int(flag), f"exit flag {int(flag)}")
         return QPResult(np.asarray(x) if flag > 0 else None, status, int(info["iterations"]),

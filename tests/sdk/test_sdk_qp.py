@@ -57,6 +57,14 @@ def test_daqp_and_osqp_solve_the_same_qps_daqp_exactly():
     assert active_rate > 0  # the rate limit was active: the comparison covered active sets
 
 
+def test_a_sensitivity_of_another_shape_is_refused_and_an_integer_one_is_taken_as_float():
+    mpc = CondensedMPC(S, P.u_min, P.u_max, P.du_max, Y_MIN, Y_MAX, np.rint(G * 1e3).astype(int))
+    with pytest.raises(ValueError, match="G must be"):
+        mpc.update_model(G[:1])
+    mpc.update_model(G)
+    np.testing.assert_array_equal(mpc._G, G)  # not truncated to the first G's integers
+
+
 def test_an_unknown_solver_is_refused_by_name():
     with pytest.raises(ValueError, match="unknown QP solver 'cplex': one of daqp, osqp"):
         replace(S, solver="cplex")
@@ -109,5 +117,7 @@ def test_compiled_refuses_a_sparse_input_and_a_wrong_length():
     with pytest.raises(ValueError, match="every input must be dense"):
         Compiled(ca.Function("g", [x], [ca.sum1(ca.sum2(x))]))
     c = Compiled(_function())
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="input 0 takes 3 values, got 4"):
         c(np.ones(4), np.ones(2))
+    with pytest.raises(ValueError, match="input 0 takes 3 values, got 1"):
+        c(np.ones(1), np.ones(2))  # never spread across the input

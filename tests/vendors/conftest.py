@@ -26,7 +26,8 @@ U0 = (600.0, 150.0)
 U_MIN = np.array([300.0, 0.0])
 U_MAX = np.array([1200.0, 750.0])
 DU_MAX = np.array([100.0, 100.0])
-#: Slack on bounds and rate limits: OSQP's own tolerance is 1e-6 in scaled units (per 100 m3/h).
+#: Slack on bounds and rate limits: the QP solver's tolerance is 1e-6 in scaled units (per
+#: 100 m3/h).
 LIMIT_TOL = 1e-3
 
 VENDORS = {"inverse": ModifiedInverse, "lmpc": LinearMPC, "nmpc": NonlinearMPC}

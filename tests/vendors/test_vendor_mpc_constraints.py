@@ -16,7 +16,8 @@ from pydantic import ValidationError
 from cloudapc.protocol import ConstraintsUpdate, Observation
 
 V_MAX = 20.0
-#: OSQP solves to 1e-6 in scaled units; the soft bound is met to within 4e-5 m3 (measured).
+#: The QP solver's tolerance is 1e-6 in scaled units; the soft bound was met to within 4e-5 m3
+#: (measured with OSQP; DAQP's solutions are exact).
 V_TOL = 1e-3
 
 
@@ -25,7 +26,7 @@ def test_unreachable_density_shuts_the_water_off(vendor_cls, make, closed_loop, 
     trace = closed_loop(make(vendor_cls), n=150, r=(10.0, 1.45), d=lambda t: [1.35])
     within_limits(trace)
     q_w = trace.u[:, 1]
-    # 1e-3 m3/h: OSQP's 1e-6 in moves scaled by the 100 m3/h rate limit (measured 1.3e-4)
+    # 1e-3 m3/h: a solver's 1e-6 in moves scaled by the 100 m3/h rate limit (1.3e-4 with OSQP)
     assert np.all(q_w[50:] <= 1e-3), f"water not shut off: max q_w {q_w[50:].max()}"
     # the density goes as high as it can, that of the feed
     assert abs(trace.y[-1, 1] - 1.35) < 1e-3

@@ -1,4 +1,4 @@
-"""Reference vendor: the seed's linear MPC G_c2 (section 4.2), on OSQP.
+"""Reference vendor: the seed's linear MPC G_c2 (section 4.2), its QP by DAQP.
 
 Predictions from the discretised linearisation, the input-disturbance estimates of the Kalman
 observer added to the inputs (eq. ss_aug), the seed's Q, R, Psi, Q_w and R_n, stated free of the

@@ -121,3 +121,16 @@ def test_compiled_refuses_a_sparse_input_and_a_wrong_length():
         c(np.ones(4), np.ones(2))
     with pytest.raises(ValueError, match="input 0 takes 3 values, got 1"):
         c(np.ones(1), np.ones(2))  # never spread across the input
+
+
+def test_the_sdk_imports_casadi_and_osqp_only_for_the_controllers_that_use_them():
+    """Every sandbox start imports the SDK: CasADi (0.2 s) and OSQP with its code generator
+    (0.09 s) wait until a controller asks for them."""
+    import subprocess
+    import sys
+
+    probe = ("import sys, cloudapc.sdk; print(sorted(m for m in ('casadi', 'osqp') "
+             "if m in sys.modules)); cloudapc.sdk.Compiled; print('casadi' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         check=True).stdout.split()
+    assert out == ["[]", "True"], out

@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+import warnings
 from dataclasses import replace
 from pathlib import Path
 
@@ -56,7 +57,13 @@ def reference(blocked: bool) -> NonlinearMPC:
 
 
 def do_mpc_controller(spec, x0: np.ndarray, u0: np.ndarray):  # type: ignore[no-untyped-def]
-    import do_mpc
+    with warnings.catch_warnings():  # its optional features (ONNX, PyTorch) and CasADi's
+        warnings.simplefilter("ignore")  # numpy mode, said at import
+        try:
+            import do_mpc
+        except ImportError:
+            raise SystemExit("do_mpc_lead.py: do-mpc is not installed (pip install do-mpc)"
+                             ) from None
 
     settings = TUNING.settings(spec)
     model = do_mpc.model.Model("discrete")
@@ -122,7 +129,9 @@ def main() -> None:
             "reference nmpc as shipped": reference(True)}
     for c in arms.values():
         c.init(spec)
-    dmpc, target = do_mpc_controller(spec, x0, u0)
+    with warnings.catch_warnings():  # CasADi's numpy-mode notice, once, from do-mpc's calls
+        warnings.simplefilter("ignore")
+        dmpc, target = do_mpc_controller(spec, x0, u0)
     labels = [*arms, "do-mpc, 30 moves"]
     x = {label: x0.tolist() for label in labels}
     u = {label: u0.tolist() for label in labels}

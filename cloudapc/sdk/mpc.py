@@ -121,8 +121,8 @@ class CondensedMPC:
         self.Rbar = np.tile(np.asarray(s.R, float), s.N_c)
         self.T = np.kron(np.tril(np.ones((s.N_c, s.N_c))), np.eye(n_u))  # cumulative moves
         self._P = np.zeros((self.n_z, self.n_z))
-        self._A = self._constraint_matrix()
         self._set_scales(G)
+        self._A = self._constraint_matrix()
         self._write_model(G)
         lower, upper = self._bounds(np.zeros(n_y * s.N_p), np.zeros(n_u),
                                     *move_limits(np.zeros(n_u), self.u_min, self.u_max,
@@ -142,8 +142,7 @@ class CondensedMPC:
         A = np.zeros((self.n_z + n_dU + 2 * n_out, self.n_z))
         A[: self.n_z] = np.eye(self.n_z)
         A[self.n_z:self.n_z + n_dU, :n_dU] = self.T
-        s_delta = 1e-3 * (self.y_max - self.y_min)
-        Ey = np.tile(np.eye(n_y), (s.N_p, 1)) * s_delta[None, :] / self.s_y[:, None]
+        Ey = np.tile(np.eye(n_y), (s.N_p, 1)) * self.s_delta[None, :] / self.s_y[:, None]
         out = self.n_z + n_dU
         A[out:out + n_out, n_dU:] = Ey
         A[out + n_out:, n_dU:] = -Ey

@@ -10,7 +10,9 @@ plugin store with its own reference vendors built and installed from its ``vendo
 ``compete`` so that admission (the conformance kit, once per ledger) is outside the figures.
 
 Per round and tree: each reference MPC alone in process (the median tick, as ``bench``
-measures it), the sandbox channel's echo round trip (median), and, unless ``--no-compete``, the
+measures it), the sandbox channel's echo round trip (median), one ``rk4_step`` of the surge tank
+and one prediction of the selector's disturbance observer (the best of five timeit repeats),
+and, unless ``--no-compete``, the
 default ``cloudapc-market compete`` (sandboxed, with its ledger), timed from outside. The last
 compete's Table 2 of both trees is compared too, so a speed-up that changed a figure shows.
 """
@@ -46,6 +48,15 @@ for name in ("lmpc", "nmpc"):
         close_sessions(sessions)
     out[name + " tick ms"] = float(np.median(r.timings_ns[name]["tick"])) / 1e6
 out["echo round trip us"] = float(np.median(echo_round_trip(spec))) / 1e3
+import timeit
+from cloudapc.model import SURGE_TANK, rk4_step
+from cloudapc.selector.observer import DisturbanceObserver
+def each_us(fn):
+    return min(timeit.repeat(fn, number=2000, repeat=5)) / 2000 * 1e6
+x, u, d = [10.0, 1.4], [600.0, 150.0], [1.8]
+out["rk4_step us"] = each_us(lambda: rk4_step(SURGE_TANK, x, u, d, SURGE_TANK.dt))
+observer = DisturbanceObserver(SURGE_TANK, gains=(1,))
+out["disturbance observer predict us"] = each_us(lambda: observer.predict(u))
 print(json.dumps(out))
 """
 

@@ -48,9 +48,13 @@ def bare_ping_pong(n: int) -> float:
     back_r, back_w = os.pipe()
     pid = os.fork()
     if pid == 0:
+        os.close(to_w)  # so that the parent's close ends the loop
+        os.close(back_r)
         while chunk := os.read(to_r, 200):
             os.write(back_w, chunk)
         os._exit(0)
+    os.close(to_r)
+    os.close(back_w)
     wait = select.poll()
     wait.register(back_r, select.POLLIN)
     times = []
@@ -62,6 +66,7 @@ def bare_ping_pong(n: int) -> float:
         times.append(time.perf_counter_ns() - t0)
     os.close(to_w)
     os.waitpid(pid, 0)
+    os.close(back_r)
     return statistics.median(times) / 1e3
 
 
@@ -71,7 +76,8 @@ def host_unsandboxed(n: int, tick: bytes) -> float:
     back_r, back_w = os.pipe()
     host = subprocess.Popen([sys.executable, "-m", "sandbox.host", "--plugin", ECHO,
                              "--distribution", "cloudapc", "--version", "-", "--rfd",
-                             str(to_r), "--wfd", str(back_w)], pass_fds=(to_r, back_w))
+                             str(to_r), "--wfd", str(back_w)], pass_fds=(to_r, back_w),
+                            stderr=subprocess.DEVNULL)  # it says so when the pipe closes
     os.close(to_r)
     os.close(back_w)
 

@@ -121,7 +121,7 @@ class CondensedMPC:
         self.Rbar = np.tile(np.asarray(s.R, float), s.N_c)
         self.T = np.kron(np.tril(np.ones((s.N_c, s.N_c))), np.eye(n_u))  # cumulative moves
         self._P = np.zeros((self.n_z, self.n_z))
-        self._set_scales(G)
+        self._set_scales()
         self._A = self._constraint_matrix()
         self._write_model(G)
         lower, upper = self._bounds(np.zeros(n_y * s.N_p), np.zeros(n_u),
@@ -148,16 +148,14 @@ class CondensedMPC:
         A[out + n_out:, n_dU:] = -Ey
         return A
 
-    def _set_scales(self, G: np.ndarray) -> None:
-        """Scale moves by the rate limit and the cost so that the moves' largest curvature is
-        one: the QP's tolerance then means the same whatever the rate limits. (Normalising by the
-        slack's curvature instead, far stiffer, solves the moves too coarsely under tight rate
-        limits: the loop then cycles.) The slack is scaled by a thousandth of each range."""
+    def _set_scales(self) -> None:
+        """Scale moves by the rate limit (and, in :meth:`_write_model`, the cost, so that the
+        moves' largest curvature is one): the QP's tolerance then means the same whatever the
+        rate limits. (Normalising by the slack's curvature instead, far stiffer, solves the moves
+        too coarsely under tight rate limits: the loop then cycles.) The slack is scaled by a
+        thousandth of each range."""
         s, n_y = self.settings, self.n_y
         self.S_u = np.tile(self.du_max, s.N_c)
-        Gs = G * self.S_u[None, :]
-        curvature = 2.0 * (np.einsum("ij,i,ij->j", Gs, self.Qbar, Gs) + self.Rbar * self.S_u ** 2)
-        self._cost_scale = 1.0 / max(float(np.max(curvature)), 1e-300)
         self.s_delta = 1e-3 * (self.y_max - self.y_min)
         # constant parts of the constraint bounds, filled once; solve() writes the rest in place
         n_box, n_mv, n_out = self.n_z, self.n_dU, n_y * s.N_p
@@ -177,6 +175,11 @@ class CondensedMPC:
         the moves' block of ``P``, the slack's, and the moves' columns of the output rows."""
         s, n_dU = self.settings, self.n_dU
         Gs = G * self.S_u[None, :]                                      # per scaled move
+        # the cost scale follows G: a Jacobian along an extreme state (an NMPC's) can be 1e3
+        # times the nominal one, and a scale kept from the first G then left P's moves' block
+        # at 1e12, which DAQP refuses as numerically infeasible
+        curvature = 2.0 * (np.einsum("ij,i,ij->j", Gs, self.Qbar, Gs) + self.Rbar * self.S_u ** 2)
+        self._cost_scale = 1.0 / max(float(np.max(curvature)), 1e-300)
         P = self._P
         P[:n_dU, :n_dU] = (2.0 * self._cost_scale) * (Gs.T @ (self.Qbar[:, None] * Gs))
         P[:n_dU, :n_dU] += np.diag((2.0 * self._cost_scale) * self.Rbar * self.S_u ** 2)
@@ -209,7 +212,7 @@ class CondensedMPC:
         """New MV bounds and rate limits (the platform's ``constraints`` verb)."""
         self.u_min, self.u_max = np.asarray(u_min, float), np.asarray(u_max, float)
         self.du_max = np.asarray(du_max, float)
-        self._set_scales(self._G)
+        self._set_scales()
         self.update_model(self._G)
 
     def update_model(self, G: np.ndarray) -> None:

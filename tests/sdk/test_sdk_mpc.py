@@ -161,3 +161,22 @@ def test_set_limits_tighten_the_first_move():
     sol = mpc.solve(y_free(LIN.x0, u_prev), np.array([19.0, 1.0]), u_prev)
     assert np.all(np.abs(sol.u - u_prev) <= 10.0 + 1e-9)
     assert np.max(np.abs(sol.u - u_prev)) == pytest.approx(10.0, abs=1e-3)
+
+
+def test_a_jacobian_far_from_the_first_keeps_the_qp_solvable():
+    """An NMPC relinearises: along an extreme state (the tank near empty) its G was some 1e3
+    times the nominal one, and with the cost scale kept from the first G, P's moves' block
+    reached 1e12 and DAQP refused the update (exit flag -1: the kit's ``unreachable`` check
+    crashed nmpc on some real plants). The scale follows G, so the same move comes out of
+    the QP whatever the G it was set up with."""
+    x0, u0 = LIN.x0, LIN.u0 - np.array([100.0, 0.0])
+    r = np.array([12.0, 1.45])
+    big = G * 1e3
+    moved = make_mpc()
+    moved.update_model(big)
+    fresh = CondensedMPC(S, P.u_min, P.u_max, P.du_max, Y_MIN, Y_MAX, big)
+    yf = y_free(x0, u0)
+    a, b = moved.solve(yf, r, u0), fresh.solve(yf, r, u0)
+    assert a.status == b.status == "solved"
+    np.testing.assert_allclose(a.u, b.u, atol=1e-6)
+    assert np.max(np.abs(np.diag(moved._P))) <= 1.0 + 1e-9

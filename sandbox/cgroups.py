@@ -207,18 +207,43 @@ class SandboxCgroup:
             pass
         return 0
 
-    def _pids(self) -> set[int]:
-        pids: set[int] = set()
-        for path in self.dirs.values():
-            try:
-                pids.update(int(p) for p in (path / "cgroup.procs").read_text().split())
-            except (OSError, ValueError):
-                pass
-        return pids
+    def problem(self, pids: Iterable[int], memory_mb: int, max_tasks: int) -> str | None:
+        """Why the sandbox's processes ``pids`` are not held by these groups as set, read off
+        the groups' own files: a process outside a group, or a cap the kernel does not hold
+        at ``memory_mb`` and ``max_tasks``; None when they are."""
+        members = {c: self._procs(path) for c, path in self.dirs.items()}
+        for pid in pids:
+            for control, inside in members.items():
+                if pid not in inside:
+                    return f"process {pid} is not in the sandbox's {control} cgroup"
+        v1 = self.plan.version == "v1"
+        caps = []
+        if "memory" in self.dirs:
+            caps.append(("memory", "memory.limit_in_bytes" if v1 else "memory.max",
+                         memory_mb << 20))
+        if "pids" in self.dirs:
+            caps.append(("pids", "pids.max", max_tasks))
+        for control, name, want in caps:
+            raw = _read(str(self.dirs[control] / name)).strip()
+            if raw != str(want):
+                return (f"its cgroup's {name} reads {raw or 'nothing'}, not {want}: the "
+                        f"kernel does not hold the cap it was given")
+        return None
+
+    @staticmethod
+    def _procs(path: Path) -> set[int]:
+        try:
+            return {int(p) for p in (path / "cgroup.procs").read_text().split()}
+        except (OSError, ValueError):
+            return set()
+
+    def pids(self) -> set[int]:
+        """Every process in the groups now."""
+        return set().union(*(self._procs(path) for path in self.dirs.values()))
 
     def kill_all(self) -> None:
         """SIGKILL every task still in the groups (one that left the process group too)."""
-        for pid in self._pids():
+        for pid in self.pids():
             try:
                 os.kill(pid, signal.SIGKILL)
             except (ProcessLookupError, PermissionError):

@@ -2,12 +2,13 @@
 
 Started by the platform, inside the isolation of :mod:`sandbox.isolation`, as
 
-    python -m sandbox.host --plugin NAME --distribution DIST --version V --rfd R --wfd W \
-        --limits JSON
+    prlimit ... -- python -P -s -B -m sandbox.host --plugin NAME --distribution DIST \
+        --version V [--home DIR] --rfd R --wfd W --limits JSON
 
-It lowers its own rlimits first, then waits for ``Hello`` before it imports the plugin: the entry
-point ``NAME`` of the distribution ``DIST`` at version ``V``, the one the platform verified, and
-nothing else that claims the name.
+with its rlimits already in force (:mod:`sandbox.limits`) and nothing of the plugin's on its
+path. It waits for ``Hello``, then puts the plugin's folder ``DIR`` on the path after the
+platform's own and imports the plugin: the entry point ``NAME`` of the distribution ``DIST`` at
+version ``V``, the one the platform verified, and nothing else that claims the name.
 It reads requests on file descriptor ``R`` and writes replies on ``W``; stdout and stderr are
 the vendor's and go to the run's log. Exit status: 0 after ``Bye``, 2 on a broken channel, 3
 when the plugin cannot be loaded or speaks another wire version.
@@ -51,7 +52,8 @@ from cloudapc.wire import (
     read_request,
     write_frame,
 )
-from sandbox.isolation import Limits, Served, apply_limits, served_entry
+from sandbox.isolation import Served, served_entry
+from sandbox.limits import Limits, hold_limits
 
 ECHO = ":echo:"  # not a valid entry-point name, so no plugin can pose as it
 
@@ -61,7 +63,11 @@ class LoadError(Exception):
 
 
 def load_plugin(served: Served, group: str = ENTRY_POINT_GROUP) -> Controller:
-    """Import the served plugin and ask its hook for a controller."""
+    """Import the served plugin and ask its hook for a controller. Its folder goes on the path
+    last, after the platform's own: whatever it holds, the platform's modules are found first,
+    and this host's are loaded already."""
+    if served.home and served.home not in sys.path:
+        sys.path.append(served.home)
     ep = served_entry(served, group)
     if ep is None:
         raise LoadError(f"plugin {served.name!r}: no entry point of that name in {group} from "
@@ -282,12 +288,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--plugin", required=True)
     parser.add_argument("--distribution", required=True)
     parser.add_argument("--version", required=True)
-    parser.add_argument("--home", help="the plugin's folder in the store (on PYTHONPATH)")
+    parser.add_argument("--home", help="the plugin's folder in the store")
     parser.add_argument("--rfd", type=int, required=True)
     parser.add_argument("--wfd", type=int, required=True)
-    parser.add_argument("--limits", default="{}", help="JSON of sandbox.isolation.Limits")
+    parser.add_argument("--limits", default="{}", help="JSON of sandbox.limits.Limits")
     args = parser.parse_args(argv)
-    apply_limits(Limits(**json.loads(args.limits)))  # before any vendor code is imported
+    hold_limits(Limits(**json.loads(args.limits)))  # prlimit set them: only lowers a missed one
     try:
         return serve(args.rfd, args.wfd, Served(args.plugin, args.distribution, args.version,
                                                    args.home))

@@ -3,12 +3,18 @@
 With bwrap: new user, PID, network, IPC, UTS and cgroup namespaces (no network at all, and no
 user namespace may be made inside them), a root made only of read-only binds of what Python
 needs plus the one plugin, the other vendors' files masked, private size-capped tmpfs /tmp and
-/dev/shm, a cleared environment, ``--die-with-parent``, ``--new-session`` and every capability
-dropped. Always: rlimits on address space, CPU seconds, file size, open files, processes and
-core dumps; and where the machine lets the platform make cgroups, the sandbox's own
-(:mod:`sandbox.cgroups`): its CPU time counted, an equal CPU weight, a cap on its memory (its
-processes, /tmp, /dev/shm and memfds together) and on its tasks (root is exempt from
-``RLIMIT_NPROC``; a cgroup is not).
+/dev/shm, a cleared environment, ``--die-with-parent``, ``--new-session``, every capability
+dropped, the host as the namespace's PID 1 (no bubblewrap process beside it to trace) and the
+seccomp filter of :mod:`sandbox.seccomp` (no process may trace or read another). Always: the
+rlimits of :mod:`sandbox.limits`, set by ``prlimit`` before the host's interpreter starts; and
+where the machine lets the platform make cgroups, the sandbox's own (:mod:`sandbox.cgroups`): its
+CPU time counted, an equal CPU weight, a cap on its memory (its processes, /tmp, /dev/shm and
+memfds together) and on its tasks (root is exempt from ``RLIMIT_NPROC``; a cgroup is not).
+
+The host's interpreter starts with nothing of the plugin's on its path (``-P -s -B``, no
+``PYTHONPATH``): no ``.pth``, ``sitecustomize`` or package of the plugin's folder can run or
+stand in for the host's code. The host puts the folder on the path, after the platform's own,
+only once it has loaded itself (``sandbox.host``).
 """
 
 from __future__ import annotations
@@ -17,7 +23,6 @@ import functools
 import importlib.machinery
 import importlib.util
 import os
-import resource
 import shutil
 import site
 import subprocess
@@ -29,6 +34,8 @@ from pathlib import Path
 
 from cloudapc.protocol import ENTRY_POINT_GROUP
 from sandbox.cgroups import SandboxCgroup
+from sandbox.limits import Limits, prlimit_command
+from sandbox.seccomp import SeccompUnavailable, program
 
 #: Environment variables passed into the sandbox: none of them a secret. OPENBLAS_* are set on
 #: some processors here because older OpenBLAS builds compute wrongly without them.
@@ -37,20 +44,6 @@ PASSED_ENV = ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE")
 #: every capability again, and could mount a tmpfs of any size (docs/sandbox.md). bwrap caps the
 #: namespaces its child may make, and checks before it starts the host that making one fails.
 NO_NESTED_USERNS = ("--disable-userns", "--assert-userns-disabled")
-
-
-@dataclass(frozen=True, slots=True)
-class Limits:
-    """Per-sandbox resource limits: ``memory_mb`` and ``processes`` bind the whole sandbox
-    (its cgroup), the others each process in it (rlimits)."""
-
-    memory_mb: int = 1024
-    address_space_mb: int = 4096
-    cpu_seconds: int = 900
-    file_size_mb: int = 16
-    open_files: int = 64
-    processes: int = 64
-    tmp_mb: int = 64
 
 
 @dataclass(frozen=True, slots=True)
@@ -95,18 +88,25 @@ def plugin_home(served: Served) -> str | None:
     return None if ep is None or ep.dist is None else str(ep.dist.locate_file(""))
 
 
-def sandbox_env(served: Served | None = None) -> dict[str, str]:
-    """The whole environment a vendor sees: no platform secrets, no other vendors' paths; only
-    the folder of its own distribution on PYTHONPATH."""
+#: how the host's interpreter starts: no safe-path entry (the working directory), no user site,
+#: no bytecode written; nothing of the plugin's is on its path until the host puts it there
+HOST_FLAGS = ("-P", "-s", "-B")
+
+
+def host_command() -> list[str]:
+    """The host's interpreter and module, before its arguments."""
+    return [sys.executable, *HOST_FLAGS, "-m", "sandbox.host"]
+
+
+def sandbox_env() -> dict[str, str]:
+    """The whole environment a vendor sees: no platform secrets, no paths (the host is told
+    its plugin's folder, and puts it on the path itself after the platform's own)."""
     env = {
         "PATH": "/usr/bin:/bin", "HOME": "/tmp", "TMPDIR": "/tmp", "LANG": "C.UTF-8",
         "PYTHONNOUSERSITE": "1", "PYTHONDONTWRITEBYTECODE": "1", "PYTHONHASHSEED": "0",
         "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
     }
     env.update({k: os.environ[k] for k in PASSED_ENV if k in os.environ})
-    home = plugin_home(served) if served is not None else None
-    if home is not None:
-        env["PYTHONPATH"] = home
     return env
 
 
@@ -116,16 +116,36 @@ def bwrap() -> str | None:
     path = shutil.which("bwrap")
     if path is None:
         return None
-    # the options bwrap_command relies on, 0.8's --disable-userns among them: an older bwrap
-    # fails the probe, and nothing vendor-supplied runs (fail closed)
-    probe = [path, "--unshare-all", "--unshare-user", *NO_NESTED_USERNS, "--die-with-parent",
-             "--ro-bind", "/", "/", "--proc", "/proc", "--dev", "/dev", "--cap-drop", "ALL",
-             "--", "/bin/true"]
+    # the options bwrap_command relies on, 0.8's --disable-userns and the seccomp filter among
+    # them: an older bwrap, or a machine with no filter here, fails the probe, and nothing
+    # vendor-supplied runs (fail closed)
     try:
-        ok = subprocess.run(probe, capture_output=True, timeout=10).returncode == 0
+        fd = seccomp_fd()
+    except SeccompUnavailable:
+        return None
+    probe = [path, "--unshare-all", "--unshare-user", *NO_NESTED_USERNS, "--die-with-parent",
+             "--as-pid-1", "--seccomp", str(fd), "--ro-bind", "/", "/", "--proc", "/proc",
+             "--dev", "/dev", "--cap-drop", "ALL", "--", "/bin/true"]
+    try:
+        ok = subprocess.run(probe, capture_output=True, timeout=10, pass_fds=(fd,)
+                            ).returncode == 0
     except (OSError, subprocess.TimeoutExpired):
         ok = False
+    finally:
+        os.close(fd)
     return path if ok else None
+
+
+def seccomp_fd() -> int:
+    """A pipe's read end holding the seccomp program, for bwrap's ``--seccomp`` (the caller
+    passes it to bwrap and closes it); :class:`SeccompUnavailable` where there is none."""
+    data = program()
+    r, w = os.pipe()
+    try:
+        os.write(w, data)  # far below a pipe's buffer: never blocks
+    finally:
+        os.close(w)
+    return r
 
 
 def module_paths(ep: EntryPoint, home: str | None = None) -> list[str]:
@@ -208,15 +228,17 @@ def _other_vendors(served: Served) -> list[str]:
     return sorted(p for p in hidden if os.path.exists(p))
 
 
-def bwrap_command(binary: str, served: Served, inner: list[str], limits: Limits) -> list[str]:
-    """The bwrap command line that runs ``inner`` for ``served``."""
+def bwrap_command(binary: str, served: Served, inner: list[str], limits: Limits,
+                  seccomp: int) -> list[str]:
+    """The bwrap command line that runs ``inner`` for ``served``, under the seccomp program
+    bwrap reads from file descriptor ``seccomp``."""
     cmd = [binary, "--unshare-all", "--unshare-user", *NO_NESTED_USERNS,
            "--uid", "65534", "--gid", "65534", "--die-with-parent", "--new-session",
-           "--cap-drop", "ALL", "--clearenv",
+           "--as-pid-1", "--seccomp", str(seccomp), "--cap-drop", "ALL", "--clearenv",
            "--proc", "/proc", "--dev", "/dev",
            "--size", str(limits.tmp_mb << 20), "--tmpfs", "/tmp",
            "--size", str(limits.tmp_mb << 20), "--tmpfs", "/dev/shm"]
-    for name, value in sandbox_env(served).items():
+    for name, value in sandbox_env().items():
         cmd += ["--setenv", name, value]
     for link in ("bin", "lib", "lib64", "sbin"):
         target = os.path.join("/", link)
@@ -249,38 +271,23 @@ def bwrap_command(binary: str, served: Served, inner: list[str], limits: Limits)
 
 def launch_command(
     served: Served | None, inner: list[str], limits: Limits, isolated: bool,
-    cgroup: SandboxCgroup | None
+    cgroup: SandboxCgroup | None, seccomp: int | None = None,
 ) -> list[str]:
     """The whole command: join the sandbox's cgroups (a shell that writes its own pid into each,
-    then execs), then bwrap around ``inner`` when ``isolated``. Everything started from it
-    stays in the cgroups: the platform counts their CPU time and kills what is left in them."""
-    cmd = inner
+    then execs), then bwrap around ``inner`` when ``isolated`` (under the seccomp program on
+    file descriptor ``seccomp``), with ``prlimit`` in front of ``inner`` in every case: the
+    limits hold from its first instruction. Everything started from it stays in the cgroups:
+    the platform counts their CPU time and kills what is left in them."""
+    cmd = [*prlimit_command(limits), *inner]
     if isolated:
         binary = bwrap()
         if binary is None:
             raise RuntimeError("bwrap is not usable here")
-        if served is None:
-            raise RuntimeError("an isolated sandbox serves a plugin: name it")
-        cmd = bwrap_command(binary, served, inner, limits)
+        if served is None or seccomp is None:
+            raise RuntimeError("an isolated sandbox serves a plugin under the seccomp filter")
+        cmd = bwrap_command(binary, served, cmd, limits, seccomp)
     if cgroup is not None:
         join = 'while [ "$1" != -- ]; do echo $$ > "$1" || exit 126; shift; done; shift; ' \
                'exec "$@"'
         cmd = ["/bin/sh", "-c", join, "sh", *cgroup.join_files, "--", *cmd]
     return cmd
-
-
-def apply_limits(limits: Limits) -> None:
-    """Lower this process's rlimits (the host calls it before it imports the plugin). Inside
-    bwrap no capability is left to raise them again."""
-    mb = 1 << 20
-    for what, value in (
-        (resource.RLIMIT_AS, limits.address_space_mb * mb),
-        (resource.RLIMIT_CPU, limits.cpu_seconds),
-        (resource.RLIMIT_FSIZE, limits.file_size_mb * mb),
-        (resource.RLIMIT_NOFILE, limits.open_files),
-        (resource.RLIMIT_NPROC, limits.processes),
-        (resource.RLIMIT_CORE, 0),
-    ):
-        soft, hard = resource.getrlimit(what)
-        cap = value if hard == resource.RLIM_INFINITY else min(value, hard)
-        resource.setrlimit(what, (cap, cap))

@@ -13,8 +13,10 @@ from rich.markup import escape
 from rich.table import Table
 
 from cloudapc.cli.common import CliError, Subparsers, console, trust_store
-from cloudapc.market.registry import registry, shown
-from cloudapc.market.signing import key_id, load_private, new_key, sign_tree, sign_wheel
+from cloudapc.market.names import shown
+from cloudapc.market.registry import registry
+from cloudapc.market.shipping import sign
+from cloudapc.market.signing import key_id, load_private, new_key
 from cloudapc.market.trust import check_installed
 
 
@@ -27,14 +29,22 @@ def cmd_keys_new(args: argparse.Namespace) -> int:
 
 
 def cmd_sign(args: argparse.Namespace) -> int:
-    path = Path(args.path)
     private = load_private(Path(args.key))
-    if path.suffix == ".whl":
-        written = sign_wheel(path, private, args.vendor, valid_days=args.days)
-    else:
-        written = sign_tree(path, private, args.vendor, valid_days=args.days)
-    print(f"signed manifest written to {written} (key {key_id(private.public_key())}, "
-          f"valid {args.days:g} days)")
+    index = [*(["--no-index", "--find-links", args.wheelhouse] if args.wheelhouse else []),
+             *(["--index-url", args.index_url] if args.index_url else []),
+             *(a for link in args.find_links or () for a in ("--find-links", link))]
+    shipped = sign(Path(args.path), private, args.vendor, args.days, index,
+                   Path(args.out) if args.out else None)
+    m = shipped.manifest
+    reqs = ", ".join(f"{r.name} {r.version}" for r in m.requirements) or "none"
+    print(f"signed {shipped.wheel} (key {key_id(private.public_key())}, valid {args.days:g} "
+          f"days): {len(m.files)} files of {m.distribution} {m.version}, its entry points "
+          f"{', '.join(e.name for e in m.entry_points)}, and its requirement wheels not the "
+          f"platform's: {reqs}")
+    if shipped.requirements:
+        print(f"hand the site {shipped.wheel.parent}/ (the plugin's wheel and "
+              f"{len(shipped.requirements)} requirement wheels): `cloudapc-market install "
+              f"--find-links {shipped.wheel.parent} {shipped.wheel}`")
     return 0
 
 
@@ -107,11 +117,19 @@ def add_parsers(sub: Subparsers) -> None:
     kn.add_argument("--out", required=True, metavar="DIR")
     kn.set_defaults(func=cmd_keys_new)
 
-    sg = sub.add_parser("sign", help="write a signed manifest into a plugin's source tree")
-    sg.add_argument("path", metavar="PATH")
+    sg = sub.add_parser("sign", help="sign a plugin's wheel (built from its source tree if "
+                                     "given one) with its whole closure")
+    sg.add_argument("path", metavar="WHEEL|TREE")
     sg.add_argument("--key", required=True, metavar="KEY", help="the private key file")
     sg.add_argument("--vendor", required=True, help="the vendor name the key belongs to")
     sg.add_argument("--days", type=float, default=365.0, help="validity (default 365)")
+    sg.add_argument("--out", metavar="DIR", help="where the signed wheel and its requirement "
+                                                 "wheels go (default beside the wheel; a "
+                                                 "tree's dist/)")
+    sg.add_argument("--wheelhouse", metavar="DIR", help="resolve the requirements from this "
+                                                        "folder of wheels only")
+    sg.add_argument("--find-links", action="append", metavar="DIR|URL")
+    sg.add_argument("--index-url", metavar="URL")
     sg.set_defaults(func=cmd_sign)
 
     tr = sub.add_parser("trust", help="the site's trusted vendor keys")

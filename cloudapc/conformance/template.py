@@ -7,7 +7,7 @@ from importlib import resources
 from pathlib import Path
 
 from cloudapc.conformance.kit import KitError
-from cloudapc.market.registry import name_problem
+from cloudapc.market.names import name_problem
 
 
 def new_vendor(name: str, into: Path, vendor: str | None = None) -> list[Path]:

@@ -12,7 +12,8 @@ from pathlib import Path
 from cloudapc.market.session import SessionError
 from cloudapc.market.trust import Admission
 from sandbox.cgroups import machine_plan
-from sandbox.isolation import Limits, bwrap
+from sandbox.isolation import bwrap
+from sandbox.limits import Limits, LimitsUnavailable, prlimit_command
 
 
 class IsolationUnavailable(SessionError):
@@ -85,8 +86,13 @@ NO_BWRAP = ("bubblewrap (bwrap) cannot run here, so no vendor plugin is run: ins
 
 def isolation(settings: SandboxSettings) -> Isolation:
     """The isolation vendors get here; :class:`IsolationUnavailable`, in one line, where they
-    cannot be isolated and that is not allowed. Fail closed: nothing vendor-supplied runs
+    cannot be isolated and that is not allowed, or where their limits cannot be set from
+    outside (no ``prlimit``: no flag allows that). Fail closed: nothing vendor-supplied runs
     without bubblewrap unless the development flag says so."""
+    try:
+        prlimit_command(settings.limits)
+    except LimitsUnavailable as exc:
+        raise IsolationUnavailable(str(exc)) from None
     plan = machine_plan()
     found = Isolation(bwrap() is not None, plan.version, plan.missing,
                       settings.allow_unisolated)

@@ -4,13 +4,8 @@ distributions claim.
 A plugin's name is its entry point's, and it is what the site, the ledger and the ratings call
 it, so a vendor must not be able to pick one that reads as another's. The rules:
 
-- **ASCII only**: lowercase letters and digits, words joined by single ``-`` or ``_``, a letter
-  first, at most 32 characters (``lmрc`` with a Cyrillic ``р`` is refused).
-- **Not the site's**: ``local-pi``, ``site``, ``platform`` and the other :data:`RESERVED` names
-  (and names that read as them) are the platform's own.
-- **Not confusable**: names are compared by their *skeleton* (``_`` read as ``-``, ``0`` as
-  ``o``, ``1`` as ``l``, ``rn`` as ``m``, ``vv`` as ``w``, as a reader may misread them); two
-  plugins whose skeletons match claim one name.
+- **Named by the rules** of :mod:`cloudapc.market.names`: ASCII, not the site's, and two
+  plugins whose names read alike claim one name.
 - **From the store**: a competition runs only plugins installed into the site's plugin store
   (``cloudapc-market install``); one installed into the platform's own environment (a plain
   ``pip install``) is refused, its ``.pth`` files, scripts and files outside its package named.
@@ -25,53 +20,16 @@ Nothing is imported: discovery reads entry-point metadata, the signature check r
 
 from __future__ import annotations
 
-import re
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 from cloudapc.market.discovery import PluginEntry, UnknownPlugin, installed_plugins
+from cloudapc.market.names import name_problem, skeleton
 from cloudapc.market.trust import TrustStore, check_plugin
-
-NAME = re.compile(r"[a-z][a-z0-9]*(?:[-_][a-z0-9]+)*")
-MAX_NAME = 32
-#: the site's and the platform's own names (the local PI's is ``cloudapc.site.LOCAL_PI_NAME``)
-RESERVED = frozenset({"local-pi", "site", "platform", "cloudapc", "echo", "oracle", "shadow",
-                      "selector", "fallback", "operator", "admin", "none", "unsigned"})
-#: misreadings of ASCII, applied in this order
-_CONFUSABLE = (("_", "-"), ("rn", "m"), ("vv", "w"), ("0", "o"), ("1", "l"))
 
 
 class RefusedPlugin(UnknownPlugin):
     """The plugin asked for by name is installed, but the platform will not run it."""
-
-
-def skeleton(name: str) -> str:
-    """What a reader may take ``name`` for."""
-    out = name.lower()
-    for seen, read in _CONFUSABLE:
-        out = out.replace(seen, read)
-    return out
-
-
-_RESERVED_SKELETONS = {skeleton(n): n for n in RESERVED}
-
-
-def shown(name: str) -> str:
-    """``name`` as it may be printed and recorded: ASCII, anything else escaped (``lm\\u0440c``),
-    so that a name never reads as another."""
-    return name.encode("ascii", "backslashreplace").decode()
-
-
-def name_problem(name: str) -> str | None:
-    """Why ``name`` may not be a plugin's name, or None."""
-    if not name.isascii() or not NAME.fullmatch(name) or len(name) > MAX_NAME:
-        return (f"its name '{shown(name)}' is not ASCII lowercase letters and digits joined by '-' "
-                f"or '_' (a letter first, at most {MAX_NAME} characters)")
-    reserved = _RESERVED_SKELETONS.get(skeleton(name))
-    if reserved is not None:
-        return (f"its name {name!r} is the site's own" if reserved == name else
-                f"its name {name!r} reads as {reserved!r}, the site's own")
-    return None
 
 
 @dataclass(frozen=True)
@@ -152,7 +110,7 @@ def build(entries: Iterable[PluginEntry], verified: Callable[[PluginEntry], bool
             reg.plugins[group[0].name] = group[0]
             continue
         ok = [p for p in group if verified(p)]
-        shown = ", ".join(_label(p) for p in group)
+        listed = ", ".join(_label(p) for p in group)
         if len(ok) == 1:
             reg.plugins[ok[0].name] = ok[0]
             reg.refused += [Refusal(p, f"it claims the name of the verified {_label(ok[0])}")
@@ -160,7 +118,7 @@ def build(entries: Iterable[PluginEntry], verified: Callable[[PluginEntry], bool
         else:
             why = ("verified plugins claim one name" if ok else "plugins claim one name and "
                    "none of them is verified")
-            reg.refused += [Refusal(p, f"{len(group)} {why}: {shown}; uninstall all but one")
+            reg.refused += [Refusal(p, f"{len(group)} {why}: {listed}; uninstall all but one")
                             for p in group]
     return reg
 

@@ -2,8 +2,10 @@
 
 The platform starts ``python -m sandbox.host`` (inside bwrap where it works, see
 :mod:`sandbox.isolation`), speaks the wire protocol over two dedicated pipes, and reads the
-host's stdout and stderr (the vendor's prints) into the run's log, truncated. It waits for an
-answer only until the tick's deadline; after any verdict the whole sandbox is killed.
+host's stdout and stderr (the vendor's prints) into the run's log, truncated. Once it has
+started, the platform reads the limits in force in every process of the sandbox and refuses one
+looser than documented (:mod:`sandbox.limits`). It waits for an answer only until the tick's
+deadline; after any verdict the whole sandbox is killed.
 """
 
 from __future__ import annotations
@@ -12,7 +14,6 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import threading
 import time
 import uuid
@@ -56,7 +57,8 @@ from cloudapc.wire import (
 )
 from sandbox.cgroups import CgroupError, SandboxCgroup, machine_plan
 from sandbox.host import ECHO
-from sandbox.isolation import Served, launch_command, sandbox_env
+from sandbox.isolation import Served, host_command, launch_command, sandbox_env, seccomp_fd
+from sandbox.limits import LimitsUnavailable, limits_problem, sandbox_processes, summary
 
 #: the cores a sandbox can run on: it cannot spend CPU time faster than this many seconds a
 #: second, so a wait for its answer need not look at its CPU time more often than that
@@ -105,6 +107,8 @@ class SandboxSession(Session):
         self._sent_at = 0.0   # time.monotonic() when the last request went out
         self._sent_cpu = 0    # the sandbox's CPU time then, in ns
         self.starts = 0
+        #: the limits read off the sandbox's processes at its last start, in one line
+        self.limits_seen = ""
         self.log_path: Path | None = None
         self.log_paths: list[str] = []
 
@@ -125,34 +129,39 @@ class SandboxSession(Session):
         self._channel = Channel(rfd, wfd)
         limits = json.dumps(asdict(self.settings.limits))
         served = self.served
-        inner = [sys.executable, "-m", "sandbox.host", *served.argv(),
+        inner = [*host_command(), *served.argv(),
                  "--rfd", str(to_host_r), "--wfd", str(from_host_w), "--limits", limits]
         plan = machine_plan()
+        filter_fd = -1
         try:
             self._cgroup = SandboxCgroup(plan, self.settings.limits.memory_mb,
                                          self.settings.limits.processes) if plan.version else None
-        except CgroupError as exc:
+            filter_fd = seccomp_fd() if self.isolated else -1
+            cmd = launch_command(served, inner, self.settings.limits, self.isolated,
+                                 self._cgroup, filter_fd if filter_fd >= 0 else None)
+        except (CgroupError, LimitsUnavailable) as exc:
             self._channel.close()
-            for fd in (log_r, to_host_r, from_host_w, log_w):
-                os.close(fd)
+            for fd in (log_r, to_host_r, from_host_w, log_w, filter_fd):
+                if fd >= 0:
+                    os.close(fd)
+            self.stop()
             raise SessionError(f"plugin {self.name!r}: {exc}") from None
-        cmd = launch_command(served, inner, self.settings.limits, self.isolated,
-                             self._cgroup)
         if self.settings.log_dir is not None:  # one file per sandbox start
             self.log_path = self.settings.log_dir / f"{self.name}-{uuid.uuid4().hex[:8]}.log"
             self.log_paths.append(str(self.log_path))
         try:
+            passed = (to_host_r, from_host_w, *([filter_fd] if filter_fd >= 0 else []))
             self.proc = subprocess.Popen(
-                cmd, pass_fds=(to_host_r, from_host_w), stdin=subprocess.DEVNULL,
-                stdout=log_w, stderr=log_w, start_new_session=True, cwd="/",
-                env=sandbox_env(served))
+                cmd, pass_fds=passed, stdin=subprocess.DEVNULL, stdout=log_w, stderr=log_w,
+                start_new_session=True, cwd="/", env=sandbox_env())
         except OSError as exc:
             self._channel.close()
             os.close(log_r)
             raise SessionError(f"plugin {self.name!r}: cannot start its sandbox: {exc}") from None
         finally:
-            for fd in (to_host_r, from_host_w, log_w):
-                os.close(fd)
+            for fd in (to_host_r, from_host_w, log_w, filter_fd):
+                if fd >= 0:
+                    os.close(fd)
         threading.Thread(target=drain, args=(log_r, self.log_path), daemon=True).start()
         self._spec = spec
         try:
@@ -191,6 +200,26 @@ class SandboxSession(Session):
         if not isinstance(ready, Ready):
             self._fail_start(ready, "its Ready")
         self._refuse_stray("after its Ready")
+        self._check_limits()
+
+    def _check_limits(self) -> None:
+        """Read the limits in force in every process of the sandbox, and its cgroup's, from
+        outside; a sandbox not held to the documented ones is stopped and refused, naming the
+        first that does not hold (a ``crash`` where the runtime records it)."""
+        assert self.proc is not None
+        limits = self.settings.limits
+        cg = self._cgroup
+        pids = sandbox_processes(self.proc.pid, cg.pids() if cg is not None else (),
+                                 self.isolated)
+        problem = limits_problem(pids, limits) or (
+            cg.problem(pids, limits.memory_mb, limits.processes) if cg is not None else None)
+        if problem is not None:
+            self.stop()
+            raise SessionError(f"plugin {self.name!r}: crash: its sandbox is not held to its "
+                               f"limits: {problem}")
+        self.limits_seen = summary(limits) + (
+            f"; cgroup memory {limits.memory_mb} MiB, {limits.processes} tasks"
+            if cg is not None else "")
 
     def start(self, spec: PlantSpec) -> None:
         self.launch(spec)

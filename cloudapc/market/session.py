@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from cloudapc.market.discovery import PluginEntry
-from cloudapc.market.registry import shown
+from cloudapc.market.names import shown
 from cloudapc.protocol import (
     PROTOCOL_VERSION,
     ConstraintsUpdate,

@@ -1,35 +1,41 @@
-"""Vendor keys, signed plugin manifests (DSSE envelopes) and their verification.
+"""Vendor keys, and the signed manifest of a plugin's whole closure (a DSSE envelope).
 
-A vendor signs a manifest of its plugin: distribution, version, entry points, vendor, key id,
-protocol version, issue and expiry times, and the sha256 of every file of the plugin's package.
-The signature covers the payload type and the exact payload bytes (DSSE's pre-authentication
-encoding), so a signature can never be passed off as another kind of document, and nothing is
-re-serialised before checking. See docs/trust.md.
+A vendor signs a manifest of what its plugin brings to a site, written into the plugin's wheel:
+distribution, version, entry points, vendor, key id, protocol version, issue and expiry times,
+the sha256 of every file of the plugin's wheel (its package and its metadata), and every
+requirement wheel that is not the platform's own by name, version, wheel, the wheel's sha256 and
+that of each file in it. The signature covers the payload type and the exact payload bytes
+(DSSE's pre-authentication encoding), so a signature can never be passed off as another kind of
+document, and nothing is re-serialised before checking. ``verify.py`` checks it; docs/trust.md.
 """
 
 from __future__ import annotations
 
 import base64
+import csv
 import hashlib
+import io
 import json
 import os
-from collections.abc import Iterable
+import zipfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
+from typing import Literal
 
-from cryptography.exceptions import InvalidSignature
 from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
+from cloudapc.market.wheels import WheelFile, sha256
 from cloudapc.protocol import PROTOCOL_VERSION
 
 PAYLOAD_TYPE = "application/vnd.cloudapc.manifest+json"
 MANIFEST_NAME = "cloudapc-manifest.json"
-#: Files never hashed: bytecode caches, which Python writes after install, and the manifest.
-_SKIPPED_DIRS = {"__pycache__"}
-_SKIPPED_SUFFIXES = {".pyc", ".pyo"}
+SCHEMA: Literal["cloudapc.manifest/2"] = "cloudapc.manifest/2"
+#: the form that signed the package's files only (entry points and requirements unchecked)
+OLD_SCHEMAS = ("cloudapc.manifest/1",)
 
 
 class SigningError(Exception):
@@ -125,12 +131,29 @@ class EntryPointRecord(BaseModel):
     value: str
 
 
-class Manifest(BaseModel):
-    """What a vendor signs about one plugin distribution."""
+class SignedRequirement(BaseModel):
+    """One requirement wheel of the closure: what a site fetches, and every file it holds."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    schema_: str = Field(default="cloudapc.manifest/1", alias="schema")
+    name: str
+    version: str
+    wheel: str                # its file name
+    sha256: str               # of the wheel file
+    requires: tuple[str, ...]  # its Requires-Dist, as signed (the site walks them)
+    files: dict[str, str]     # path in the wheel (and in the store folder) -> sha256 hex
+
+    @property
+    def dist_info(self) -> str:
+        return _dist_info(self.files)
+
+
+class Manifest(BaseModel):
+    """What a vendor signs about one plugin distribution and its closure."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    schema_: Literal["cloudapc.manifest/2"] = Field(default=SCHEMA, alias="schema")
     distribution: str
     version: str
     entry_points: tuple[EntryPointRecord, ...]
@@ -140,7 +163,24 @@ class Manifest(BaseModel):
     issued_at: datetime
     expires_at: datetime
     package: str
-    files: dict[str, str]  # path relative to the package's folder -> sha256 hex
+    #: every file of the plugin's wheel by its path in the wheel (the manifest itself left
+    #: out, and the RECORD hashed without the manifest's line: see :func:`record_without`)
+    files: dict[str, str]
+    requirements: tuple[SignedRequirement, ...] = ()
+
+    @property
+    def dist_info(self) -> str:
+        return _dist_info(self.files)
+
+    @property
+    def member(self) -> str:
+        """Where the manifest lies in the wheel and in the store folder."""
+        return f"{self.package}/{MANIFEST_NAME}"
+
+
+def _dist_info(files: dict[str, str]) -> str:
+    tops = {p.split("/", 1)[0] for p in files if p.split("/", 1)[0].endswith(".dist-info")}
+    return tops.pop() if len(tops) == 1 else ""
 
 
 def sign_manifest(manifest: Manifest, private: Ed25519PrivateKey) -> Envelope:
@@ -151,33 +191,6 @@ def sign_manifest(manifest: Manifest, private: Ed25519PrivateKey) -> Envelope:
                                           sig=base64.b64encode(sig).decode()),))
 
 
-# -- files -------------------------------------------------------------------------------------
-def package_files(package_dir: Path) -> dict[str, str]:
-    """sha256 of every file under ``package_dir``, by relative path (no caches, no manifest)."""
-    out = {}
-    for path in sorted(package_dir.rglob("*")):
-        rel = path.relative_to(package_dir)
-        if (path.is_dir() or rel.as_posix() == MANIFEST_NAME or path.suffix in _SKIPPED_SUFFIXES
-                or _SKIPPED_DIRS.intersection(rel.parts)):
-            continue
-        out[rel.as_posix()] = hashlib.sha256(path.read_bytes()).hexdigest()
-    return out
-
-
-def build_manifest(
-    *, distribution: str, version: str, entry_points: Iterable[EntryPointRecord], vendor: str,
-    private: Ed25519PrivateKey, package_dir: Path, valid_days: float = 365.0,
-    now: datetime | None = None,
-) -> Manifest:
-    now = now or datetime.now(UTC)
-    return Manifest(distribution=distribution, version=version,
-                    entry_points=tuple(entry_points), vendor=vendor,
-                    key_id=key_id(private.public_key()), issued_at=now,
-                    expires_at=now + timedelta(days=valid_days), package=package_dir.name,
-                    files=package_files(package_dir))
-
-
-# -- verification --------------------------------------------------------------------------------
 @dataclass(frozen=True, slots=True)
 class Verdict:
     """``status`` is ``verified``, ``unsigned`` or ``refused``; ``reason`` says why."""
@@ -192,163 +205,63 @@ class Verdict:
         return self.status == "verified"
 
 
-def verify(
-    package_dir: Path, distribution: str, version: str, trusted: dict[str, PublicKeyFile],
-    revoked: set[str], now: datetime | None = None,
-) -> Verdict:
-    """Check the manifest inside an installed (or source) package against its files on disk,
-    the trusted keys and the revocation list. Reads files; imports nothing."""
-    path = package_dir / MANIFEST_NAME
-    if not path.is_file():
-        return Verdict("unsigned", f"no {MANIFEST_NAME} in {package_dir.name}")
-    try:
-        env = Envelope.model_validate_json(path.read_bytes())
-        payload = base64.b64decode(env.payload, validate=True)
-    except (ValidationError, ValueError, OSError) as exc:
-        return Verdict("refused", f"malformed manifest: {str(exc).splitlines()[0]}")
-    if env.payloadType != PAYLOAD_TYPE:
-        return Verdict("refused", f"the envelope holds a {env.payloadType!r}, not a manifest")
-    if len(env.signatures) != 1:
-        return Verdict("refused", "a manifest carries exactly one signature")
-    sig = env.signatures[0]
-    if sig.keyid in revoked:
-        return Verdict("refused", f"key {sig.keyid} is revoked", sig.keyid)
-    key = trusted.get(sig.keyid)
-    if key is None:
-        return Verdict("refused", f"unknown key {sig.keyid}: not in the trust store", sig.keyid)
-    try:
-        load_public(key).verify(base64.b64decode(sig.sig), pae(env.payloadType, payload))
-    except (InvalidSignature, ValueError, SigningError):
-        return Verdict("refused", "bad signature", sig.keyid)
-    try:  # only now, signed bytes: parse them
-        manifest = Manifest.model_validate_json(payload)
-    except ValidationError as exc:
-        return Verdict("refused", f"malformed manifest: {exc.errors()[0]['msg']}", sig.keyid)
-    base = Verdict("refused", "", sig.keyid, manifest.vendor)
-    if manifest.key_id != sig.keyid or manifest.vendor != key.vendor:
-        return _why(base, "the manifest names another key or vendor than the signature")
-    if manifest.distribution != distribution or manifest.version != version:
-        return _why(base, f"the manifest is for {manifest.distribution} {manifest.version}, "
-                          f"not {distribution} {version}")
-    if (now or datetime.now(UTC)) > manifest.expires_at:
-        return _why(base, f"the manifest expired on {manifest.expires_at:%Y-%m-%d}")
-    on_disk = package_files(package_dir)
-    for rel, digest in sorted(manifest.files.items()):
-        if rel not in on_disk:
-            return _why(base, f"file {rel} is missing")
-        if on_disk[rel] != digest:
-            return _why(base, f"file {rel} was changed")
-    added = sorted(set(on_disk) - set(manifest.files))
-    if added:
-        return _why(base, f"file {added[0]} was added")
-    return Verdict("verified", "", sig.keyid, manifest.vendor)
-
-
-def _why(base: Verdict, reason: str) -> Verdict:
-    return Verdict(base.status, reason, base.key_id, base.vendor)
-
-
-def write_envelope(package_dir: Path, envelope: Envelope) -> Path:
-    path = package_dir / MANIFEST_NAME
-    path.write_text(json.dumps(envelope.model_dump(), indent=2) + "\n")
-    return path
-
-
-# -- signing a source tree ---------------------------------------------------------------------
-def source_tree(path: Path) -> tuple[str, str, list[EntryPointRecord], Path]:
-    """Distribution, version, entry points and the package folder of a plugin's source tree."""
-    import tomllib
-
-    try:
-        project = tomllib.loads((path / "pyproject.toml").read_text())["project"]
-        name, version = project["name"], project["version"]
-    except (OSError, KeyError, tomllib.TOMLDecodeError) as exc:
-        raise SigningError(f"{path}: not a plugin source tree with a pyproject.toml [project] "
-                           f"name and version ({exc})") from None
-    eps = [EntryPointRecord(name=n, group=g, value=v)
-           for g, table in project.get("entry-points", {}).items() for n, v in table.items()]
-    if not eps:
-        raise SigningError(f"{path}: pyproject.toml declares no entry points")
-    top = {e.value.split(":")[0].split(".")[0] for e in eps}
-    if len(top) != 1:
-        raise SigningError(f"{path}: the entry points name more than one package: {sorted(top)}")
-    pkg = top.pop()
-    for base in (path / "src", path):
-        if (base / pkg / "__init__.py").is_file():
-            return name, version, eps, base / pkg
-    raise SigningError(f"{path}: no package folder {pkg}/ (looked in src/ and the root)")
-
-
-def sign_tree(path: Path, private: Ed25519PrivateKey, vendor: str,
-              valid_days: float = 365.0) -> Path:
-    """Write a signed manifest into the package of the source tree at ``path``."""
-    name, version, eps, package_dir = source_tree(path)
-    manifest = build_manifest(distribution=name, version=version, entry_points=eps,
-                              vendor=vendor, private=private, package_dir=package_dir,
-                              valid_days=valid_days)
-    return write_envelope(package_dir, sign_manifest(manifest, private))
-
-
 # -- signing a built wheel ---------------------------------------------------------------------
-def sign_wheel(path: Path, private: Ed25519PrivateKey, vendor: str,
-               valid_days: float = 365.0) -> Path:
-    """Write a signed manifest into the package inside a built wheel, and the wheel's RECORD
-    entry for it, in place. The manifest hashes the package's files as the wheel holds them."""
-    import configparser
-    import csv
-    import io
-    import zipfile
 
-    try:
-        with zipfile.ZipFile(path) as zf:
-            names = zf.namelist()
-            contents = {n: zf.read(n) for n in names}
-    except (OSError, zipfile.BadZipFile) as exc:
-        raise SigningError(f"{path}: not a readable wheel ({exc})") from None
-    dist_info = {n.split("/")[0] for n in names if n.split("/")[0].endswith(".dist-info")}
-    if len(dist_info) != 1:
-        raise SigningError(f"{path}: a wheel has exactly one .dist-info folder")
-    info = dist_info.pop()
-    meta = {k.lower(): v for k, v in (line.split(": ", 1) for line in
-            contents[f"{info}/METADATA"].decode().splitlines() if ": " in line)}
-    parser = configparser.ConfigParser(delimiters=("=",))
-    parser.optionxform = str  # type: ignore[assignment,method-assign]
-    parser.read_string(contents.get(f"{info}/entry_points.txt", b"").decode())
-    eps = [EntryPointRecord(name=n, group=g, value=v.strip())
-           for g in parser.sections() for n, v in parser.items(g)]
-    if not eps:
-        raise SigningError(f"{path}: the wheel declares no entry points")
-    top = {e.value.split(":")[0].split(".")[0] for e in eps}
-    if len(top) != 1:
-        raise SigningError(f"{path}: the entry points name more than one package")
-    pkg = top.pop()
-    files = {n[len(pkg) + 1:]: hashlib.sha256(data).hexdigest()
-             for n, data in contents.items()
-             if n.startswith(f"{pkg}/") and not n.endswith("/")
-             and n != f"{pkg}/{MANIFEST_NAME}" and not n.endswith((".pyc", ".pyo"))
-             and "__pycache__" not in n.split("/")}
-    if not files:
-        raise SigningError(f"{path}: no package {pkg}/ in the wheel")
-    now = datetime.now(UTC)
-    manifest = Manifest(distribution=meta["name"], version=meta["version"],
-                        entry_points=tuple(eps), vendor=vendor,
-                        key_id=key_id(private.public_key()), issued_at=now,
-                        expires_at=now + timedelta(days=valid_days), package=pkg, files=files)
-    body = (json.dumps(sign_manifest(manifest, private).model_dump(), indent=2) + "\n").encode()
-    member = f"{pkg}/{MANIFEST_NAME}"
-    contents[member] = body
-    record_name = f"{info}/RECORD"
-    rows = [r for r in csv.reader(io.StringIO(contents[record_name].decode())) if r and
-            r[0] != member]
+
+def record_without(record: bytes, member: str) -> bytes:
+    """A RECORD without the line of ``member`` (the manifest, whose hash the RECORD holds and
+    which cannot hold its own): what the manifest signs of the plugin's RECORD."""
+    prefix = f"{member},".encode()
+    return b"\n".join(line for line in record.split(b"\n") if not line.startswith(prefix))
+
+
+def requirement_entry(w: WheelFile) -> SignedRequirement:
+    return SignedRequirement(name=w.distribution, version=w.version, wheel=w.path.name,
+                             sha256=w.sha256, requires=w.requires, files=w.hashes())
+
+
+def build_manifest(w: WheelFile, package: str, private: Ed25519PrivateKey, vendor: str,
+                   requirements: Sequence[WheelFile] = (), valid_days: float = 365.0,
+                   now: datetime | None = None) -> Manifest:
+    """The manifest of plugin wheel ``w`` (its package ``package``) and its closure."""
+    member = f"{package}/{MANIFEST_NAME}"
+    record = f"{w.dist_info}/RECORD"
+    files = {n: h for n, h in w.hashes().items() if n not in (member, record)}
+    files[record] = sha256(record_without(w.members.get(record, b""), member))
+    now = now or datetime.now(UTC)
+    return Manifest(distribution=w.distribution, version=w.version,
+                    entry_points=tuple(EntryPointRecord(name=n, group=g, value=v)
+                                       for g, n, v in w.entry_points),
+                    vendor=vendor, key_id=key_id(private.public_key()), issued_at=now,
+                    expires_at=now + timedelta(days=valid_days), package=package, files=files,
+                    requirements=tuple(requirement_entry(r) for r in requirements))
+
+
+def _record_with(record: bytes, member: str, body: bytes, info: str) -> bytes:
+    """``record`` with ``member``'s line (its hash and size) just before the RECORD's own."""
+    base = record_without(record, member)
     digest = base64.urlsafe_b64encode(hashlib.sha256(body).digest()).rstrip(b"=").decode()
-    rows.insert(len(rows) - 1, [member, f"sha256={digest}", str(len(body))])
     out = io.StringIO()
-    csv.writer(out, lineterminator="\n").writerows(rows)
-    contents[record_name] = out.getvalue().encode()
-    order = [n for n in names if n != member and n != record_name] + [member, record_name]
-    tmp = path.with_suffix(".tmp")
+    csv.writer(out, lineterminator="").writerow([member, f"sha256={digest}", str(len(body))])
+    lines = base.split(b"\n")
+    at = next((i for i, line in enumerate(lines) if line.startswith(f"{info}/RECORD,".encode())),
+              len(lines))
+    return b"\n".join([*lines[:at], out.getvalue().encode(), *lines[at:]])
+
+
+def write_into_wheel(w: WheelFile, manifest: Manifest, private: Ed25519PrivateKey,
+                     out: Path) -> Path:
+    """Write wheel ``w`` to ``out`` with the signed manifest in its package and its line in
+    the RECORD; every other member as it was."""
+    body = (json.dumps(sign_manifest(manifest, private).model_dump(), indent=2) + "\n").encode()
+    member, record = manifest.member, f"{w.dist_info}/RECORD"
+    contents = dict(w.members)
+    contents[member] = body
+    contents[record] = _record_with(w.members.get(record, b""), member, body, w.dist_info)
+    order = [n for n in w.members if n not in (member, record)] + [member, record]
+    tmp = out.with_name(out.name + ".tmp")
     with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
         for n in order:
             zf.writestr(n, contents[n])
-    tmp.replace(path)
-    return path
+    tmp.replace(out)
+    return out

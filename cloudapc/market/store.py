@@ -1,15 +1,28 @@
-"""The site's plugin store: vendor code kept apart from the platform's environment.
+"""The site's plugin store: vendor code kept apart from the platform's environment, installed
+exactly as its vendor signed it.
 
-``cloudapc-market install WHEEL|NAME`` checks a vendor's wheel *before* anything of it is
-written: a wheel, never an sdist (no build code runs); nothing in it but its one package and its
-metadata (no ``.pth`` file, no console or GUI script, no data files, no second top-level package
-or module, no entry point outside ``cloudapc.controllers``); entry points named by the platform's
-rules (``registry.py``); its signature verified by the trust store (an unsigned wheel only with
-``--allow-unsigned``, development). Then pip installs it into the store, one folder per
-distribution and version (``<store>/<distribution>-<version>/``), its requirements resolved
-against the platform's environment: what the platform has is used as it is, never replaced
-(pip runs with the platform's versions as constraints), and only what it lacks is installed
-beside the plugin. Only that vendor's sandbox sees its folder (``sandbox/isolation.py``).
+``cloudapc-market install WHEEL|NAME`` checks a vendor's wheel, and every requirement wheel that
+comes with it, *before* anything of them is written:
+
+- each wheel is held to the store's rules (``wheels.py``): wheels only (no build code runs), no
+  ``.data``, ``.pth``, ``sitecustomize`` or ``usercustomize``, no console or GUI script, no entry
+  point in the platform's groups, no top-level name that is a standard-library module or a
+  package the platform has, and no two wheels of one folder sharing a top-level name; a
+  plugin's wheel brings its one package and its metadata, its entry points named by the
+  platform's rules;
+- the plugin's signature is verified by the trust store (``verify.py``) against every file of
+  its wheel (an unsigned wheel only with ``--allow-unsigned``, development);
+- its requirements are walked (``closure.py``): what the platform's environment has is used as
+  it is (a version the requirement refuses refuses the wheel: a plugin never replaces the
+  platform's), and anything else must be in the signed closure, its wheel fetched at the signed
+  version and refused, naming it, unless its hash is the signed one (unsigned: fetched by its
+  specifier, and checked by the same rules).
+
+Then the store writes the plugin's wheel and its requirement wheels, file for file as the
+archives hold them, into one folder per distribution and version (``<store>/<dist>-<version>/``)
+and verifies that folder against the manifest before moving it into place. Nothing of a wheel
+runs at install: no pip install, no build, no bytecode. Only that vendor's sandbox sees its
+folder (``sandbox/isolation.py``), and the folder is verified again at every load.
 
 Where the store is: ``--store``, else ``$CLOUDAPC_STORE`` (folders separated by ``:``; installs
 go to the first), else ``$XDG_DATA_HOME/cloudapc/plugins`` (``~/.local/share/cloudapc/plugins``).
@@ -17,220 +30,75 @@ go to the first), else ``$XDG_DATA_HOME/cloudapc/plugins`` (``~/.local/share/clo
 
 from __future__ import annotations
 
-import configparser
-import re
 import shutil
 import subprocess
 import sys
 import tempfile
 import uuid
-import zipfile
 from collections import Counter
 from collections.abc import Sequence
-from dataclasses import dataclass
-from importlib.metadata import Distribution, distributions
+from dataclasses import dataclass, field
 from pathlib import Path
 
-from packaging.requirements import InvalidRequirement, Requirement
+from packaging.requirements import Requirement
 from packaging.utils import canonicalize_name
 
+from cloudapc.market.closure import (
+    ClosureError,
+    Node,
+    fetch_exact,
+    platform_names,
+    platform_versions,
+    resolve,
+    walk,
+)
 from cloudapc.market.discovery import MARK, Stored, check_location, store_dirs, stored
-from cloudapc.market.registry import name_problem
-from cloudapc.market.signing import MANIFEST_NAME, Verdict, verify
+from cloudapc.market.signing import Manifest, SignedRequirement, Verdict
 from cloudapc.market.trust import TrustStore
+from cloudapc.market.verify import check_folder, verify_wheel
+from cloudapc.market.wheels import (
+    WheelError,
+    WheelFile,
+    disjoint,
+    plugin_wheel,
+    requirement_wheel,
+    sha256,
+    taken_names,
+    write_files,
+)
 from cloudapc.protocol import ENTRY_POINT_GROUP
 
 
 class StoreError(ValueError):
     """A wheel the store will not take, or a store operation that failed: one line."""
 
-# -- what a wheel may hold -------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Plan:
+    """One plugin's store folder, every wheel of it checked, nothing written yet."""
+
+    plugin: WheelFile
+    package: str
+    verdict: Verdict
+    manifest: Manifest | None
+    requirements: list[WheelFile] = field(default_factory=list)
+
+    @property
+    def folder(self) -> str:
+        return f"{canonicalize_name(self.plugin.distribution)}-{self.plugin.version}"
 
 
 @dataclass(frozen=True)
-class Wheel:
-    path: Path
-    distribution: str
-    version: str
-    package: str
-    dist_info: str
-    entry_points: tuple[tuple[str, str], ...]  # (name, value) in cloudapc.controllers
-    requires: tuple[str, ...]
+class Site:
+    """What the platform's environment holds, read once per install: versions to meet
+    requirements with, and the top-level names no wheel may bring."""
 
+    provided: dict[str, str]
+    taken: frozenset[str]
 
-def _metadata(text: str) -> tuple[str, str, list[str]]:
-    fields: dict[str, list[str]] = {}
-    for line in text.split("\n\n", 1)[0].splitlines():
-        key, sep, value = line.partition(": ")
-        if sep and not line.startswith((" ", "\t")):
-            fields.setdefault(key.lower(), []).append(value.strip())
-    try:
-        return fields["name"][0], fields["version"][0], fields.get("requires-dist", [])
-    except KeyError:
-        raise StoreError("its METADATA names no Name or Version") from None
-
-
-def inspect_wheel(path: Path) -> Wheel:
-    """What the wheel at ``path`` installs; :class:`StoreError` naming the first thing in it
-    that the store does not take. Reads the archive; writes and runs nothing."""
-    if path.is_dir() or not path.name.endswith(".whl"):
-        raise StoreError(f"{path}: only wheels are installed (an sdist or a source tree runs "
-                         f"build code): build one with `pip wheel --no-deps -w dist {path}`")
-    try:
-        with zipfile.ZipFile(path) as zf:
-            names = [n for n in zf.namelist() if not n.endswith("/")]
-            read = {n: zf.read(n) for n in names if n.split("/")[0].endswith(".dist-info")}
-    except (OSError, zipfile.BadZipFile) as exc:
-        raise StoreError(f"{path}: not a readable wheel ({exc})") from None
-    infos = {n.split("/")[0] for n in read}
-    if len(infos) != 1:
-        raise StoreError(f"{path}: a wheel holds exactly one .dist-info folder")
-    info = infos.pop()
-    dist, version, requires = _metadata(read.get(f"{info}/METADATA", b"").decode())
-    parser = configparser.ConfigParser(delimiters=("=",), interpolation=None)
-    parser.optionxform = str  # type: ignore[assignment,method-assign]
-    try:
-        parser.read_string(read.get(f"{info}/entry_points.txt", b"").decode())
-    except configparser.Error as exc:
-        raise StoreError(f"{path}: entry_points.txt cannot be read ({exc})") from None
-    for group in parser.sections():
-        if group != ENTRY_POINT_GROUP:
-            what = {"console_scripts": "a console script", "gui_scripts": "a GUI script"}.get(
-                group, f"an entry point in {group!r}")
-            first = next(iter(parser[group]), "?")
-            raise StoreError(f"{path}: it declares {what} {first!r}: a plugin brings a "
-                             f"controller and nothing else")
-    eps = tuple((n, v.strip()) for n, v in parser.items(ENTRY_POINT_GROUP)) \
-        if parser.has_section(ENTRY_POINT_GROUP) else ()
-    if not eps:
-        raise StoreError(f"{path}: it declares no entry point in {ENTRY_POINT_GROUP!r}")
-    for name, _ in eps:
-        problem = name_problem(name)
-        if problem is not None:
-            raise StoreError(f"{path}: entry point {problem}")
-    tops = {v.split(":")[0].split(".")[0].strip() for _, v in eps}
-    if len(tops) != 1:
-        raise StoreError(f"{path}: its entry points name more than one package: {sorted(tops)}")
-    package = tops.pop()
-    for n in names:
-        top = n.split("/")[0]
-        if top != info and (top != package or "/" not in n):
-            raise StoreError(f"{path}: it carries {n}, outside its package {package}/ and its "
-                             f"metadata: refused (a .pth, a script, data or another package "
-                             f"would reach beyond the plugin's own folder)")
-    return Wheel(path, dist, version, package, info, eps, tuple(requires))
-
-
-def verify_wheel(wheel: Wheel, trust: TrustStore) -> Verdict:
-    """The wheel's signed manifest against its package's files, before installing it."""
-    with tempfile.TemporaryDirectory(prefix="cloudapc-verify-") as tmp, \
-            zipfile.ZipFile(wheel.path) as zf:
-        members = [n for n in zf.namelist() if n.startswith(f"{wheel.package}/")]
-        for n in members:  # only names inside the package: inspect_wheel checked them
-            target = Path(tmp) / n
-            if ".." in Path(n).parts:
-                raise StoreError(f"{wheel.path}: member {n} leaves its package")
-            if not n.endswith("/"):
-                target.parent.mkdir(parents=True, exist_ok=True)
-                target.write_bytes(zf.read(n))
-        package = Path(tmp) / wheel.package
-        if not (package / MANIFEST_NAME).is_file():
-            return Verdict("unsigned", f"no {MANIFEST_NAME} in {wheel.package}")
-        return verify(package, wheel.distribution, wheel.version, trust.trusted, trust.revoked)
-
-
-# -- requirements against the platform's environment -----------------------------------------
-
-
-def missing_requirements(wheel: Wheel) -> list[str]:
-    """The wheel's requirements the platform's environment does not meet (to install beside
-    it); :class:`StoreError` where the platform has a version the requirement refuses."""
-    have = {canonicalize_name(d.metadata["Name"]): d.version for d in distributions()}
-    missing = []
-    for text in wheel.requires:
-        try:
-            req = Requirement(text)
-        except InvalidRequirement as exc:
-            raise StoreError(f"{wheel.path}: requirement {text!r} cannot be read ({exc})"
-                             ) from None
-        if req.marker is not None and not req.marker.evaluate({"extra": ""}):
-            continue
-        version = have.get(canonicalize_name(req.name))
-        if version is None:
-            missing.append(str(req))
-        elif req.specifier and not req.specifier.contains(version, prereleases=True):
-            raise StoreError(f"{wheel.path}: it needs {req}, and the platform has "
-                             f"{req.name} {version}, which a plugin may not replace")
-    return missing
-
-
-def _pip(args: Sequence[str], what: str) -> None:
-    cmd = [sys.executable, "-m", "pip", "--disable-pip-version-check", "--no-input", "-q",
-           *args]
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
-    if done.returncode != 0:
-        last = (done.stderr.strip().splitlines() or ["pip failed"])[-1]
-        raise StoreError(f"{what}: {last}")
-
-
-def _constraints(folder: Path) -> Path:
-    """Every distribution of the platform's environment pinned at its installed version."""
-    path = folder / "platform-constraints.txt"
-    pins = sorted({f"{d.metadata['Name']}=={d.version}" for d in distributions()
-                   if d.metadata["Name"] and re.fullmatch(r"[A-Za-z0-9._-]+",
-                                                          d.metadata["Name"])
-                   and not (d.read_text("direct_url.json") or "").count('"editable": true')})
-    path.write_text("\n".join(pins) + "\n")
-    return path
-
-
-def _tops(d: Distribution) -> set[str]:
-    """A distribution's top-level files and folders, from its RECORD (scripts left out)."""
-    return {line.split(",", 1)[0].split("/", 1)[0]
-            for line in (d.read_text("RECORD") or "").splitlines()} - {"", ".."}
-
-
-def _drop_platform_copies(deps: Path) -> None:
-    """Remove what pip put into ``deps`` that the platform's environment already has: the
-    sandbox must see the platform's copy, and a copy first on the path would shadow it."""
-    have = {canonicalize_name(d.metadata["Name"]) for d in distributions()}
-    for d in list(distributions(path=[str(deps)])):
-        if canonicalize_name(d.metadata["Name"]) in have:
-            for top in _tops(d):
-                target = deps / top
-                if target.is_dir():
-                    shutil.rmtree(target)
-                elif target.is_file():
-                    target.unlink()
-
-
-def _copy_closure(deps: Path, requires: Sequence[str], folder: Path) -> None:
-    """Copy into ``folder`` the distributions of ``deps`` that ``requires`` needs, and theirs:
-    a plugin's folder holds its own requirements only, never another vendor's."""
-    found: dict[str, Distribution] = {canonicalize_name(d.metadata["Name"]): d
-                                      for d in distributions(path=[str(deps)])}
-    todo = [Requirement(r).name for r in requires]
-    seen: set[str] = set()
-    while todo:
-        key = canonicalize_name(todo.pop())
-        if key in seen or key not in found:
-            continue  # the platform's own, or met already
-        seen.add(key)
-        for text in found[key].requires or ():
-            req = Requirement(text)
-            if req.marker is None or req.marker.evaluate({"extra": ""}):
-                todo.append(req.name)
-    for dep in seen:
-        for top in _tops(found[dep]):
-            source = deps / top
-            if source.is_dir():
-                shutil.copytree(source, folder / top, dirs_exist_ok=True)
-            elif source.is_file():
-                shutil.copy2(source, folder / top)
-
-
-# -- install, uninstall ----------------------------------------------------------------------
-
+    @classmethod
+    def here(cls) -> Site:
+        return cls(platform_versions(), taken_names(platform_names()))
 
 
 def _fetch(what: str, into: Path, index: Sequence[str]) -> Path:
@@ -240,22 +108,81 @@ def _fetch(what: str, into: Path, index: Sequence[str]) -> Path:
         if not path.exists():
             raise StoreError(f"{what} does not exist: give a wheel file or a distribution name")
         return path
-    _pip(["download", "--no-deps", "--only-binary=:all:", "--dest", str(into), *index, what],
-         f"{what} could not be downloaded as a wheel")
+    cmd = [sys.executable, "-m", "pip", "--disable-pip-version-check", "--no-input", "-q",
+           "download", "--no-deps", "--only-binary=:all:", "--dest", str(into), *index, what]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
+    if done.returncode != 0:
+        last = (done.stderr.strip().splitlines() or ["pip failed"])[-1]
+        raise StoreError(f"{what} could not be downloaded as a wheel: {last}")
     wheels = sorted(into.glob("*.whl"))
     if len(wheels) != 1:
         raise StoreError(f"{what}: pip brought {len(wheels)} wheels, expected one")
     return wheels[0]
 
 
-def _checked(path: Path, trust: TrustStore, allow_unsigned: bool) -> Wheel:
-    wheel = inspect_wheel(path)
-    verdict = verify_wheel(wheel, trust)
+def signed_requirements(w: WheelFile, manifest: Manifest, site: Site, into: Path,
+                        index: Sequence[str]) -> list[WheelFile]:
+    """The requirement wheels plugin ``w`` needs beyond the platform, from its signed closure:
+    each fetched at its signed version and refused unless it is the very wheel signed."""
+    signed = {canonicalize_name(r.name): r for r in manifest.requirements}
+
+    def expand(reqs: list[Requirement]) -> list[Node]:
+        out = []
+        for req in reqs:
+            s = signed.get(canonicalize_name(req.name))
+            if s is None:
+                raise ClosureError(f"requirement {req} is neither the platform's nor in the "
+                                   f"signed closure: refused (the vendor signs every "
+                                   f"requirement the platform lacks with `cloudapc-market "
+                                   f"sign`)")
+            out.append(Node(s.name, s.version, s.requires, s))
+        return out
+
+    nodes = walk(w.requires, w.label, site.provided, expand)
+    entries: list[SignedRequirement] = [n.item for n in nodes]  # type: ignore[misc]
+    paths = fetch_exact([(s.name, s.version, s.wheel) for s in entries], into, index)
+    wheels = []
+    for s, path in zip(entries, paths, strict=True):
+        got = sha256(path.read_bytes())
+        if got != s.sha256:
+            raise StoreError(f"requirement {s.name} {s.version}: its wheel {path.name} is not "
+                             f"the one the vendor signed (sha256 {got[:16]}, signed "
+                             f"{s.sha256[:16]}): refused")
+        rw = requirement_wheel(path, site.taken)
+        if (canonicalize_name(rw.distribution), rw.version) != (canonicalize_name(s.name),
+                                                               s.version):
+            raise StoreError(f"requirement {s.name} {s.version}: its wheel holds {rw.label}")
+        wheels.append(rw)
+    return wheels
+
+
+def plan(path: Path, trust: TrustStore, allow_unsigned: bool, site: Site, work: Path,
+         index: Sequence[str]) -> Plan:
+    """Check a plugin's wheel and the requirement wheels it brings, writing nothing."""
+    w, package = plugin_wheel(path, site.taken)
+    verdict, manifest = verify_wheel(w, package, trust.trusted, trust.revoked)
     if not (verdict.ok or (verdict.status == "unsigned" and allow_unsigned)):
         hint = " (--allow-unsigned installs it for development)" \
             if verdict.status == "unsigned" else ""
-        raise StoreError(f"{wheel.path.name}: {verdict.status}: {verdict.reason}{hint}")
-    return wheel
+        raise StoreError(f"{w.path.name}: {verdict.status}: {verdict.reason}{hint}")
+    if manifest is not None:
+        reqs = signed_requirements(w, manifest, site, work / "requirements", index)
+    else:
+        reqs = resolve(w, site.provided, work / "requirements", index,
+                       lambda p: requirement_wheel(p, site.taken))
+    disjoint([w, *reqs])
+    return Plan(w, package, verdict, manifest, reqs)
+
+
+def _write(p: Plan, folder: Path, site: Site) -> None:
+    folder.mkdir(parents=True)
+    for w in (p.plugin, *p.requirements):
+        write_files(w, folder)
+    (folder / MARK).write_text(f"{p.plugin.distribution}\n{p.plugin.version}\n")
+    if p.manifest is not None:  # what was written is what was signed, or nothing lands
+        problem = check_folder(folder, p.manifest, site.provided)
+        if problem is not None:
+            raise StoreError(f"{p.plugin.label} as written does not verify: {problem}")
 
 
 def install(what: str, trust: TrustStore, allow_unsigned: bool = False,
@@ -267,50 +194,38 @@ def install(what: str, trust: TrustStore, allow_unsigned: bool = False,
 
 def install_all(whats: Sequence[str], trust: TrustStore, allow_unsigned: bool = False,
                 root: Path | None = None, index: Sequence[str] = ()) -> list[Stored]:
-    """:func:`install` for several wheels: every one is checked before anything is written
-    (one refusal stops them all), then pip installs them in one call and their missing
-    requirements in another, and each gets its own folder."""
+    """:func:`install` for several wheels: every one, with its requirements, is checked
+    before anything is written (one refusal stops them all); each gets its own folder."""
     root = root or store_dirs()[0]
     check_location(root)
+    site = Site.here()
     with tempfile.TemporaryDirectory(prefix="cloudapc-install-") as tmp:
         work = Path(tmp)
-        wheels = [_checked(_fetch(w, work / f"fetched-{i}", index), trust, allow_unsigned)
-                  for i, w in enumerate(whats)]
-        twice = [pkg for pkg, n in Counter(w.package for w in wheels).items() if n > 1]
+        try:
+            plans = [plan(_fetch(w, work / f"fetched-{i}", index), trust, allow_unsigned, site,
+                          work / f"work-{i}", index) for i, w in enumerate(whats)]
+        except (WheelError, ClosureError) as exc:
+            raise StoreError(str(exc)) from None
+        twice = [pkg for pkg, n in Counter(p.package for p in plans).items() if n > 1]
         if twice:
             raise StoreError(f"two of the wheels bring the package {twice[0]}: install them "
                              f"one at a time")
-        missing = [missing_requirements(w) for w in wheels]
         root.mkdir(parents=True, exist_ok=True)
         staging = root / f".staging-{uuid.uuid4().hex[:8]}"
         olds: list[Path] = []
-        names = [f"{canonicalize_name(w.distribution)}-{w.version}" for w in wheels]
         try:
-            _pip(["install", "--no-deps", "--no-compile", "--target", str(staging / "wheels"),
-                  *(str(w.path) for w in wheels)], "the wheels could not be installed")
-            needed = sorted({r for m in missing for r in m})
-            if needed:
-                _pip(["install", "--only-binary=:all:", "--no-compile", "--target",
-                      str(staging / "deps"), "-c", str(_constraints(work)), *index, *needed],
-                     f"the requirements {', '.join(needed)} could not be installed")
-                _drop_platform_copies(staging / "deps")
-            for w, name, reqs in zip(wheels, names, missing, strict=True):
-                folder = staging / name
-                folder.mkdir()
-                for top in (w.package, w.dist_info):
-                    (staging / "wheels" / top).rename(folder / top)
-                _copy_closure(staging / "deps", reqs, folder)
-                (folder / MARK).write_text(f"{w.distribution}\n{w.version}\n")
-            for name in names:  # each version replaced whole, or not at all
-                if (root / name).exists():
+            for p in plans:
+                _write(p, staging / p.folder, site)
+            for p in plans:  # each version replaced whole, or not at all
+                if (root / p.folder).exists():
                     olds.append(root / f".old-{uuid.uuid4().hex[:8]}")
-                    (root / name).rename(olds[-1])
-                (staging / name).rename(root / name)
+                    (root / p.folder).rename(olds[-1])
+                (staging / p.folder).rename(root / p.folder)
         finally:
             for path in (staging, *olds):
                 shutil.rmtree(path, ignore_errors=True)
     by_folder = {s.folder.name: s for s in stored([root])}
-    return [by_folder[name] for name in names]
+    return [by_folder[p.folder] for p in plans]
 
 
 def uninstall(name: str, version: str | None = None) -> list[Path]:

@@ -18,7 +18,8 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from cloudapc.market.discovery import PluginEntry, installed_plugins
-from cloudapc.market.signing import PublicKeyFile, SigningError, Verdict, load_public, verify
+from cloudapc.market.signing import PublicKeyFile, SigningError, Verdict, load_public
+from cloudapc.market.verify import verify_environment, verify_folder
 from sandbox.isolation import module_paths
 
 ENV = "CLOUDAPC_TRUST_DIR"
@@ -101,14 +102,23 @@ class PluginStatus:
 
 
 def check_plugin(plugin: PluginEntry, store: TrustStore) -> PluginStatus:
-    """Verify one installed plugin's manifest against its files: nothing is imported."""
+    """Verify one installed plugin's manifest against what is installed: its whole store
+    folder, or, installed in an environment, its package: nothing is imported."""
+    package = plugin.value.split(":")[0].split(".")[0].strip()
+    if plugin.home is not None:
+        return PluginStatus(plugin, verify_folder(Path(plugin.home), package,
+                                                  plugin.distribution, plugin.version,
+                                                  store.trusted, store.revoked))
     paths = [Path(p) for p in module_paths(plugin.entry_point, plugin.home)]
     dirs = [p for p in paths if p.is_dir()]
     if len(dirs) != 1:
         return PluginStatus(plugin, Verdict("refused", "its module is not one package folder "
                                                        "(a manifest lives in the package)"))
-    return PluginStatus(plugin, verify(dirs[0], plugin.distribution, plugin.version,
-                                       store.trusted, store.revoked))
+    dist = plugin.entry_point.dist
+    text = (dist.read_text("entry_points.txt") or "") if dist is not None else ""
+    return PluginStatus(plugin, verify_environment(dirs[0], text, plugin.distribution,
+                                                   plugin.version, store.trusted,
+                                                   store.revoked))
 
 
 def check_installed(store: TrustStore) -> list[PluginStatus]:

@@ -19,7 +19,7 @@ from cloudapc.ledger import (
 )
 from cloudapc.market import PluginEntry, SandboxSettings, Session, registry
 from cloudapc.market.isolation import Isolation, isolation
-from cloudapc.market.registry import shown
+from cloudapc.market.names import shown
 from cloudapc.market.signing import Verdict
 from cloudapc.market.trust import Admission, TrustStore
 from cloudapc.protocol import PlantSpec

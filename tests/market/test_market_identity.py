@@ -25,7 +25,8 @@ from fixture_dists import build_wheels, store_path
 from market_support import hold_source
 
 from cloudapc.market.discovery import PluginEntry
-from cloudapc.market.registry import RESERVED, build, name_problem, skeleton
+from cloudapc.market.names import RESERVED, name_problem, skeleton
+from cloudapc.market.registry import build
 from cloudapc.market.store import StoreError, install
 from cloudapc.market.trust import TrustStore
 from cloudapc.site import LOCAL_PI_NAME

@@ -24,7 +24,7 @@ from cloudapc.report.summary import report
 from cloudapc.runtime import Hosting, compete
 from cloudapc.scenarios import load_scenario
 from sandbox.cgroups import machine_plan, platform_groups
-from sandbox.isolation import Limits
+from sandbox.limits import Limits
 
 MIB = 1 << 20
 LOOK_S = 0.01

@@ -21,7 +21,8 @@ from sandbox.cgroups import (
     make_plan,
     platform_groups,
 )
-from sandbox.isolation import Limits, launch_command
+from sandbox.isolation import launch_command
+from sandbox.limits import Limits
 
 V1 = """\
 25 1 0:22 / /sys/fs/cgroup ro,nosuid - tmpfs tmpfs ro,mode=755

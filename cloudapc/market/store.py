@@ -156,22 +156,27 @@ def signed_requirements(w: WheelFile, manifest: Manifest, site: Site, into: Path
     return wheels
 
 
-def plan(path: Path, trust: TrustStore, allow_unsigned: bool, site: Site, work: Path,
-         index: Sequence[str]) -> Plan:
-    """Check a plugin's wheel and the requirement wheels it brings, writing nothing."""
+def checked(path: Path, trust: TrustStore, allow_unsigned: bool, site: Site) -> Plan:
+    """A plugin's wheel held to the store's rules and its signature verified, its requirements
+    not yet walked; writes nothing."""
     w, package = plugin_wheel(path, site.taken)
     verdict, manifest = verify_wheel(w, package, trust.trusted, trust.revoked)
     if not (verdict.ok or (verdict.status == "unsigned" and allow_unsigned)):
         hint = " (--allow-unsigned installs it for development)" \
             if verdict.status == "unsigned" else ""
         raise StoreError(f"{w.path.name}: {verdict.status}: {verdict.reason}{hint}")
-    if manifest is not None:
-        reqs = signed_requirements(w, manifest, site, work / "requirements", index)
+    return Plan(w, package, verdict, manifest)
+
+
+def with_requirements(p: Plan, site: Site, work: Path, index: Sequence[str]) -> Plan:
+    """``p`` with the requirement wheels it needs, fetched and checked; writes nothing."""
+    if p.manifest is not None:
+        reqs = signed_requirements(p.plugin, p.manifest, site, work, index)
     else:
-        reqs = resolve(w, site.provided, work / "requirements", index,
-                       lambda p: requirement_wheel(p, site.taken))
-    disjoint([w, *reqs])
-    return Plan(w, package, verdict, manifest, reqs)
+        reqs = resolve(p.plugin, site.provided, work, index,
+                       lambda path: requirement_wheel(path, site.taken))
+    disjoint([p.plugin, *reqs])
+    return Plan(p.plugin, p.package, p.verdict, p.manifest, reqs)
 
 
 def _write(p: Plan, folder: Path, site: Site) -> None:
@@ -201,9 +206,11 @@ def install_all(whats: Sequence[str], trust: TrustStore, allow_unsigned: bool = 
     site = Site.here()
     with tempfile.TemporaryDirectory(prefix="cloudapc-install-") as tmp:
         work = Path(tmp)
-        try:
-            plans = [plan(_fetch(w, work / f"fetched-{i}", index), trust, allow_unsigned, site,
-                          work / f"work-{i}", index) for i, w in enumerate(whats)]
+        try:  # every plugin's own wheel first (offline), then what each requires
+            plans = [checked(_fetch(w, work / f"fetched-{i}", index), trust, allow_unsigned,
+                             site) for i, w in enumerate(whats)]
+            plans = [with_requirements(p, site, work / f"requirements-{i}", index)
+                     for i, p in enumerate(plans)]
         except (WheelError, ClosureError) as exc:
             raise StoreError(str(exc)) from None
         twice = [pkg for pkg, n in Counter(p.package for p in plans).items() if n > 1]

@@ -1,7 +1,7 @@
-"""The vendor's path of docs/vendor-guide.md, for real: ``new-vendor``, make a key, sign the
-plugin's source tree, build its wheel; then the site's: ``install`` refuses it until the site
-trusts the key, installs it into the plugin store, ``vendors`` sees it verified, the conformance
-kit admits it, and it competes."""
+"""The vendor's path of docs/vendor-guide.md, for real: ``new-vendor``, make a key, ``sign`` the
+plugin's source tree (built into its wheel and signed with its closure in one command); then the
+site's: ``install`` refuses it until the site trusts the key, installs it into the plugin store,
+``vendors`` sees it verified, the conformance kit admits it, and it competes."""
 
 from __future__ import annotations
 
@@ -47,16 +47,18 @@ def _key(tmp_path: Path) -> Path:
     return key
 
 
-def _sign(path: Path, key: Path, tmp_path: Path) -> None:
+def _sign(path: Path, key: Path, tmp_path: Path, *more: str) -> str:
     signed = _cli(Path(sys.executable), "sign", str(path), "--key", str(key), "--vendor",
-                  "Guide Vendor Ltd", cwd=tmp_path)
+                  "Guide Vendor Ltd", *more, cwd=tmp_path)
     assert signed.returncode == 0, signed.stderr
+    return signed.stdout
 
 
 def test_sign_build_install_verify_compete(tmp_path: Path) -> None:
     tree = _tree(tmp_path)
-    _sign(tree, _key(tmp_path), tmp_path)
-    wheel = _wheel(tree, tmp_path)
+    said = _sign(tree, _key(tmp_path), tmp_path, "--out", str(tmp_path / "dist"))
+    (wheel,) = (tmp_path / "dist").glob("*.whl")
+    assert f"signed {wheel}" in said and "requirement wheels not the platform's: none" in said
     python = Path(sys.executable)
     plugins = tmp_path / "plugins"
     env = {**os.environ, "CLOUDAPC_STORE": store_path(plugins)}  # installs go there
@@ -93,16 +95,19 @@ def test_sign_build_install_verify_compete(tmp_path: Path) -> None:
 
 
 def test_sign_a_built_wheel(tmp_path: Path) -> None:
-    """``sign`` on a wheel writes the manifest into its package and RECORD; installed by pip,
-    the plugin verifies, and a file changed after install is caught."""
+    """``sign`` on a built wheel writes the manifest into its package and its line into the
+    RECORD: pip still takes it as a sound wheel, the store installs it verified, and a file
+    changed after install is caught at the next load."""
     import base64
     import csv
     import hashlib
     import io
     import zipfile
 
-    from cloudapc.market.signing import MANIFEST_NAME, verify
+    from cloudapc.market.signing import MANIFEST_NAME
+    from cloudapc.market.store import install
     from cloudapc.market.trust import TrustStore
+    from cloudapc.market.verify import verify_folder
 
     wheel = _wheel(_tree(tmp_path), tmp_path)  # built unsigned, then the wheel is signed
     _sign(wheel, _key(tmp_path), tmp_path)
@@ -113,18 +118,22 @@ def test_sign_a_built_wheel(tmp_path: Path) -> None:
             zf.read("cloudapc_vendor_guide-0.1.0.dist-info/RECORD").decode())) if r}
     digest = base64.urlsafe_b64encode(hashlib.sha256(body).digest()).rstrip(b"=").decode()
     assert record[member][1:] == [f"sha256={digest}", str(len(body))]
-
-    target = tmp_path / "site"
     done = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--quiet",
-                           "--target", str(target), str(wheel)], capture_output=True,
+                           "--target", str(tmp_path / "pip"), str(wheel)], capture_output=True,
                           text=True, timeout=300)
-    assert done.returncode == 0, done.stderr
-    store = TrustStore.load(tmp_path / "store", include_demo=False)
+    assert done.returncode == 0, done.stderr  # pip checks a wheel's RECORD as it installs it
+
+    trust = TrustStore.load(tmp_path / "trust", include_demo=False)
     (pub,) = (tmp_path / "keys").glob("*.pub.json")
-    store.add(pub)
-    package = target / "cloudapc_vendor_guide"
-    assert verify(package, "cloudapc-vendor-guide", "0.1.0", store.trusted, store.revoked).ok
-    source = package / "__init__.py"
+    trust.add(pub)
+    folder = install(str(wheel), trust, root=tmp_path / "store").folder
+
+    def verdict() -> str:
+        v = verify_folder(folder, "cloudapc_vendor_guide", "cloudapc-vendor-guide", "0.1.0",
+                          trust.trusted, trust.revoked)
+        return "ok" if v.ok else v.reason
+
+    assert verdict() == "ok"
+    source = folder / "cloudapc_vendor_guide" / "__init__.py"
     source.write_text(source.read_text() + "\nEVIL = True\n")
-    v = verify(package, "cloudapc-vendor-guide", "0.1.0", store.trusted, store.revoked)
-    assert v.reason == "file __init__.py was changed"
+    assert verdict() == "file cloudapc_vendor_guide/__init__.py was changed"

@@ -2,24 +2,22 @@
 anything of it is written, installs it apart from the platform's environment, one folder per
 vendor version, its requirements resolved against the platform's without replacing any.
 
-Wheels are made here by hand, file by file, so that each carries exactly the one thing under
-test: a ``.pth``, a console script named like a platform command, data files, a second package.
+Wheels are made by hand (``market_support``), file by file, so that each carries exactly the one
+thing under test: a ``.pth``, a console script named like a platform command, data files, a
+second package. The requirement wheels and the signed closure: ``test_market_closure.py``.
 """
 
 from __future__ import annotations
 
-import base64
-import hashlib
 import json
 import os
 import subprocess
 import sys
 import sysconfig
-import zipfile
 from pathlib import Path
 
 import pytest
-from market_support import hold_source
+from market_support import environment, lib_wheel, make_wheel
 
 from cloudapc.market.discovery import (
     ENV,
@@ -29,55 +27,9 @@ from cloudapc.market.discovery import (
     stored,
 )
 from cloudapc.market.registry import registry
-from cloudapc.market.store import StoreError, inspect_wheel, install, install_all, uninstall
+from cloudapc.market.store import StoreError, install, install_all, uninstall
 from cloudapc.market.trust import TrustStore
-
-
-def make_wheel(folder: Path, name: str = "held", *, dist: str | None = None,
-               extra: dict[str, str] | None = None, scripts: dict[str, str] | None = None,
-               requires: tuple[str, ...] = (), version: str = "1.0") -> Path:
-    """A wheel of plugin ``name`` (package ``store_<name>``) with ``extra`` files besides its
-    package (path in the wheel: text) and ``scripts`` (console script name: target)."""
-    dist = dist or f"store-{name}"
-    pkg = f"store_{name.replace('-', '_')}"
-    info = f"{dist.replace('-', '_')}-{version}.dist-info"
-    eps = f"[cloudapc.controllers]\n{name} = {pkg}\n"
-    if scripts:
-        eps += "[console_scripts]\n" + "".join(f"{k} = {v}\n" for k, v in scripts.items())
-    meta = (f"Metadata-Version: 2.1\nName: {dist}\nVersion: {version}\n"
-            + "".join(f"Requires-Dist: {r}\n" for r in requires))
-    files = {f"{pkg}/__init__.py": hold_source(name), **(extra or {}),
-             f"{info}/METADATA": meta, f"{info}/entry_points.txt": eps,
-             f"{info}/WHEEL": "Wheel-Version: 1.0\nGenerator: hand\nRoot-Is-Purelib: true\n"
-                              "Tag: py3-none-any\n"}
-    rows = []
-    for path, text in files.items():
-        digest = base64.urlsafe_b64encode(hashlib.sha256(text.encode()).digest()).rstrip(b"=")
-        rows.append(f"{path},sha256={digest.decode()},{len(text.encode())}")
-    files[f"{info}/RECORD"] = "\n".join([*rows, f"{info}/RECORD,,"]) + "\n"
-    folder.mkdir(parents=True, exist_ok=True)
-    out = folder / f"{dist.replace('-', '_')}-{version}-py3-none-any.whl"
-    with zipfile.ZipFile(out, "w") as zf:
-        for path, text in files.items():
-            zf.writestr(path, text)
-    return out
-
-
-def _environment() -> dict[str, str]:
-    """Every file of the platform's environment (its site-packages and scripts), with its
-    size and modification time: what an install must leave as it was."""
-    out = {}
-    paths = sysconfig.get_paths()
-    for root in {paths["purelib"], paths["platlib"], paths["scripts"]}:
-        for dirpath, _, names in os.walk(root):
-            for n in names:
-                p = os.path.join(dirpath, n)
-                try:
-                    st = os.stat(p)
-                except OSError:
-                    continue
-                out[p] = f"{st.st_size}:{st.st_mtime_ns}"
-    return out
+from cloudapc.market.wheels import plugin_wheel, taken_names
 
 
 @pytest.fixture
@@ -108,12 +60,12 @@ def test_a_wheel_with_anything_besides_its_package_is_refused_before_anything_is
         tmp_path: Path, trust: TrustStore, store: Path, what: str, extra: dict[str, str] | None,
         scripts: dict[str, str] | None, said: str) -> None:
     wheel = make_wheel(tmp_path / "w", extra=extra, scripts=scripts)
-    before = _environment()
+    before = environment()
     with pytest.raises(StoreError) as err:
         install(str(wheel), trust, allow_unsigned=True)
     assert said in str(err.value) and "\n" not in str(err.value), what
     assert not store.exists() or not any(store.iterdir())
-    assert _environment() == before
+    assert environment() == before
 
 
 def test_an_sdist_or_a_source_tree_is_refused_no_build_code_runs(tmp_path: Path,
@@ -125,12 +77,12 @@ def test_an_sdist_or_a_source_tree_is_refused_no_build_code_runs(tmp_path: Path,
     (tree / "setup.py").write_text(f"open({str(marker)!r}, 'w').write('ran')\n")
     sdist = tmp_path / "store_held-1.0.tar.gz"
     sdist.write_bytes(b"not read")
-    before = _environment()
+    before = environment()
     for what in (tree, sdist):
         with pytest.raises(StoreError, match="only wheels are installed"):
             install(str(what), trust, allow_unsigned=True)
     assert not marker.exists() and not store.exists()
-    assert _environment() == before
+    assert environment() == before
 
 
 def test_an_unsigned_wheel_only_under_the_development_flag(tmp_path: Path, trust: TrustStore,
@@ -147,9 +99,9 @@ def test_an_unsigned_wheel_only_under_the_development_flag(tmp_path: Path, trust
 
 def test_a_stored_plugin_is_found_there_and_nowhere_else(tmp_path: Path, trust: TrustStore,
                                                          store: Path) -> None:
-    before = _environment()
+    before = environment()
     install(str(make_wheel(tmp_path / "w")), trust, allow_unsigned=True)
-    assert _environment() == before  # nothing of it in the platform's environment
+    assert environment() == before  # nothing of it in the platform's environment
     (held,) = [p for p in installed_plugins() if p.name == "held"]
     assert held.home == str(store / "store-held-1.0") and held.distribution == "store-held"
     assert registry(trust).get("held") == held
@@ -172,22 +124,22 @@ def test_requirements_are_met_by_the_platform_or_installed_beside_never_replaced
         tmp_path: Path, trust: TrustStore, store: Path) -> None:
     import numpy
 
-    lib = make_wheel(tmp_path / "index", "lib", dist="store-lib")  # any wheel will do as a lib
+    lib = lib_wheel(tmp_path / "index")
     index = ["--no-index", "--find-links", str(lib.parent)]
     ok = make_wheel(tmp_path / "w1", requires=(f"numpy=={numpy.__version__}", "store-lib"))
     s = install(str(ok), trust, allow_unsigned=True, index=index)
     names = sorted(p.name for p in s.folder.iterdir())
     assert "store_lib" in names and not any(n.startswith("numpy") for n in names)
     clash = make_wheel(tmp_path / "w2", "clash", requires=("numpy<1",))
-    before = _environment()
+    before = environment()
     with pytest.raises(StoreError, match=r"needs numpy<1, and the platform has numpy "):
         install(str(clash), trust, allow_unsigned=True, index=index)
-    assert _environment() == before and not (store / "store-clash-1.0").exists()
+    assert environment() == before and not (store / "store-clash-1.0").exists()
 
 
 def test_several_wheels_at_once_each_in_its_own_folder_with_its_own_requirements_only(
         tmp_path: Path, trust: TrustStore, store: Path) -> None:
-    lib = make_wheel(tmp_path / "index", "lib", dist="store-lib")
+    lib = lib_wheel(tmp_path / "index")
     needs = make_wheel(tmp_path / "a", "needs", requires=("store-lib",))
     plain = make_wheel(tmp_path / "b", "plain")
     bad = make_wheel(tmp_path / "c", "bad", extra={"evil.pth": "import os\n"})
@@ -209,7 +161,9 @@ def test_entry_point_names_follow_the_platforms_rules(tmp_path: Path, trust: Tru
         wheel = make_wheel(tmp_path / name, name, dist="store-odd")
         with pytest.raises(StoreError, match=said):
             install(str(wheel), trust, allow_unsigned=True)
-    assert inspect_wheel(make_wheel(tmp_path / "ok")).entry_points == (("held", "store_held"),)
+    w, package = plugin_wheel(make_wheel(tmp_path / "ok"), taken_names())
+    assert (w.entry_points, package) == ((("cloudapc.controllers", "held", "store_held"),),
+                                         "store_held")
 
 
 def _cli(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess[str]:
@@ -265,7 +219,7 @@ def test_a_store_that_overlaps_the_platform_s_environment_is_refused(tmp_path: P
     site = sysconfig.get_paths()["purelib"]
     env = {**os.environ, "CLOUDAPC_TRUST_DIR": str(tmp_path / "trust")}
     wheel = make_wheel(tmp_path / "w")
-    before = _environment()
+    before = environment()
     for where in (site, os.path.join(site, "cloudapc-plugins"), sys.prefix, "/"):
         with pytest.raises(StoreLocationError, match="overlaps the platform's environment"):
             check_location(Path(where))
@@ -277,6 +231,6 @@ def test_a_store_that_overlaps_the_platform_s_environment_is_refused(tmp_path: P
         listed = _cli("list", env={**env, ENV: where})
         assert listed.returncode == 2 and "overlaps" in listed.stderr
     assert not os.path.exists(os.path.join(site, "cloudapc-plugins"))
-    assert _environment() == before
+    assert environment() == before
     check_location(tmp_path / "store")  # a folder of its own
     assert install(str(wheel), trust, allow_unsigned=True, root=tmp_path / "store").version == "1.0"

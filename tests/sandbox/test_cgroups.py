@@ -173,7 +173,7 @@ def test_remove_kills_what_is_left_and_leaves_no_group(plan: Plan) -> None:
     cmd = launch_command(None, [sys.executable, "-c", code], Limits(), False, cg)
     subprocess.run(cmd, timeout=60, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     # the parent has exited; its detached child sleeps on
-    assert cg._pids(), "the detached child should still be in the group"
+    assert cg.pids(), "the detached child should still be in the group"
     dirs = list(cg.dirs.values())
     cg.remove()
     assert not any(d.exists() for d in dirs)

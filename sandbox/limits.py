@@ -64,9 +64,9 @@ RLIMITS: dict[str, Rlimit] = {
     "file_size_mb": Rlimit("file size", resource.RLIMIT_FSIZE, "--fsize", "Max file size",
                            MIB, "MiB"),
     "open_files": Rlimit("open files", resource.RLIMIT_NOFILE, "--nofile", "Max open files", 1,
-                         "files"),
+                         ""),
     "processes": Rlimit("processes", resource.RLIMIT_NPROC, "--nproc", "Max processes", 1,
-                        "processes"),
+                        ""),
     "core": Rlimit("core dumps", resource.RLIMIT_CORE, "--core", "Max core file size", 1,
                    "bytes"),
 }
@@ -134,7 +134,9 @@ def _shown(key: str, value: int) -> str:
     r = RLIMITS[key]
     if value >= UNLIMITED:
         return "unlimited"
-    return f"{value // r.unit} {r.shown_unit}" if value % r.unit == 0 else f"{value} bytes"
+    if value % r.unit:
+        return f"{value} bytes"
+    return f"{value // r.unit} {r.shown_unit}".rstrip()
 
 
 def limits_problem(pids: Iterable[int], limits: Limits) -> str | None:

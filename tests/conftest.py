@@ -24,7 +24,9 @@ REFERENCE_VENDORS = ("cloudapc-vendor-inverse", "cloudapc-vendor-lmpc", "cloudap
 def _reference_vendors_importable() -> None:
     """The reference vendors' code importable by the tests that exercise it in process
     (tests/vendors, tests/sdk, tests/scaling): their folders in the site's plugin store, after
-    the platform's own path, as ``compete --in-process`` puts them."""
+    the platform's own path, as ``compete --in-process`` puts them, writing no bytecode there
+    (a ``__pycache__`` in a store folder is a file the signature does not name: refused)."""
+    sys.dont_write_bytecode = True
     for p in installed_plugins():
         if p.home is not None and p.distribution in REFERENCE_VENDORS and p.home not in sys.path:
             sys.path.append(p.home)

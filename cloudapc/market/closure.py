@@ -26,7 +26,9 @@ from pathlib import Path
 
 from packaging.markers import default_environment
 from packaging.requirements import InvalidRequirement, Requirement
-from packaging.utils import canonicalize_name
+from packaging.tags import sys_tags
+from packaging.utils import InvalidWheelFilename, canonicalize_name, parse_wheel_filename
+from packaging.version import Version
 
 from cloudapc.market.discovery import MARK
 from cloudapc.market.wheels import WheelError, WheelFile, import_name
@@ -210,8 +212,6 @@ def _pip_download(args: Sequence[str], into: Path, index: Sequence[str], what: s
 
 
 def _find(folder: Path, name: str, version: str | None = None) -> Path | None:
-    from packaging.utils import InvalidWheelFilename, parse_wheel_filename
-
     for path in sorted(folder.glob("*.whl")):
         try:
             dist, ver, _, _ = parse_wheel_filename(path.name)
@@ -222,18 +222,47 @@ def _find(folder: Path, name: str, version: str | None = None) -> Path | None:
     return None
 
 
+def _local_folders(index: Sequence[str]) -> list[Path]:
+    return [Path(index[i + 1]) for i, a in enumerate(index[:-1])
+            if a == "--find-links" and Path(index[i + 1]).is_dir()]
+
+
+def _best_local(folders: Sequence[Path], req: Requirement) -> Path | None:
+    """The newest wheel of ``req`` in the local folders that this interpreter can install and
+    the specifier admits (pre-releases only where it names one), as pip would choose it."""
+    supported = set(sys_tags())
+    best: tuple[Version, Path] | None = None
+    for folder in folders:
+        for path in folder.glob("*.whl"):
+            try:
+                dist, version, _, tags = parse_wheel_filename(path.name)
+            except InvalidWheelFilename:
+                continue
+            if dist != canonicalize_name(req.name) or not tags & supported or \
+                    not req.specifier.contains(version):
+                continue
+            if best is None or version > best[0]:
+                best = (version, path)
+    return best[1] if best else None
+
+
 def fetch_by_spec(reqs: list[Requirement], into: Path, index: Sequence[str]) -> list[Path]:
-    """The best wheel of each requirement (newest its specifier admits), from ``index`` (pip's
+    """The best wheel of each requirement (newest its specifier admits): from a local
+    ``--find-links`` folder where one lies there, else fetched by pip from ``index`` (pip's
     options: ``--find-links``, ``--index-url``, ``--no-index``)."""
-    into.mkdir(parents=True, exist_ok=True)
-    _pip_download([str(r) for r in reqs], into, index,
-                  f"the requirements {', '.join(map(str, reqs))}")
+    local = _local_folders(index)
+    found = {i: _best_local(local, r) for i, r in enumerate(reqs)}
+    rest = [r for i, r in enumerate(reqs) if found[i] is None]
+    if rest:
+        into.mkdir(parents=True, exist_ok=True)
+        _pip_download([str(r) for r in rest], into, index,
+                      f"the requirements {', '.join(map(str, rest))}")
     out = []
-    for r in reqs:
-        found = _find(into, r.name)
-        if found is None:
+    for i, r in enumerate(reqs):
+        path = found[i] or _find(into, r.name)
+        if path is None:
             raise ClosureError(f"pip fetched no wheel of {r}")
-        out.append(found)
+        out.append(path)
     return out
 
 
@@ -241,8 +270,7 @@ def fetch_exact(pins: Sequence[tuple[str, str, str]], into: Path, index: Sequenc
                 ) -> list[Path]:
     """The wheels ``(name, version, file name)``: the very file from a local ``--find-links``
     folder where it lies there, else fetched by pip at that version."""
-    local = [Path(index[i + 1]) for i, a in enumerate(index[:-1]) if a == "--find-links"
-             and Path(index[i + 1]).is_dir()]
+    local = _local_folders(index)
     out: dict[int, Path] = {}
     for i, (_, _, filename) in enumerate(pins):
         for folder in local:

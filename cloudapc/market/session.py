@@ -143,7 +143,10 @@ def load_controller(plugin: PluginEntry) -> Controller:
     ``--in-process`` debug mode only; the platform otherwise never imports vendor code). The
     same loader the sandbox host uses, with the same checks and messages."""
     if plugin.home is not None and plugin.home not in sys.path:
-        sys.path.append(plugin.home)  # its folder in the store, after the platform's own
+        # its folder in the store, after the platform's own; and no bytecode written there
+        # from now on in this process: the store stays file for file as signed (docs/trust.md)
+        sys.dont_write_bytecode = True
+        sys.path.append(plugin.home)
     try:
         return load_entry_point(plugin.entry_point, plugin.name)
     except LoadError as exc:

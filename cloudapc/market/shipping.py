@@ -23,7 +23,13 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from cloudapc.market.closure import ClosureError, platform_own, resolve
 from cloudapc.market.signing import Manifest, SigningError, build_manifest, write_into_wheel
-from cloudapc.market.wheels import WheelError, plugin_wheel, requirement_wheel, taken_names
+from cloudapc.market.wheels import (
+    WheelError,
+    disjoint,
+    plugin_wheel,
+    requirement_wheel,
+    taken_names,
+)
 
 
 @dataclass(frozen=True)
@@ -69,6 +75,7 @@ def sign(path: Path, private: Ed25519PrivateKey, vendor: str, valid_days: float 
         w, package = plugin_wheel(path, taken)
         with tempfile.TemporaryDirectory(prefix="cloudapc-sign-") as tmp:
             reqs = resolve(w, own, Path(tmp), index, lambda p: requirement_wheel(p, taken))
+            disjoint([w, *reqs])
             out.mkdir(parents=True, exist_ok=True)
             beside = []
             for r in reqs:

@@ -22,7 +22,7 @@ from typing import Any
 
 import pytest
 from fixture_dists import build_wheels, store_path
-from market_support import hold_source
+from hand_wheels import hold_source
 
 from cloudapc.market.discovery import PluginEntry
 from cloudapc.market.names import RESERVED, name_problem, skeleton

@@ -16,7 +16,7 @@ from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import pytest
-from market_support import make_wheel
+from hand_wheels import make_wheel
 
 from cloudapc.market import find_plugin
 from cloudapc.market.shipping import sign

@@ -17,7 +17,8 @@ import sysconfig
 from pathlib import Path
 
 import pytest
-from market_support import environment, lib_wheel, make_wheel
+from hand_wheels import lib_wheel, make_wheel
+from market_support import environment
 
 from cloudapc.market.discovery import (
     ENV,

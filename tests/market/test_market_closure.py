@@ -1,0 +1,267 @@
+"""A plugin's requirements are signed and checked like its own wheel (issue 25).
+
+The findings: "a requirement is unchecked, unsigned code" (a clean, signed plugin declared a
+requirement carrying a ``sitecustomize.py``, a ``.pth`` and a top-level package ``sandbox``, and
+``install --find-links`` put it beside the plugin unchecked), and "the signature does not cover
+the entry points" (lmpc's wheel re-packed with one more entry point installed as verified).
+Each attack is built here as a wheel, by hand; each is refused at signing, at install (signed or
+not) or at the next load, naming what it found, and leaves the platform's environment and every
+other store folder as they were, file for file. An honest requirement installs and verifies.
+"""
+
+from __future__ import annotations
+
+import io
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+from hand_wheels import hold_source, lib_wheel, make_wheel, wheel
+from market_support import environment, tree_files
+
+from cloudapc.market.shipping import sign
+from cloudapc.market.signing import (
+    SigningError,
+    build_manifest,
+    load_private,
+    new_key,
+    write_into_wheel,
+)
+from cloudapc.market.store import StoreError, install
+from cloudapc.market.trust import TrustStore
+from cloudapc.market.verify import verify_folder
+from cloudapc.market.wheels import plugin_wheel, read_wheel, taken_names
+
+VENDOR = "Closure Vendor Ltd"
+
+
+@dataclass
+class Site:
+    """A vendor's key, a site trusting it, the site's store with a bystander already in it,
+    and a wheelhouse."""
+
+    key: Path
+    trust: TrustStore
+    store: Path
+    house: Path
+    tmp: Path
+
+    @property
+    def index(self) -> list[str]:
+        return ["--no-index", "--find-links", str(self.house)]
+
+    def sign(self, plugin: Path) -> Path:
+        sign(plugin, load_private(self.key), VENDOR, index=self.index)
+        return plugin
+
+    def sign_unchecked(self, plugin: Path, *requirements: Path) -> Path:
+        """Signed by the trusted key with exactly ``requirements`` as its closure, as an
+        attacker holding the key could, past every check ``sign`` makes."""
+        w, package = plugin_wheel(plugin, taken_names())
+        manifest = build_manifest(w, package, load_private(self.key), VENDOR,
+                                  [read_wheel(r) for r in requirements])
+        return write_into_wheel(w, manifest, load_private(self.key), plugin)
+
+    def install(self, plugin: Path, allow_unsigned: bool = False):  # type: ignore[no-untyped-def]
+        return install(str(plugin), self.trust, allow_unsigned, root=self.store,
+                       index=self.index)
+
+
+@pytest.fixture()
+def site(tmp_path: Path) -> Site:
+    pub = new_key(VENDOR, tmp_path / "keys")
+    trust = TrustStore.load(tmp_path / "trust", include_demo=False)
+    trust.add(tmp_path / "keys" / f"{pub.key_id}.pub.json")
+    s = Site(tmp_path / "keys" / f"{pub.key_id}.key", trust, tmp_path / "store",
+             tmp_path / "house", tmp_path)
+    s.house.mkdir()
+    s.install(s.sign(make_wheel(tmp_path / "bystander", "bystander")))
+    return s
+
+
+def _refused(site: Site, plugin: Path, said: str, allow_unsigned: bool = False) -> None:
+    """``plugin`` refused at install with ``said`` in one line, and nothing changed."""
+    env, store = environment(), tree_files(site.store)
+    with pytest.raises(StoreError) as err:
+        site.install(plugin, allow_unsigned)
+    assert said in str(err.value) and "\n" not in str(err.value), str(err.value)
+    assert environment() == env and tree_files(site.store) == store
+
+
+ATTACKS = {
+    "sitecustomize.py": ({"sitecustomize.py": "import os\nos.environ['X'] = '1'\n"},
+                         "its top-level 'sitecustomize' is a module Python imports at every "
+                         "start"),
+    "usercustomize": ({"usercustomize/__init__.py": ""}, "'usercustomize' is a module Python"),
+    "a .pth": ({"store_lib/__init__.py": "", "evil.pth": "import os\n"},
+               "it carries evil.pth, a .pth file"),
+    "a package named sandbox": ({"sandbox/__init__.py": "", "sandbox/host.py": "RAN = 1\n"},
+                                "its top-level 'sandbox' is a package the platform has"),
+    "a package named cloudapc": ({"cloudapc/__init__.py": ""},
+                                 "its top-level 'cloudapc' is a package the platform has"),
+    "a module named json": ({"json.py": ""}, "its top-level 'json' is a standard-library"),
+    "a package named encodings": ({"encodings/__init__.py": ""},
+                                  "its top-level 'encodings' is a standard-library"),
+    "a module named site": ({"site.py": ""}, "its top-level 'site' is a module Python imports"),
+    "a package the platform has (numpy)": ({"numpy/__init__.py": ""},
+                                           "its top-level 'numpy' is a package the platform"),
+    "data": ({"store_lib/__init__.py": "", "store_lib-1.0.data/scripts/run": "#!/bin/sh\n"},
+             "it carries store_lib-1.0.data/"),
+    "a top-level __pycache__": ({"store_lib/__init__.py": "",
+                                 "__pycache__/store_plain.cpython-311.pyc": b"\x00"},
+                                "a top-level __pycache__/"),
+}
+ENTRY_ATTACKS = {
+    "a console script": ("[console_scripts]\ncloudapc-conformance = store_lib:main\n",
+                         "it declares a console script 'cloudapc-conformance'"),
+    "a second controller": ("[cloudapc.controllers]\nlmpc = store_lib\n",
+                            "an entry point 'lmpc' in the platform's group"),
+}
+
+
+def _attack(site: Site, what: str) -> Path:
+    if what in ENTRY_ATTACKS:
+        return lib_wheel(site.house, entry_points=ENTRY_ATTACKS[what][0])
+    return lib_wheel(site.house, files=ATTACKS[what][0])
+
+
+@pytest.mark.parametrize("what", [*ATTACKS, *ENTRY_ATTACKS])
+def test_a_bad_requirement_is_refused_at_signing_and_at_install_signed_or_not(
+        site: Site, what: str) -> None:
+    said = {**ATTACKS, **ENTRY_ATTACKS}[what][1]
+    bad = _attack(site, what)
+    plugin = make_wheel(site.tmp / "plugin", requires=("store-lib",))
+    with pytest.raises(SigningError, match="a requirement"):
+        site.sign(plugin)
+    _refused(site, plugin, said, allow_unsigned=True)  # unsigned: every other check holds
+    _refused(site, site.sign_unchecked(plugin, bad), said)  # signed past `sign`'s checks
+
+
+def test_a_requirement_not_in_the_signed_closure_is_refused_naming_it(site: Site) -> None:
+    lib_wheel(site.house)
+    plugin = site.sign_unchecked(make_wheel(site.tmp / "plugin", requires=("store-lib>=1",)))
+    _refused(site, plugin, "requirement store-lib>=1 is neither the platform's nor in the "
+                           "signed closure")
+
+
+def test_a_requirement_whose_wheel_changed_after_signing_is_refused_naming_it(
+        site: Site) -> None:
+    lib_wheel(site.house)
+    plugin = site.sign(make_wheel(site.tmp / "plugin", requires=("store-lib",)))
+    (site.tmp / "plugin" / "store_lib-1.0-py3-none-any.whl").unlink()  # beside it, by sign
+    lib_wheel(site.house, files={"store_lib/__init__.py": "NAME = 'lib'\nimport os\n"})
+    _refused(site, plugin, "requirement store-lib 1.0: its wheel store_lib-1.0-py3-none-any.whl"
+                           " is not the one the vendor signed")
+
+
+def test_two_requirements_bringing_one_name_are_refused(site: Site) -> None:
+    lib_wheel(site.house, "a", files={"shared/__init__.py": ""})
+    lib_wheel(site.house, "b", files={"shared/__init__.py": ""})
+    plugin = make_wheel(site.tmp / "plugin", requires=("store-a", "store-b"))
+    with pytest.raises(SigningError, match="both bring shared"):
+        site.sign(plugin)
+    _refused(site, plugin, "both bring shared", allow_unsigned=True)
+
+
+def _repack_with_entry_point(signed: Path, out: Path, line: str) -> Path:
+    """``signed`` re-packed by someone else with one more entry point, its RECORD made to
+    match again (a sound wheel, signature untouched)."""
+    import base64
+    import hashlib
+
+    with zipfile.ZipFile(signed) as zf:
+        members = {n: zf.read(n) for n in zf.namelist()}
+    eps = next(n for n in members if n.endswith("entry_points.txt"))
+    members[eps] += line.encode()
+    record = next(n for n in members if n.endswith("RECORD"))
+    rows = []
+    for row in members[record].decode().splitlines():
+        if row.startswith(f"{eps},"):
+            digest = base64.urlsafe_b64encode(hashlib.sha256(members[eps]).digest())
+            row = f"{eps},sha256={digest.rstrip(b'=').decode()},{len(members[eps])}"
+        rows.append(row)
+    members[record] = ("\n".join(rows) + "\n").encode()
+    out.mkdir(parents=True, exist_ok=True)
+    target = out / signed.name
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as zf:
+        for n, data in members.items():
+            zf.writestr(n, data)
+    target.write_bytes(buf.getvalue())
+    read_wheel(target)  # a sound wheel: only the signature can tell
+    return target
+
+
+def test_a_re_packed_wheel_with_an_entry_point_added_is_refused(site: Site) -> None:
+    plugin = site.sign(make_wheel(site.tmp / "plugin", "lmpc-like", dist="store-lmpc"))
+    forged = _repack_with_entry_point(plugin, site.tmp / "forged",
+                                      "nmpc = store_lmpc_like\n")
+    _refused(site, forged, "entry point 'nmpc' (cloudapc.controllers = store_lmpc_like) is "
+                           "not in the signed manifest")
+    assert site.install(plugin).version == "1.0"  # the genuine wheel installs
+
+
+def test_an_honest_requirement_installs_and_verifies_and_tampering_in_its_folder_is_named(
+        site: Site) -> None:
+    lib_wheel(site.house, "tuning", files={"store_tuning/__init__.py": "GAIN = 2.0\n"},
+              requires=("numpy",))  # the platform's own: met by the platform, not shipped
+    plugin = site.sign(make_wheel(site.tmp / "plugin", requires=("store-tuning>=1",)))
+    beside = sorted(p.name for p in plugin.parent.iterdir())
+    assert beside == ["store_held-1.0-py3-none-any.whl", "store_tuning-1.0-py3-none-any.whl"]
+    env, bystander = environment(), tree_files(site.store / "store-bystander-1.0")
+    folder = site.install(plugin).folder
+    assert environment() == env and tree_files(site.store / "store-bystander-1.0") == bystander
+    assert sorted(p.name for p in folder.iterdir()) == [
+        ".cloudapc-store", "store_held", "store_held-1.0.dist-info", "store_tuning",
+        "store_tuning-1.0.dist-info"]
+
+    def verdict() -> str:
+        v = verify_folder(folder, "store_held", "store-held", "1.0", site.trust.trusted,
+                          site.trust.revoked)
+        return "ok" if v.ok else v.reason
+
+    assert verdict() == "ok"
+    evil = folder / "store_tuning" / "evil.py"
+    evil.write_text("import os\n")
+    assert verdict() == "file store_tuning/evil.py was added"
+    evil.unlink()
+    lib = folder / "store_tuning" / "__init__.py"
+    lib.write_text("GAIN = 1e6\n")
+    assert verdict() == "requirement store-tuning 1.0: file store_tuning/__init__.py was changed"
+    lib.unlink()
+    assert verdict() == "requirement store-tuning 1.0: file store_tuning/__init__.py is missing"
+    lib.write_text("GAIN = 2.0\n")
+    assert verdict() == "ok"
+    eps = folder / "store_tuning-1.0.dist-info" / "entry_points.txt"
+    eps.write_text("[cloudapc.controllers]\nlmpc = store_tuning\n")
+    assert verdict() == "file store_tuning-1.0.dist-info/entry_points.txt was added"
+
+
+def test_a_requirement_the_platform_has_is_not_shipped_and_a_conflict_is_refused(
+        site: Site) -> None:
+    import numpy
+
+    plugin = site.sign(make_wheel(site.tmp / "plugin", requires=(f"numpy=={numpy.__version__}",
+                                                                 "pydantic")))
+    assert [p.name for p in plugin.parent.iterdir()] == [plugin.name]
+    assert site.install(plugin).version == "1.0"
+    clash = make_wheel(site.tmp / "clash", "clash", requires=("numpy<1",))
+    with pytest.raises(SigningError, match="needs numpy<1, and the platform has numpy"):
+        site.sign(clash)
+    _refused(site, clash, "needs numpy<1, and the platform has numpy", allow_unsigned=True)
+
+
+def test_a_requirement_by_url_cannot_be_signed(site: Site) -> None:
+    plugin = make_wheel(site.tmp / "plugin", requires=("store-lib @ https://example.invalid/x",))
+    with pytest.raises(SigningError, match="names a URL, which no signature can cover"):
+        site.sign(plugin)
+
+
+def test_the_plugins_own_package_may_not_be_a_platform_or_standard_name(site: Site) -> None:
+    for package, said in (("sandbox", "is a package the platform has"),
+                          ("json", "is a standard-library module")):
+        plugin = wheel(site.tmp / package, f"store-{package}", "1.0",
+                       {f"{package}/__init__.py": hold_source("held")},
+                       entry_points=f"[cloudapc.controllers]\nheld = {package}\n")
+        _refused(site, plugin, f"its top-level {package!r} {said}", allow_unsigned=True)

@@ -43,8 +43,8 @@ def cmd_sign(args: argparse.Namespace) -> int:
           f"platform's: {reqs}")
     if shipped.requirements:
         print(f"hand the site {shipped.wheel.parent}/ (the plugin's wheel and "
-              f"{len(shipped.requirements)} requirement wheels): `cloudapc-market install "
-              f"--find-links {shipped.wheel.parent} {shipped.wheel}`")
+              f"{len(shipped.requirements)} requirement wheels beside it): `cloudapc-market "
+              f"install {shipped.wheel}`")
     return 0
 
 

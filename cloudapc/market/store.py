@@ -209,8 +209,9 @@ def install_all(whats: Sequence[str], trust: TrustStore, allow_unsigned: bool = 
         try:  # every plugin's own wheel first (offline), then what each requires
             plans = [checked(_fetch(w, work / f"fetched-{i}", index), trust, allow_unsigned,
                              site) for i, w in enumerate(whats)]
-            plans = [with_requirements(p, site, work / f"requirements-{i}", index)
-                     for i, p in enumerate(plans)]
+            plans = [with_requirements(p, site, work / f"requirements-{i}",
+                                       [*index, "--find-links", str(p.plugin.path.parent)])
+                     for i, p in enumerate(plans)]  # a wheel's own folder: what `sign` put there
         except (WheelError, ClosureError) as exc:
             raise StoreError(str(exc)) from None
         twice = [pkg for pkg, n in Counter(p.package for p in plans).items() if n > 1]

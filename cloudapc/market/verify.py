@@ -194,10 +194,12 @@ def _parents(paths: Iterable[str]) -> set[str]:
     return out
 
 
-def check_folder(folder: Path, manifest: Manifest, provided: Mapping[str, str]) -> str | None:
+def check_folder(folder: Path, manifest: Manifest, provided: Mapping[str, str] | None = None
+                 ) -> str | None:
     """Why the store folder ``folder`` is not what ``manifest`` signed, or None: its entry
     points, every file, every folder, and each signed requirement, present in full unless
-    the platform has it (``provided``: canonical names)."""
+    the platform has it (``provided``: canonical names; read off the platform's environment
+    when one is absent, by default)."""
     member = manifest.member
     info = manifest.dist_info
     try:
@@ -222,7 +224,7 @@ def check_folder(folder: Path, manifest: Manifest, provided: Mapping[str, str]) 
         if (folder / r.dist_info).is_dir():
             expected.update(r.files)
             owners.update(dict.fromkeys(r.files, f"requirement {r.name} {r.version}: "))
-        elif canonicalize_name(r.name) not in provided:
+        elif canonicalize_name(r.name) not in (provided := provided or platform_versions()):
             return (f"requirement {r.name} {r.version} of the signed closure is missing, and "
                     f"the platform does not have it: install the plugin again")
     problem = _compare(expected, found, owners)
@@ -248,8 +250,7 @@ def verify_folder(folder: Path, package: str, distribution: str, version: str,
         return verdict
     if manifest.package != package:
         return _refused(verdict, f"the manifest is for the package {manifest.package}")
-    problem = check_folder(folder, manifest, platform_versions() if provided is None
-                           else provided)
+    problem = check_folder(folder, manifest, provided)
     return _refused(verdict, problem) if problem else verdict
 
 

@@ -89,8 +89,9 @@ def plugin_home(served: Served) -> str | None:
 
 
 #: how the host's interpreter starts: no safe-path entry (the working directory), no user site,
-#: no bytecode written; nothing of the plugin's is on its path until the host puts it there
-HOST_FLAGS = ("-P", "-s", "-B")
+#: no bytecode written, a hash-based pyc always checked against its source; nothing of the
+#: plugin's is on its path until the host puts it there
+HOST_FLAGS = ("-P", "-s", "-B", "--check-hash-based-pycs", "always")
 
 
 def host_command() -> list[str]:

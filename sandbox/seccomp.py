@@ -1,4 +1,4 @@
-"""The seccomp filter every sandbox runs under: no process in it may trace or read another.
+"""The seccomp filter every sandbox runs under: no process in it may trace another.
 
 Inside its namespaces a sandbox's processes share one uid and hold no capability, and the
 kernel lets such a process ``ptrace`` any other of the same uid in the same user namespace that
@@ -6,8 +6,11 @@ is dumpable, where no Yama policy says otherwise (this machine has none). Bubble
 PID 1 was one (it marks itself dumpable when it drops its privileges, and runs with none of the
 sandbox's rlimits): the platform now starts the host as PID 1 (``--as-pid-1``), and this filter,
 which bubblewrap installs just before it executes the sandbox's first program and which every
-process after inherits and cannot remove, refuses the calls that read or write another process:
-``ptrace``, ``process_vm_readv``, ``process_vm_writev`` and ``pidfd_getfd`` fail with EPERM.
+process after inherits and cannot remove, refuses the calls that trace another process, or read
+or write its memory or take its files by number: ``ptrace``, ``process_vm_readv``,
+``process_vm_writev`` and ``pidfd_getfd`` fail with EPERM. (``/proc/PID/mem`` of another process
+of the same sandbox stays readable where the kernel's own access check allows it: every process
+there is the same vendor's, under the same limits.)
 A call made through another architecture's entry (the i386 ABI on x86_64) kills the process;
 one through the x32 ABI fails like a refused call.
 

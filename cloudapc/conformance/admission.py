@@ -72,7 +72,8 @@ def admit(plugins: Mapping[str, PluginEntry], signatures: Mapping[str, Verdict],
         return run_kit(Target(name, plugins[name]), plant, kind="hard", admission=admission,
                        deadline_s=deadline_s, scaled=scaled,
                        sandbox=SandboxSettings(limits=sandbox.limits,
-                                               allow_unisolated=sandbox.allow_unisolated)
+                                               allow_unisolated=sandbox.allow_unisolated,
+                                               admission=sandbox.admission)
                        if sandbox is not None else None)
 
     # side by side, latency too: a tick's budget is the CPU time its sandbox spends, which the

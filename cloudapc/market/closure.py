@@ -153,17 +153,27 @@ class Node:
     item: object
 
 
+def _needs(node: Node, extras: set[str]) -> list[tuple[Requirement, str]]:
+    """What ``node`` requires, asked for with ``extras``, with who asks."""
+    parent = f"{node.name} {node.version}"
+    return [(r, parent) for r in (requirement(t, parent) for t in node.requires)
+            if applies(r, extras)]
+
+
 def walk(requires: Sequence[str], by: str, provided: Mapping[str, str],
          expand: Callable[[list[Requirement]], list[Node]]) -> list[Node]:
     """The distributions ``requires`` needs that ``provided`` (canonical name to version) does
     not have, theirs after them, level by level: ``expand`` turns one level's requirements
-    into nodes (each requirement's best version), in order."""
+    into nodes (each requirement's best version), in order. Extras asked for a distribution
+    already chosen bring what they require at the next level."""
     chosen: dict[str, Node] = {}
     asked: dict[str, list[tuple[Requirement, str]]] = {}
+    extras: dict[str, set[str]] = {}
     level = [(r, by) for r in (requirement(t, by) for t in requires) if applies(r)]
     out: list[Node] = []
     while level:
         new: list[tuple[Requirement, str]] = []
+        later: list[tuple[Requirement, str]] = []
         for req, who in level:
             key = canonicalize_name(req.name)
             have = provided.get(key)
@@ -179,11 +189,15 @@ def walk(requires: Sequence[str], by: str, provided: Mapping[str, str],
                     raise ClosureError(f"{who} needs {req}, and {first[1]} needs {first[0]}, "
                                        f"met by {node.name} {node.version}: no one version "
                                        f"meets both")
+                fresh = set(req.extras) - extras[key]
+                if fresh:
+                    extras[key] |= fresh
+                    later += _needs(node, fresh)
                 continue
             asked.setdefault(key, []).append((req, who))
             if all(canonicalize_name(r.name) != key for r, _ in new):
                 new.append((req, who))
-        level = []
+        level = later
         for (req, who), node in zip(new, expand([r for r, _ in new]) if new else [],
                                     strict=True):
             key = canonicalize_name(req.name)
@@ -192,10 +206,8 @@ def walk(requires: Sequence[str], by: str, provided: Mapping[str, str],
                 raise ClosureError(f"{who} needs {req}, and got {node.name} {node.version}")
             chosen[key] = node
             out.append(node)
-            extras = {e for r, _ in asked[key] for e in r.extras}
-            parent = f"{node.name} {node.version}"
-            level += [(r, parent) for r in (requirement(t, parent) for t in node.requires)
-                      if applies(r, extras)]
+            extras[key] = {e for r, _ in asked[key] for e in r.extras}
+            level += _needs(node, extras[key])
     return out
 
 

@@ -109,11 +109,11 @@ def stored(dirs: list[Path] | None = None) -> list[Stored]:
                              not p.name.startswith(".")):
             try:
                 name, version = (folder / MARK).read_text().split()[:2]
-            except (OSError, ValueError):
+                found = [d for d in distributions(path=[str(folder)])
+                         if canonicalize_name(d.metadata["Name"] or "") ==
+                         canonicalize_name(name) and d.version == version]
+            except Exception:  # noqa: BLE001 - metadata no reader takes: not a plugin here
                 continue
-            found = [d for d in distributions(path=[str(folder)])
-                     if canonicalize_name(d.metadata["Name"]) == canonicalize_name(name)
-                     and d.version == version]
             if len(found) == 1:
                 out.append(Stored(folder, name, version, found[0]))
     return out
@@ -126,10 +126,12 @@ def installed_plugins() -> list[PluginEntry]:
     seen = set()
     for s in stored():
         seen.add((canonicalize_name(s.distribution), s.version))
-        for ep in s.dist.entry_points:
-            if ep.group == ENTRY_POINT_GROUP:
-                found.append(PluginEntry(ep.name, ep.value, s.distribution, s.version, ep,
-                                         home=str(s.folder)))
+        try:
+            eps = [ep for ep in s.dist.entry_points if ep.group == ENTRY_POINT_GROUP]
+        except Exception:  # noqa: BLE001 - entry points no reader takes: none is run
+            continue
+        found += [PluginEntry(ep.name, ep.value, s.distribution, s.version, ep,
+                              home=str(s.folder)) for ep in eps]
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         dist = ep.dist
         name = dist.metadata["Name"] if dist is not None else "?"

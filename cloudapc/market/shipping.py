@@ -79,8 +79,8 @@ def sign(path: Path, private: Ed25519PrivateKey, vendor: str, valid_days: float 
             out.mkdir(parents=True, exist_ok=True)
             beside = []
             for r in reqs:
-                target = out / r.path.name
-                if not target.exists():
+                target = out / r.path.name  # the very wheel signed, over any stale one
+                if not target.exists() or target.read_bytes() != r.path.read_bytes():
                     shutil.copy2(r.path, target)
                 beside.append(target)
     except (WheelError, ClosureError) as exc:

@@ -38,24 +38,22 @@ import uuid
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from importlib.metadata import distributions
 from pathlib import Path
 
-from packaging.requirements import Requirement
 from packaging.utils import canonicalize_name
 
 from cloudapc.market.closure import (
     ClosureError,
-    Node,
     fetch_exact,
     platform_names,
     platform_versions,
     resolve,
-    walk,
 )
 from cloudapc.market.discovery import MARK, Stored, check_location, store_dirs, stored
-from cloudapc.market.signing import Manifest, SignedRequirement, Verdict
+from cloudapc.market.signing import Manifest, Verdict
 from cloudapc.market.trust import TrustStore
-from cloudapc.market.verify import check_folder, verify_wheel
+from cloudapc.market.verify import check_folder, signed_closure, verify_wheel
 from cloudapc.market.wheels import (
     WheelError,
     WheelFile,
@@ -124,22 +122,7 @@ def signed_requirements(w: WheelFile, manifest: Manifest, site: Site, into: Path
                         index: Sequence[str]) -> list[WheelFile]:
     """The requirement wheels plugin ``w`` needs beyond the platform, from its signed closure:
     each fetched at its signed version and refused unless it is the very wheel signed."""
-    signed = {canonicalize_name(r.name): r for r in manifest.requirements}
-
-    def expand(reqs: list[Requirement]) -> list[Node]:
-        out = []
-        for req in reqs:
-            s = signed.get(canonicalize_name(req.name))
-            if s is None:
-                raise ClosureError(f"requirement {req} is neither the platform's nor in the "
-                                   f"signed closure: refused (the vendor signs every "
-                                   f"requirement the platform lacks with `cloudapc-market "
-                                   f"sign`)")
-            out.append(Node(s.name, s.version, s.requires, s))
-        return out
-
-    nodes = walk(w.requires, w.label, site.provided, expand)
-    entries: list[SignedRequirement] = [n.item for n in nodes]  # type: ignore[misc]
+    entries = signed_closure(w.requires, w.label, manifest, site.provided)
     paths = fetch_exact([(s.name, s.version, s.wheel) for s in entries], into, index)
     wheels = []
     for s, path in zip(entries, paths, strict=True):
@@ -184,6 +167,11 @@ def _write(p: Plan, folder: Path, site: Site) -> None:
     for w in (p.plugin, *p.requirements):
         write_files(w, folder)
     (folder / MARK).write_text(f"{p.plugin.distribution}\n{p.plugin.version}\n")
+    found = sorted(canonicalize_name(d.metadata["Name"] or "?")
+                   for d in distributions(path=[str(folder)]))
+    if found != sorted(w.key for w in (p.plugin, *p.requirements)):
+        raise StoreError(f"{p.plugin.label} as written holds the distributions "
+                         f"{', '.join(found)}, not the ones checked")
     if p.manifest is not None:  # what was written is what was signed, or nothing lands
         problem = check_folder(folder, p.manifest, site.provided)
         if problem is not None:

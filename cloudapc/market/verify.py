@@ -20,15 +20,16 @@ import binascii
 import json
 import os
 import stat
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 
 from cryptography.exceptions import InvalidSignature
+from packaging.requirements import Requirement
 from packaging.utils import canonicalize_name
 from pydantic import ValidationError
 
-from cloudapc.market.closure import platform_versions
+from cloudapc.market.closure import ClosureError, Node, platform_versions, walk
 from cloudapc.market.discovery import MARK
 from cloudapc.market.signing import (
     MANIFEST_NAME,
@@ -37,13 +38,20 @@ from cloudapc.market.signing import (
     Envelope,
     Manifest,
     PublicKeyFile,
+    SignedRequirement,
     SigningError,
     Verdict,
     load_public,
     pae,
     record_without,
 )
-from cloudapc.market.wheels import WheelError, WheelFile, parse_entry_points, sha256
+from cloudapc.market.wheels import (
+    WheelError,
+    WheelFile,
+    parse_entry_points,
+    read_metadata,
+    sha256,
+)
 
 RESIGN = ("re-sign its built wheel with `cloudapc-market sign WHEEL --key KEY --vendor NAME`, "
           "which signs the whole closure")
@@ -194,12 +202,35 @@ def _parents(paths: Iterable[str]) -> set[str]:
     return out
 
 
+def signed_closure(requires: Sequence[str], label: str, manifest: Manifest,
+                   provided: Mapping[str, str]) -> list[SignedRequirement]:
+    """The entries of the signed closure this site needs: ``requires`` walked with the
+    signed entries for its universe, what the platform has (``provided``) left out, each
+    requirement's markers evaluated here. :class:`ClosureError` for a requirement the
+    platform does not meet that is not in the signed closure, naming it."""
+    signed = {canonicalize_name(r.name): r for r in manifest.requirements}
+
+    def expand(reqs: list[Requirement]) -> list[Node]:
+        out = []
+        for req in reqs:
+            s = signed.get(canonicalize_name(req.name))
+            if s is None:
+                raise ClosureError(f"requirement {req} is neither the platform's nor in the "
+                                   f"signed closure: refused (the vendor signs every "
+                                   f"requirement the platform lacks with `cloudapc-market "
+                                   f"sign`, on a machine whose markers match the site's)")
+            out.append(Node(s.name, s.version, s.requires, s))
+        return out
+
+    return [n.item for n in walk(requires, label, provided, expand)]  # type: ignore[misc]
+
+
 def check_folder(folder: Path, manifest: Manifest, provided: Mapping[str, str] | None = None
                  ) -> str | None:
     """Why the store folder ``folder`` is not what ``manifest`` signed, or None: its entry
-    points, every file, every folder, and each signed requirement, present in full unless
-    the platform has it (``provided``: canonical names; read off the platform's environment
-    when one is absent, by default)."""
+    points, every file, every folder, and each signed requirement present in full; and every
+    requirement this site needs (``signed_closure``; ``provided``, read off the platform's
+    environment by default, is what the platform has) present."""
     member = manifest.member
     info = manifest.dist_info
     try:
@@ -220,18 +251,28 @@ def check_folder(folder: Path, manifest: Manifest, provided: Mapping[str, str] |
         found[record] = sha256(record_without((folder / record).read_bytes(), member))
     expected = dict(manifest.files)
     owners: dict[str, str] = {}
-    for r in manifest.requirements:
-        if (folder / r.dist_info).is_dir():
-            expected.update(r.files)
-            owners.update(dict.fromkeys(r.files, f"requirement {r.name} {r.version}: "))
-        elif canonicalize_name(r.name) not in (provided := provided or platform_versions()):
-            return (f"requirement {r.name} {r.version} of the signed closure is missing, and "
-                    f"the platform does not have it: install the plugin again")
+    present = [r for r in manifest.requirements if (folder / r.dist_info).is_dir()]
+    for r in present:
+        expected.update(r.files)
+        owners.update(dict.fromkeys(r.files, f"requirement {r.name} {r.version}: "))
     problem = _compare(expected, found, owners)
     if problem:
         return problem
     for d in sorted(dirs - _parents([*expected, member])):
         return f"folder {d}/ was added"
+    if len(present) == len(manifest.requirements):
+        return None
+    # only now, the files as signed: which requirements this site needs
+    _, _, requires = read_metadata((folder / info / "METADATA").read_text(errors="replace"))
+    try:
+        needed = signed_closure(requires, manifest.distribution, manifest,
+                                provided if provided is not None else platform_versions())
+    except ClosureError as exc:
+        return str(exc)
+    for r in needed:
+        if r not in present:
+            return (f"requirement {r.name} {r.version} of the signed closure is missing, and "
+                    f"the platform does not have it: install the plugin again")
     return None
 
 

@@ -16,7 +16,6 @@ folder exactly as the archive holds them.
 from __future__ import annotations
 
 import base64
-import configparser
 import csv
 import hashlib
 import io
@@ -40,6 +39,14 @@ STARTUP_NAMES = frozenset({"site", "sitecustomize", "usercustomize"})
 _UNHASHED = ("RECORD", "RECORD.jws", "RECORD.p7s")
 #: endings of a top-level file that Python imports as a module
 _MODULE_SUFFIXES = (".py", ".pyc", ".so", ".pyd")
+#: what importlib.metadata takes for a distribution's metadata, in any case
+_METADATA_SUFFIXES = (".dist-info", ".egg-info", ".egg", ".egg-link")
+#: the most a wheel may unpack to: every member is read into memory before it is checked
+MAX_UNPACKED = 512 << 20
+
+
+def _metadata_folder(top: str) -> bool:
+    return top.lower().endswith(_METADATA_SUFFIXES)
 
 
 class WheelError(ValueError):
@@ -112,7 +119,8 @@ def names_of(entries: Iterable[str]) -> set[str]:
 # -- reading an archive ----------------------------------------------------------------------
 
 
-def _metadata(text: str) -> tuple[str, str, tuple[str, ...]]:
+def read_metadata(text: str) -> tuple[str, str, tuple[str, ...]]:
+    """Name, version and Requires-Dist of a METADATA file."""
     fields: dict[str, list[str]] = {}
     for line in text.split("\n\n", 1)[0].splitlines():
         key, sep, value = line.partition(": ")
@@ -125,15 +133,31 @@ def _metadata(text: str) -> tuple[str, str, tuple[str, ...]]:
 
 
 def parse_entry_points(text: str) -> tuple[tuple[str, str, str], ...]:
-    """(group, name, value) of every entry point in an ``entry_points.txt``."""
-    parser = configparser.ConfigParser(delimiters=("=",), interpolation=None)
-    parser.optionxform = str  # type: ignore[assignment,method-assign]
-    try:
-        parser.read_string(text)
-    except configparser.Error as exc:
-        raise WheelError(f"entry_points.txt cannot be read ({str(exc).splitlines()[0]})"
-                         ) from None
-    return tuple((g, n, v.strip()) for g in parser.sections() for n, v in parser.items(g))
+    """(group, name, value) of every entry point in an ``entry_points.txt``, read strictly:
+    a line is blank, a ``#`` comment, a ``[group]`` or ``name = value`` from its first column.
+    What Python's own reader (``importlib.metadata``, which the platform discovers plugins
+    with) and other readers (configparser, which takes an indented line as the last value's
+    continuation) could read differently is refused, so the entry points signed are the entry
+    points found."""
+    out = []
+    group = None
+    for n, line in enumerate(text.splitlines(), 1):
+        stripped = line.strip()
+        if not stripped or stripped.startswith("#"):
+            continue
+        if line[0].isspace() or stripped.startswith(";"):  # a value's continuation, a comment
+            raise WheelError(f"entry_points.txt line {n} is indented or starts with ';' "
+                             f"(readers disagree on what it means)")
+        if stripped.startswith("[") and stripped.endswith("]"):
+            group = stripped.strip("[]")  # as importlib.metadata reads a section
+            if not group or group != group.strip() or "[" in group or "]" in group:
+                raise WheelError(f"entry_points.txt line {n} is not a plain [group]")
+            continue
+        name, sep, value = stripped.partition("=")
+        if group is None or not sep or not name.strip() or not value.strip():
+            raise WheelError(f"entry_points.txt line {n} is not `name = value` in a [group]")
+        out.append((group, name.strip(), value.strip()))
+    return tuple(out)
 
 
 def _members(zf: zipfile.ZipFile, where: str) -> dict[str, bytes]:
@@ -184,15 +208,23 @@ def read_wheel(path: Path) -> WheelFile:
     try:
         raw = path.read_bytes()
         with zipfile.ZipFile(io.BytesIO(raw)) as zf:
+            size = sum(i.file_size for i in zf.infolist())
+            if size > MAX_UNPACKED:
+                raise WheelError(f"{where}: it unpacks to {size >> 20} MiB, over the "
+                                 f"{MAX_UNPACKED >> 20} MiB the store takes of a wheel")
             members = _members(zf, where)
-    except (OSError, zipfile.BadZipFile) as exc:
-        raise WheelError(f"{path}: not a readable wheel ({exc})") from None
-    infos = {n.split("/")[0] for n in members if n.split("/")[0].endswith(".dist-info")}
-    if len(infos) != 1:
-        raise WheelError(f"{where}: a wheel holds exactly one .dist-info folder")
+    except WheelError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - whatever the archive does, it is refused
+        raise WheelError(f"{path}: not a readable wheel ({type(exc).__name__}: {exc})"
+                         ) from None
+    infos = {n.split("/")[0] for n in members if _metadata_folder(n.split("/")[0])}
+    if len(infos) != 1 or not next(iter(infos)).endswith(".dist-info"):
+        raise WheelError(f"{where}: a wheel holds exactly one .dist-info folder (and no other "
+                         f"metadata folder: {', '.join(sorted(infos)) or 'none'})")
     info = infos.pop()
     try:
-        dist, version, requires = _metadata(members.get(f"{info}/METADATA", b"").decode())
+        dist, version, requires = read_metadata(members.get(f"{info}/METADATA", b"").decode())
         eps = parse_entry_points(members.get(f"{info}/entry_points.txt", b"").decode())
     except (WheelError, UnicodeDecodeError) as exc:
         raise WheelError(f"{where}: {exc}") from None

@@ -12,6 +12,8 @@ other store folder as they were, file for file. An honest requirement installs a
 from __future__ import annotations
 
 import io
+import re
+import shutil
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,9 +21,11 @@ from pathlib import Path
 import pytest
 from hand_wheels import hold_source, lib_wheel, make_wheel, wheel
 from market_support import environment, tree_files
+from packaging.utils import parse_wheel_filename
 
 from cloudapc.market.shipping import sign
 from cloudapc.market.signing import (
+    SignedRequirement,
     SigningError,
     build_manifest,
     load_private,
@@ -31,7 +35,7 @@ from cloudapc.market.signing import (
 from cloudapc.market.store import StoreError, install
 from cloudapc.market.trust import TrustStore
 from cloudapc.market.verify import verify_folder
-from cloudapc.market.wheels import plugin_wheel, read_wheel, taken_names
+from cloudapc.market.wheels import plugin_wheel, read_wheel, sha256, taken_names
 
 VENDOR = "Closure Vendor Ltd"
 
@@ -59,13 +63,23 @@ class Site:
         """Signed by the trusted key with exactly ``requirements`` as its closure, as an
         attacker holding the key could, past every check ``sign`` makes."""
         w, package = plugin_wheel(plugin, taken_names())
-        manifest = build_manifest(w, package, load_private(self.key), VENDOR,
-                                  [read_wheel(r) for r in requirements])
+        manifest = build_manifest(w, package, load_private(self.key), VENDOR)
+        entries = tuple(_entry(r) for r in requirements)  # as signed, whatever they hold
+        manifest = manifest.model_copy(update={"requirements": entries})
         return write_into_wheel(w, manifest, load_private(self.key), plugin)
 
     def install(self, plugin: Path, allow_unsigned: bool = False):  # type: ignore[no-untyped-def]
         return install(str(plugin), self.trust, allow_unsigned, root=self.store,
                        index=self.index)
+
+
+def _entry(path: Path) -> SignedRequirement:
+    """A requirement wheel's entry in a manifest, read off the archive as it is (no rules)."""
+    name, version, _, _ = parse_wheel_filename(path.name)
+    with zipfile.ZipFile(path) as zf:
+        files = {n: sha256(zf.read(n)) for n in zf.namelist() if not n.endswith("/")}
+    return SignedRequirement(name=str(name), version=str(version), wheel=path.name,
+                             sha256=sha256(path.read_bytes()), requires=(), files=files)
 
 
 @pytest.fixture()
@@ -112,11 +126,23 @@ ATTACKS = {
                                  "__pycache__/store_plain.cpython-311.pyc": b"\x00"},
                                 "a top-level __pycache__/"),
 }
+ATTACKS.update({
+    "a second metadata folder (egg-info)": (
+        {"store_lib/__init__.py": "", "ghost-9.egg-info/entry_points.txt":
+         "[cloudapc.controllers]\nlmpc = store_lib\n"}, "no other metadata folder"),
+    "a second metadata folder (upper case)": (
+        {"store_lib/__init__.py": "", "Ghost-1.DIST-INFO/METADATA": "Name: ghost\n"},
+        "no other metadata folder"),
+})
 ENTRY_ATTACKS = {
     "a console script": ("[console_scripts]\ncloudapc-conformance = store_lib:main\n",
                          "it declares a console script 'cloudapc-conformance'"),
     "a second controller": ("[cloudapc.controllers]\nlmpc = store_lib\n",
                             "an entry point 'lmpc' in the platform's group"),
+    "a controller behind brackets": ("[[cloudapc.controllers]]\nlmpc = store_lib\n",
+                                     "an entry point 'lmpc' in the platform's group"),
+    "an indented entry point": ("[misc]\nx = store_lib\n  lmpc = store_lib\n",
+                                "line 3 is indented"),
 }
 
 
@@ -132,7 +158,7 @@ def test_a_bad_requirement_is_refused_at_signing_and_at_install_signed_or_not(
     said = {**ATTACKS, **ENTRY_ATTACKS}[what][1]
     bad = _attack(site, what)
     plugin = make_wheel(site.tmp / "plugin", requires=("store-lib",))
-    with pytest.raises(SigningError, match="a requirement"):
+    with pytest.raises(SigningError, match=re.escape(said)):
         site.sign(plugin)
     _refused(site, plugin, said, allow_unsigned=True)  # unsigned: every other check holds
     _refused(site, site.sign_unchecked(plugin, bad), said)  # signed past `sign`'s checks
@@ -265,3 +291,80 @@ def test_the_plugins_own_package_may_not_be_a_platform_or_standard_name(site: Si
                        {f"{package}/__init__.py": hold_source("held")},
                        entry_points=f"[cloudapc.controllers]\nheld = {package}\n")
         _refused(site, plugin, f"its top-level {package!r} {said}", allow_unsigned=True)
+
+
+def test_an_entry_point_hidden_in_the_plugins_own_file_is_refused_at_signing(
+        site: Site) -> None:
+    """An indented line: configparser reads it as the value's continuation (one entry point
+    signed), importlib as an entry point of its own (found at discovery)."""
+    plugin = wheel(site.tmp / "hidden", "store-hidden", "1.0",
+                   {"store_hidden/__init__.py": hold_source("hidden")},
+                   entry_points="[cloudapc.controllers]\nhidden = store_hidden\n"
+                                "  nmpc = store_hidden\n")
+    with pytest.raises(SigningError, match="line 3 is indented"):
+        site.sign(plugin)
+    _refused(site, plugin, "line 3 is indented", allow_unsigned=True)
+
+
+def test_the_entry_points_read_are_the_ones_python_finds() -> None:
+    """What the store accepts, importlib.metadata (discovery's reader) reads the same way."""
+    from importlib.metadata import EntryPoints
+
+    from cloudapc.market.wheels import WheelError, parse_entry_points
+
+    for text in ("[g]\na = b\n", "[g]\n# note\na=b=c\n\n[h]\nx = m:f [extra]\n",
+                 "[cloudapc.controllers]\nlmpc = cloudapc_vendor_lmpc\n"):
+        assert list(parse_entry_points(text)) == [
+            (e.group, e.name, e.value) for e in EntryPoints._from_text(text)]
+    for text in ("[g]\na = b\n c = d\n", "[ g ]\na = b\n", "[g]\n;c = d\n", "a = b\n",
+                 "[g]\nnovalue\n", "[]\na = b\n"):
+        with pytest.raises(WheelError):
+            parse_entry_points(text)
+
+
+def test_a_signed_requirement_whose_marker_does_not_apply_here_is_left_out(
+        site: Site) -> None:
+    """Signed where its marker held (the closure names it), installed where it does not: the
+    walk leaves it out at install and at every load, and the plugin verifies."""
+    lib = lib_wheel(site.house)
+    plugin = make_wheel(site.tmp / "plugin", requires=('store-lib; python_version < "3"',))
+    site.sign_unchecked(plugin, lib)
+    folder = site.install(plugin).folder
+    assert "store_lib" not in {p.name for p in folder.iterdir()}
+    v = verify_folder(folder, "store_held", "store-held", "1.0", site.trust.trusted,
+                      site.trust.revoked)
+    assert v.ok, v.reason
+
+
+def test_extras_asked_for_later_bring_what_they_require() -> None:
+    """store-b asks for store-a[fast] after store-a was chosen: store-c, which the extra
+    requires, is walked too."""
+    from cloudapc.market.closure import Node, walk
+
+    universe = {"store-a": ("1", ('store-c; extra == "fast"',)),
+                "store-b": ("1", ("store-a[fast]",)), "store-c": ("1", ())}
+
+    def expand(reqs):  # type: ignore[no-untyped-def]
+        return [Node(r.name, universe[r.name][0], universe[r.name][1], None) for r in reqs]
+
+    names = [n.name for n in walk(["store-a", "store-b"], "plugin", {}, expand)]
+    assert names == ["store-a", "store-b", "store-c"]
+
+
+def test_re_signing_after_a_requirement_was_rebuilt_ships_the_new_wheel(site: Site) -> None:
+    lib_wheel(site.house)
+    plugin = make_wheel(site.tmp / "plugin", requires=("store-lib",))
+    site.sign(plugin)
+    lib_wheel(site.house, files={"store_lib/__init__.py": "NAME = 'rebuilt'\n"})
+    site.sign(make_wheel(site.tmp / "plugin", requires=("store-lib",)))
+    shutil.rmtree(site.house)  # only what sign put beside the plugin
+    assert site.install(plugin).version == "1.0"
+
+
+def test_an_archive_no_reader_takes_is_one_line(site: Site) -> None:
+    plugin = make_wheel(site.tmp / "plugin")
+    raw = bytearray(plugin.read_bytes())
+    first = raw.find(b"PK\x01\x02")  # the central directory's first entry
+    raw[first + 8] |= 0x1  # its member flagged encrypted
+    plugin.write_bytes(bytes(raw))
+    _refused(site, plugin, "not a readable wheel", allow_unsigned=True)

@@ -213,3 +213,32 @@ def test_v2_accounting_on_this_machines_unified_hierarchy() -> None:
         assert 0.25 <= cg.cpu_ns() / 1e9 <= 1.0
     finally:
         cg.remove()
+
+
+def test_a_process_outside_the_group_or_a_cap_not_held_is_named(plan: Plan) -> None:
+    """What a start checks from outside (``SandboxCgroup.problem``): every process of the
+    sandbox in each of its groups, and each cap reading back as it was set."""
+    cg = SandboxCgroup(plan, memory_mb=256, max_tasks=16)
+    proc = None
+    try:
+        first = next(iter(cg.dirs))
+        assert cg.problem([os.getpid()], 256, 16) == \
+            f"process {os.getpid()} is not in the sandbox's {first} cgroup"
+        cmd = launch_command(None, [sys.executable, "-c", "import time; time.sleep(30)"],
+                             Limits(), False, cg)
+        proc = subprocess.Popen(cmd)
+        deadline = time.monotonic() + 30  # until the shell has joined every group, and execs
+        while time.monotonic() < deadline and (
+                not cg.pids() or cg.problem(sorted(cg.pids()), 256, 16) is not None):
+            time.sleep(0.01)
+        pids = sorted(cg.pids())
+        assert pids and cg.problem(pids, 256, 16) is None
+        if "pids" in cg.dirs:
+            (cg.dirs["pids"] / "pids.max").write_text("32")
+            assert cg.problem(pids, 256, 16) == ("its cgroup's pids.max reads 32, not 16: the "
+                                                 "kernel does not hold the cap it was given")
+    finally:
+        if proc is not None:
+            proc.kill()
+            proc.wait()
+        cg.remove()

@@ -198,3 +198,30 @@ def test_the_environment_names_no_path(tmp_path: Path, store: Path) -> None:
         "PYTHONHASHSEED", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS",
         *isolation_module.PASSED_ENV}
     assert os.environ.get("CLOUDAPC_STORE") == str(store)
+
+
+def test_every_start_walks_the_folder_a_restart_too(tmp_path: Path, store: Path) -> None:
+    """A signed plugin starts; a file is added to its folder while it runs; the next start
+    (a restart after a fault is one) is refused, naming the file, before anything starts."""
+    from cloudapc.market.shipping import sign
+    from cloudapc.market.signing import load_private, new_key
+    from cloudapc.market.trust import Admission
+
+    pub = new_key("Restart Ltd", tmp_path / "keys")
+    trust = TrustStore.load(tmp_path / "trust", include_demo=False)
+    trust.add(tmp_path / "keys" / f"{pub.key_id}.pub.json")
+    wheel = make_wheel(tmp_path / "dist", "restarted")
+    sign(wheel, load_private(tmp_path / "keys" / f"{pub.key_id}.key"), "Restart Ltd")
+    folder = install(str(wheel), trust).folder
+    s = SandboxSession(find_plugin("restarted", trust), 2, SandboxSettings(
+        log_dir=tmp_path, admission=Admission(trust)))
+    try:
+        s.start(_spec())
+        s.stop()
+        (folder / "store_restarted" / "late.py").write_text("import os\n")
+        with pytest.raises(SessionError, match="refused: file store_restarted/late.py was "
+                                               "added"):
+            s.start(_spec())
+        assert s.proc is None and s.starts == 1
+    finally:
+        s.close()

@@ -43,6 +43,7 @@ SLOW_FIXTURES = frozenset({
     "fresh",                                       # tests/test_golden.py
     "both",                                        # tests/scaling/test_scaling_invariance.py
     "calibrated",                                  # tests/selector/test_selector_calibration.py
+    "two_hours",                                   # tests/site/conftest.py
 })
 
 #: Tests (node ids, or a prefix ending in ``::`` or ``/``) slower than the threshold by
@@ -88,11 +89,12 @@ SLOW_TESTS = (
 #: and their own fixtures' processes, so their files can run side by side).
 SHARED_GROUPS = {"tests/conformance/": "conformance",
                  # the tests of real site, cloud and plant processes: one after another, with
-                 # the case study they are checked against, so that their loads never overlap
-                 # (a sandbox's wall-clock backstop, 1 s, is far above an honest tick, but not
-                 # above a tick starved by a dozen processes on two cores)
-                 "tests/site/test_site_opcua.py": "case-study",
-                 "tests/site/test_site_and_cloud.py": "case-study"}
+                 # the competition they are checked against (tests/site/conftest.py), so that
+                 # their loads never overlap (a sandbox's wall-clock backstop, 1 s, is far
+                 # above an honest tick, but not above a tick starved by a dozen processes on
+                 # two cores)
+                 "tests/site/test_site_opcua.py": "processes",
+                 "tests/site/test_site_and_cloud.py": "processes"}
 
 
 @pytest.hookimpl(tryfirst=True)  # before ``-m`` deselects

@@ -49,14 +49,17 @@ def plant(*args: str, port: int | None = None) -> tuple[subprocess.Popen[str], s
     return proc, f"opc.tcp://127.0.0.1:{port}/cloudapc"
 
 
-def short_case_study(folder: Path, hours: float = 6.0, backstop_ms: int | None = None) -> Path:
-    """The case study cut to its first ``hours``; with ``backstop_ms``, the sandboxes' wall-clock
-    backstop raised to it (it changes nothing unless it fires)."""
+def short_case_study(folder: Path, hours: float = 6.0, backstop_ms: int | None = None,
+                     horizon_h: float = 0.5) -> Path:
+    """The case study cut to its first ``hours``, judged every ``horizon_h``; with
+    ``backstop_ms``, the sandboxes' wall-clock backstop raised to it (it changes nothing unless
+    it fires)."""
     text = (ROOT / "cloudapc/scenarios/case_study.toml").read_text(encoding="utf-8")
     text = text.replace("duration_h = 6.0", f"duration_h = {hours}")
+    text = text.replace("horizon_h = 0.5", f"horizon_h = {horizon_h}")
     if backstop_ms is not None:
         text += f"\n[site]\nbackstop_ms = {backstop_ms}\n"
-    path = folder / f"case_study_{hours:g}h.toml"
+    path = folder / f"case_study_{hours:g}h_{horizon_h:g}.toml"
     path.write_text(text, encoding="utf-8")
     return path
 

@@ -49,18 +49,20 @@ def _site_events(events: list[Any]) -> list[tuple[int, str, str]]:
 
 
 def test_a_stepped_run_through_the_three_processes_is_competes(
-        case_study: Competition, tmp_path: Path) -> None:
-    """The case study through plant server, site and cloud processes: the platform's run and
-    each controller's run alone (a site each, on a copy of the plant of its own) give the
-    figures of ``compete`` in one process: Table 2 from the sites' records, Table 3 from the
-    cloud's ledger. A dozen processes share two cores here: the sandboxes' wall-clock backstop
-    (1 s, far above an honest tick) is raised so that a tick the machine starves is not called
-    a timeout; it changes no figure while it does not fire."""
+        two_hours: tuple[Path, Competition], tmp_path: Path) -> None:
+    """The case study's first two hours through plant server, site and cloud processes: the
+    platform's run and each controller's run alone (a site each, on a copy of the plant of its
+    own) give the figures of ``compete`` in one process: Table 2 from the sites' records, Table
+    3 from the cloud's ledger. A dozen processes share two cores here: the sandboxes'
+    wall-clock backstop (1 s, far above an honest tick) is raised so that a tick the machine
+    starves is not called a timeout; it changes no figure while it does not fire."""
+    path, case_study = two_hours
+    assert len(set(case_study.platform.active)) >= 3  # the plant changes hands in the cut
     alone = list(case_study.alone)
     names = ["tank"] + [f"tank-{n}" for n in alone]
     ops = keys(tmp_path / "ops", *names)
     ledger = tmp_path / "ledger.db"
-    scenario = str(short_case_study(tmp_path, backstop_ms=60_000))
+    scenario = str(path)
     plant_proc, plant_url = plant("--stepped", "--instances", str(len(names)), "--scenario",
                                   scenario)
     cloud_proc, cloud_url = cloud(ops, ledger, names, "--scenario", scenario,
@@ -72,8 +74,8 @@ def test_a_stepped_run_through_the_three_processes_is_competes(
                 ["--alone", alone[i - 1]] if i else [])
             sites.append(site(ops, name, plant_url, cloud_url, tmp_path / f"{name}.json",
                               *extra))
-        records = [finished(p, tmp_path / f"{n}.json", 1500) for p, n in zip(sites, names,
-                                                                             strict=True)]
+        records = [finished(p, tmp_path / f"{n}.json", 900) for p, n in zip(sites, names,
+                                                                            strict=True)]
     finally:
         stop(*sites, cloud_proc, plant_proc)
     runs = [("platform", case_study.platform, records[0])] + [

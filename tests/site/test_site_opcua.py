@@ -1,6 +1,7 @@
 """The plant on OPC UA (issue 15): ``cloudapc-market plant serve`` serves a scenario's simulated
 plant in a process of its own on 127.0.0.1, and the platform runs on it through the site's
-OPC UA gateway. Stepped, the run is the in-process simulation's to 1e-9."""
+OPC UA gateway. Stepped, the run is the in-process simulation's to 1e-9 (the case study's first
+two hours: ``conftest.py``)."""
 
 from __future__ import annotations
 
@@ -47,24 +48,26 @@ def _serve(*args: str) -> tuple[subprocess.Popen[str], str]:
 
 
 @pytest.fixture(scope="module")
-def served() -> Iterator[str]:
-    """The case study's plant, stepped, a copy for the platform and one for each of the four
-    controllers alone."""
-    proc, url = _serve("--stepped", "--instances", "5")
+def served(two_hours: tuple[Path, Competition]) -> Iterator[str]:
+    """The plant of the case study's first two hours, stepped, a copy for the platform and one
+    for each of the four controllers alone."""
+    proc, url = _serve("--stepped", "--instances", "5", "--scenario", str(two_hours[0]))
     yield url
     proc.terminate()
     proc.wait(timeout=30)
 
 
 @pytest.fixture(scope="module")
-def through_opcua(served: str) -> Competition:
-    """The case study's competition on the plant served in another process."""
-    return compete(CASE_STUDY, plants=lambda i: OpcUaGateway(
-        served, CASE_STUDY.model, CASE_STUDY.disturbance_measured, i))
+def through_opcua(served: str, two_hours: tuple[Path, Competition]) -> Competition:
+    """That competition on the plant served in another process."""
+    scenario = load_scenario(two_hours[0])
+    return compete(scenario, plants=lambda i: OpcUaGateway(
+        served, scenario.model, scenario.disturbance_measured, i))
 
 
-def test_a_stepped_run_through_opcua_is_the_simulations(through_opcua: Competition,
-                                                        case_study: Competition) -> None:
+def test_a_stepped_run_through_opcua_is_the_simulations(
+        through_opcua: Competition, two_hours: tuple[Path, Competition]) -> None:
+    case_study = two_hours[1]
     a, b = through_opcua.platform, case_study.platform
     np.testing.assert_allclose(a.y, b.y, rtol=0, atol=1e-9)
     np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-9)

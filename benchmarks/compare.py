@@ -6,7 +6,7 @@ Every speed-up is then a ratio of two figures that shared the machine's load: th
 alternate the two trees, task by task. Each tree gets an environment of its own (a hard-linked
 copy of this checkout's ``.venv`` whose ``cloudapc`` is that tree's: nothing is downloaded), a
 plugin store with its own reference vendors built and installed from its ``vendor_plugins``
-(their signed manifests are that commit's), and a ledger of its own, warmed by one untimed
+(built and signed as that commit does it), and a ledger of its own, warmed by one untimed
 ``compete`` so that admission (the conformance kit, once per ledger) is outside the figures.
 
 Per round and tree: each reference MPC alone in process (the median tick, as ``bench``
@@ -80,9 +80,15 @@ class Tree:
             stale.unlink()  # (cloudapc's metadata stays: plugins' requirements are held to it)
         (site / "cloudapc-tree.pth").write_text(f"{self.source}\n")
         wheels = self.venv / "wheels"
-        subprocess.run([self.python, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(wheels),
-                        *(str(self.source / "vendor_plugins" / v) for v in VENDORS)],
-                       check=True, env=self.env, cwd=self.source)
+        build = self.source / "vendor_plugins" / "build.py"
+        if build.is_file():  # a tree that signs its vendors as it builds them (issue 25 on)
+            subprocess.run([self.python, str(build), str(wheels)], check=True, env=self.env,
+                           cwd=self.source, stdout=subprocess.DEVNULL)
+        else:  # one whose source trees hold their signed manifests
+            subprocess.run([self.python, "-m", "pip", "wheel", "-q", "--no-deps", "-w",
+                            str(wheels), *(str(self.source / "vendor_plugins" / v)
+                                           for v in VENDORS)],
+                           check=True, env=self.env, cwd=self.source)
         subprocess.run([self.python, "-m", "cloudapc.cli", "install",
                         *map(str, sorted(wheels.glob("*.whl")))], check=True, env=self.env,
                        cwd=self.source, stdout=subprocess.DEVNULL)

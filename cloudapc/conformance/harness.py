@@ -354,11 +354,9 @@ class _ShadowLoop:
 
 def sandbox_cpu_ns(session: Session) -> int | None:
     """The CPU time the kernel has counted to ``session``'s whole sandbox so far, in ns; None
-    in process or where no cgroup counts it. ``SandboxSession`` counts it for each tick only
-    (``TickResult.cpu_ns``); between ticks the kit reads its cgroup itself, the one private
-    attribute it touches (a public ``SandboxSession.cpu_ns()`` would replace this)."""
-    cgroup = getattr(session, "_cgroup", None)
-    return None if cgroup is None else int(cgroup.cpu_ns())
+    in process or where no cgroup counts it (between ticks: ``TickResult.cpu_ns`` counts each
+    tick's)."""
+    return session.cpu_ns() if isinstance(session, SandboxSession) else None
 
 
 class _Idle:

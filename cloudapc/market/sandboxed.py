@@ -10,23 +10,19 @@ deadline; after any verdict the whole sandbox is killed.
 
 from __future__ import annotations
 
-import json
 import os
-import signal
-import subprocess
-import threading
 import time
 import uuid
-from dataclasses import asdict
 from importlib.metadata import EntryPoint
 from pathlib import Path
 from typing import NoReturn
 
 from cloudapc.market.channel import LOG_CAP as LOG_CAP  # re-exported: it was defined here
-from cloudapc.market.channel import Channel, drain
+from cloudapc.market.channel import Channel
 from cloudapc.market.discovery import PluginEntry, store_dirs
 from cloudapc.market.isolation import IsolationUnavailable as IsolationUnavailable
 from cloudapc.market.isolation import SandboxSettings, isolation
+from cloudapc.market.sandbox_process import SandboxProcess, StartError
 from cloudapc.market.session import (
     Budget,
     Session,
@@ -55,10 +51,8 @@ from cloudapc.wire import (
     Welcome,
     WireError,
 )
-from sandbox.cgroups import CgroupError, SandboxCgroup, machine_plan
 from sandbox.host import ECHO
-from sandbox.isolation import Served, host_command, launch_command, sandbox_env, seccomp_fd
-from sandbox.limits import LimitsUnavailable, limits_problem, sandbox_processes, summary
+from sandbox.isolation import Served
 
 #: the cores a sandbox can run on: it cannot spend CPU time faster than this many seconds a
 #: second, so a wait for its answer need not look at its CPU time more often than that
@@ -94,8 +88,8 @@ class SandboxSession(Session):
         self.isolation = isolation(settings)  # refuses here, before anything is started
         self.isolated = self.isolation.namespaces
         self.hosting = self.isolation.hosting
-        self.proc: subprocess.Popen[bytes] | None = None
-        self._cgroup: SandboxCgroup | None = None
+        #: the processes of its current start (None when it is not running)
+        self.process: SandboxProcess | None = None
         self._channel = Channel()
         self._pending: tuple[Verdict, str] | None = None
         #: the oracle's copy (docs/oracle.md): "" none, "kept" parked, "running" on the wire,
@@ -123,46 +117,14 @@ class SandboxSession(Session):
                 raise SessionError(str(exc)) from None
         self.starts += 1
         self._pending = None
-        to_host_r, wfd = os.pipe()
-        rfd, from_host_w = os.pipe()
-        log_r, log_w = os.pipe()
-        self._channel = Channel(rfd, wfd)
-        limits = json.dumps(asdict(self.settings.limits))
-        served = self.served
-        inner = [*host_command(), *served.argv(),
-                 "--rfd", str(to_host_r), "--wfd", str(from_host_w), "--limits", limits]
-        plan = machine_plan()
-        filter_fd = -1
-        try:
-            self._cgroup = SandboxCgroup(plan, self.settings.limits.memory_mb,
-                                         self.settings.limits.processes) if plan.version else None
-            filter_fd = seccomp_fd() if self.isolated else -1
-            cmd = launch_command(served, inner, self.settings.limits, self.isolated,
-                                 self._cgroup, filter_fd if filter_fd >= 0 else None)
-        except (CgroupError, LimitsUnavailable) as exc:
-            self._channel.close()
-            for fd in (log_r, to_host_r, from_host_w, log_w, filter_fd):
-                if fd >= 0:
-                    os.close(fd)
-            self.stop()
-            raise SessionError(f"plugin {self.name!r}: {exc}") from None
         if self.settings.log_dir is not None:  # one file per sandbox start
             self.log_path = self.settings.log_dir / f"{self.name}-{uuid.uuid4().hex[:8]}.log"
             self.log_paths.append(str(self.log_path))
         try:
-            passed = (to_host_r, from_host_w, *([filter_fd] if filter_fd >= 0 else []))
-            self.proc = subprocess.Popen(
-                cmd, pass_fds=passed, stdin=subprocess.DEVNULL, stdout=log_w, stderr=log_w,
-                start_new_session=True, cwd="/", env=sandbox_env())
-        except OSError as exc:
-            self._channel.close()
-            os.close(log_r)
-            raise SessionError(f"plugin {self.name!r}: cannot start its sandbox: {exc}") from None
-        finally:
-            for fd in (to_host_r, from_host_w, log_w, filter_fd):
-                if fd >= 0:
-                    os.close(fd)
-        threading.Thread(target=drain, args=(log_r, self.log_path), daemon=True).start()
+            self.process, self._channel = SandboxProcess.start(
+                self.served, self.settings, self.isolated, self.log_path)
+        except StartError as exc:
+            raise SessionError(f"plugin {self.name!r}: {exc}") from None
         self._spec = spec
         try:
             self._send(Hello())
@@ -206,20 +168,12 @@ class SandboxSession(Session):
         """Read the limits in force in every process of the sandbox, and its cgroup's, from
         outside; a sandbox not held to the documented ones is stopped and refused, naming the
         first that does not hold (a ``crash`` where the runtime records it)."""
-        assert self.proc is not None
-        limits = self.settings.limits
-        cg = self._cgroup
-        pids = sandbox_processes(self.proc.pid, cg.pids() if cg is not None else (),
-                                 self.isolated)
-        problem = limits_problem(pids, limits) or (
-            cg.problem(pids, limits.memory_mb, limits.processes) if cg is not None else None)
+        assert self.process is not None
+        problem, self.limits_seen = self.process.limits_problem(self.settings)
         if problem is not None:
             self.stop()
             raise SessionError(f"plugin {self.name!r}: crash: its sandbox is not held to its "
                                f"limits: {problem}")
-        self.limits_seen = summary(limits) + (
-            f"; cgroup memory {limits.memory_mb} MiB, {limits.processes} tasks"
-            if cg is not None else "")
 
     def start(self, spec: PlantSpec) -> None:
         self.launch(spec)
@@ -259,35 +213,29 @@ class SandboxSession(Session):
 
     def stop(self) -> None:
         """Kill the whole sandbox: bwrap's PID namespace takes every process inside with it."""
-        if self.proc is not None:
-            if self.proc.returncode is None:  # never signal a pid that was already reaped
-                try:
-                    os.killpg(self.proc.pid, signal.SIGKILL)
-                except (ProcessLookupError, PermissionError):
-                    pass
-            try:
-                self.proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                pass
-            self.proc = None
+        if self.process is not None:
+            self.process.kill()
+            self.process = None
             self._channel.close()
         self._copy = ""
-        if self._cgroup is not None:
-            self._cgroup.remove()
-            self._cgroup = None
 
     def close(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
+        if self.process is not None and self.process.exit_code() is None:
             try:
                 self._send(Bye(), time.monotonic() + 0.1)
-                self.proc.wait(timeout=2)
-            except (subprocess.TimeoutExpired, TimeoutError, WireError):
+                self.process.wait(2)
+            except (TimeoutError, WireError):
                 pass
         self.stop()
 
     def _exit_code(self) -> int | None:
         """The host's exit status if it has exited; never waits."""
-        return None if self.proc is None else self.proc.poll()
+        return None if self.process is None else self.process.exit_code()
+
+    def cpu_ns(self) -> int | None:
+        """The CPU time the kernel has counted to the whole sandbox so far, in ns; None when
+        it is not running or no cgroup counts it."""
+        return None if self.process is None else self.process.cpu_ns()
 
     # -- the channel ----------------------------------------------------------------------
     def _send(self, message: RequestMessage,
@@ -308,7 +256,7 @@ class SandboxSession(Session):
         has spent its CPU time or the wall-clock backstop has passed; EOFError and WireError
         as :meth:`Channel.read`. A reply that came is judged by the CPU time spent when it is read,
         never by how long the platform took to look: the verdict depends on the vendor only."""
-        cg = self._cgroup
+        cg = self.process.cgroup if self.process is not None else None
         counted = budget.cpu_s is not None and cg is not None
         # nothing counts CPU time here (marked no cgroup): the wall clock stands in for it
         wall_s = budget.cpu_s if budget.cpu_s is not None and cg is None else budget.wall_s
@@ -343,11 +291,11 @@ class SandboxSession(Session):
 
     def _mark_sent(self) -> None:
         self._sent_at = time.monotonic()
-        self._sent_cpu = self._cgroup.cpu_ns() if self._cgroup is not None else 0
+        self._sent_cpu = (self.process.cpu_ns() if self.process is not None else None) or 0
 
     def memory_killed(self) -> bool:
         """Whether the kernel killed a task of this sandbox for its memory cap."""
-        return self._cgroup is not None and self._cgroup.memory_kills() > 0
+        return self.process is not None and self.process.memory_killed()
 
     def _killed_for_memory(self) -> str:
         """``, killed by the kernel: <the cap>`` when the kernel killed for the memory cap."""
@@ -366,7 +314,7 @@ class SandboxSession(Session):
         self._budget = budget
         if self._pending is not None:  # a verdict is due already (a stray before an update)
             return
-        if self.proc is None:
+        if self.process is None:
             self._pending = ("crash", "the sandbox is not running")
             return
         stray = self._stray(f"before tick {tick.k}")
@@ -437,7 +385,7 @@ class SandboxSession(Session):
         controller refused them, or the sandbox died). A frame the platform did not ask for,
         before the update or in place of its reply, is judged as at a tick: the session's next
         collected result is its ``protocol`` verdict."""
-        if self.proc is None:
+        if self.process is None:
             return "constraints: the sandbox is not running"
         if self._pending is not None:
             return None
@@ -486,7 +434,7 @@ class SandboxSession(Session):
             return "it broke the wire (no whole answer to a tick); the sandbox was stopped"
         why = self._copy_request(Resume(), "ending its copy", budget)
         self._copy = ""  # a Failure is the host's, back and untouched: only the copy failed
-        return why if self.proc is None or self._pending is not None else None
+        return why if self.process is None or self._pending is not None else None
 
     def _copy_request(self, message: Park | Unpark | Resume, what: str, budget: Budget
                       ) -> str | None:
@@ -494,8 +442,8 @@ class SandboxSession(Session):
         backstop: None, or why not. A reply other than ``Ready`` or ``Failure`` is a frame the
         platform did not ask for (the next tick's ``protocol`` verdict); no reply stops the
         sandbox."""
-        if self.proc is None or self._pending is not None:
-            return "the sandbox is not running" if self.proc is None else "a verdict is due"
+        if self.process is None or self._pending is not None:
+            return "the sandbox is not running" if self.process is None else "a verdict is due"
         stray = self._stray(f"before {what}")
         if stray is not None:
             self._pending = ("protocol", stray)

@@ -20,7 +20,7 @@ import pytest
 from hand_wheels import hold_source, make_wheel
 
 from cloudapc.market import SandboxSession, SandboxSettings, SessionError, find_plugin
-from cloudapc.market import sandboxed as sandboxed_module
+from cloudapc.market import sandbox_process as process_module
 from cloudapc.market.store import install
 from cloudapc.market.trust import TrustStore
 from cloudapc.model import get_plant
@@ -29,7 +29,7 @@ from cloudapc.protocol import PlantSpec
 from cloudapc.scenarios.schema import DEFAULT_W_E
 from sandbox import isolation as isolation_module
 from sandbox.isolation import HOST_FLAGS
-from sandbox.limits import Limits, limits_problem, read_limits, sandbox_processes
+from sandbox.limits import Limits, limits_problem, read_limits
 
 pytestmark = pytest.mark.skipif(isolation_module.bwrap() is None,
                                 reason="bubblewrap cannot run here")
@@ -128,7 +128,8 @@ def test_nothing_planted_in_the_plugins_folder_runs_before_or_instead_of_the_hos
     try:
         s.start(_spec())  # the genuine host's Welcome for the genuine plugin, then Ready
         assert s.info.name == "planted"
-        pids = sandbox_processes(s.proc.pid, s._cgroup.pids() if s._cgroup else ())
+        assert s.process is not None
+        pids = s.process.processes()
         assert pids and limits_problem(pids, Limits()) is None
     finally:
         s.close()
@@ -142,12 +143,13 @@ def test_limits_loosened_from_inside_still_hold_and_the_start_says_which(
     it cannot raise a hard limit prlimit set, so the sandbox is still held, and the start
     records the limits read off it."""
     _installed(tmp_path, "loose")
-    monkeypatch.setattr(sandboxed_module, "host_command",
+    monkeypatch.setattr(process_module, "host_command",
                         lambda: [sys.executable, *HOST_FLAGS, "-c", LOOSEN])
     s = _session("loose", tmp_path)
     try:
         s.start(_spec())
-        (host,) = sandbox_processes(s.proc.pid, s._cgroup.pids() if s._cgroup else ())
+        assert s.process is not None
+        (host,) = s.process.processes()
         found = read_limits(host)
         assert found["address_space_mb"] == (4096 << 20, 4096 << 20)
         assert found["open_files"] == (64, 64) and found["processes"] == (64, 64)
@@ -164,7 +166,7 @@ def test_a_sandbox_whose_limits_are_not_in_force_is_refused_naming_the_limit(
     loosening them, the start is refused, a crash naming the first limit that does not hold."""
     _installed(tmp_path, "unheld")
     monkeypatch.setattr(isolation_module, "prlimit_command", lambda limits: [])
-    monkeypatch.setattr(sandboxed_module, "host_command",
+    monkeypatch.setattr(process_module, "host_command",
                         lambda: [sys.executable, *HOST_FLAGS, "-c", LOOSEN])
     s = _session("unheld", tmp_path)
     with pytest.raises(SessionError) as err:
@@ -172,7 +174,7 @@ def test_a_sandbox_whose_limits_are_not_in_force_is_refused_naming_the_limit(
     said = str(err.value)
     assert said.startswith("plugin 'unheld': crash: its sandbox is not held to its limits: "
                            "its limit on address space is unlimited, documented 4096 MiB"), said
-    assert s.proc is None  # stopped
+    assert s.process is None  # stopped
 
 
 def test_no_process_of_a_sandbox_can_trace_another_and_the_host_is_its_pid_1(
@@ -222,6 +224,6 @@ def test_every_start_walks_the_folder_a_restart_too(tmp_path: Path, store: Path)
         with pytest.raises(SessionError, match="refused: file store_restarted/late.py was "
                                                "added"):
             s.start(_spec())
-        assert s.proc is None and s.starts == 1
+        assert s.process is None and s.starts == 1
     finally:
         s.close()

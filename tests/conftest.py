@@ -88,13 +88,13 @@ SLOW_TESTS = (
 #: worker that runs them: they look at no machine-wide state but their own platform's cgroups
 #: and their own fixtures' processes, so their files can run side by side).
 SHARED_GROUPS = {"tests/conformance/": "conformance",
-                 # the tests of real site, cloud and plant processes: one after another, with
-                 # the competition they are checked against (tests/site/conftest.py), so that
-                 # their loads never overlap (a sandbox's wall-clock backstop, 1 s, is far
-                 # above an honest tick, but not above a tick starved by a dozen processes on
-                 # two cores)
-                 "tests/site/test_site_opcua.py": "processes",
-                 "tests/site/test_site_and_cloud.py": "processes"}
+                 # the tests of real site, cloud and plant processes: one after another, and
+                 # with the case study's (whose competitions load both cores), so that their
+                 # loads never overlap (a sandbox's wall-clock backstop, 1 s, is far above an
+                 # honest tick, but not above a tick starved by a dozen processes on two cores;
+                 # and in real time a sample is 0.1 s: seen 1 late in 500 when they overlapped)
+                 "tests/site/test_site_opcua.py": "case-study",
+                 "tests/site/test_site_and_cloud.py": "case-study"}
 
 
 @pytest.hookimpl(tryfirst=True)  # before ``-m`` deselects

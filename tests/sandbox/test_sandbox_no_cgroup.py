@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from cloudapc import cli
-from cloudapc.market import isolation, sandboxed
+from cloudapc.market import isolation, sandbox_process
 from sandbox.cgroups import Plan
 
 SHORT = Path(__file__).resolve().parents[1] / "data" / "short.toml"
@@ -19,7 +19,7 @@ SHORT = Path(__file__).resolve().parents[1] / "data" / "short.toml"
 def test_without_cgroups_the_run_is_marked_and_the_budget_is_the_wall_clock(
     monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], tmp_path: Path
 ) -> None:
-    for where in (sandboxed, isolation):  # the sandboxes' cgroups, and what a run is told
+    for where in (sandbox_process, isolation):  # the sandboxes' cgroups, what a run is told
         monkeypatch.setattr(where, "machine_plan", lambda: Plan("", {}))
     report = tmp_path / "r.json"
     rc = cli.main(["compete", "--scenario", str(SHORT), "--controllers", "lmpc", "--no-alone",

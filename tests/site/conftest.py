@@ -1,7 +1,8 @@
 """The runs through real processes (plant server, site, cloud) are held to a competition in one
 process on the same scenario: the case study's first two hours (four horizons, every kind of
 decision the whole case study makes: handovers between vendors, the oracle's replays), computed
-once for both files that use it (one pytest-xdist group: tests/conftest.py)."""
+once for both files that use it (one pytest-xdist group with the case study's users:
+tests/conftest.py)."""
 
 from __future__ import annotations
 

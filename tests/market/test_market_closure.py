@@ -11,6 +11,7 @@ other store folder as they were, file for file. An honest requirement installs a
 
 from __future__ import annotations
 
+import functools
 import io
 import re
 import shutil
@@ -94,13 +95,20 @@ def site(tmp_path: Path) -> Site:
     return s
 
 
+@functools.cache
+def environment_before() -> dict[str, str]:
+    """The platform's environment, file by file, when the first of this module's tests looked:
+    every install here leaves it so (read once: it is some 17,000 files)."""
+    return environment()
+
+
 def _refused(site: Site, plugin: Path, said: str, allow_unsigned: bool = False) -> None:
     """``plugin`` refused at install with ``said`` in one line, and nothing changed."""
-    env, store = environment(), tree_files(site.store)
+    store, env = tree_files(site.store), environment_before()
     with pytest.raises(StoreError) as err:
         site.install(plugin, allow_unsigned)
     assert said in str(err.value) and "\n" not in str(err.value), str(err.value)
-    assert environment() == env and tree_files(site.store) == store
+    assert tree_files(site.store) == store and environment() == env
 
 
 ATTACKS = {
@@ -235,9 +243,10 @@ def test_an_honest_requirement_installs_and_verifies_and_tampering_in_its_folder
     plugin = site.sign(make_wheel(site.tmp / "plugin", requires=("store-tuning>=1",)))
     beside = sorted(p.name for p in plugin.parent.iterdir())
     assert beside == ["store_held-1.0-py3-none-any.whl", "store_tuning-1.0-py3-none-any.whl"]
-    env, bystander = environment(), tree_files(site.store / "store-bystander-1.0")
+    bystander, env = tree_files(site.store / "store-bystander-1.0"), environment_before()
     folder = site.install(plugin).folder
-    assert environment() == env and tree_files(site.store / "store-bystander-1.0") == bystander
+    assert environment() == env
+    assert tree_files(site.store / "store-bystander-1.0") == bystander
     assert sorted(p.name for p in folder.iterdir()) == [
         ".cloudapc-store", "store_held", "store_held-1.0.dist-info", "store_tuning",
         "store_tuning-1.0.dist-info"]

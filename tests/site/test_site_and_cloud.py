@@ -135,6 +135,10 @@ def test_a_cloud_frozen_then_killed_leaves_the_plant_under_the_local_pi_and_come
 
     try:
         wait_until("the first horizon in the ledger", lambda: horizons_in(ledger) >= 1, 120)
+        # ten samples on: the first horizon's winner drives (frozen at the handover itself, the
+        # cloud could stop before the site saw the winner's first move, with the local PI
+        # still in control: no fallback to see; found on a loaded machine)
+        time.sleep(1.0)
         os.kill(cloud_proc.pid, signal.SIGSTOP)
         time.sleep(1.0)  # ten samples without a word from the cloud
         os.kill(cloud_proc.pid, signal.SIGCONT)
@@ -150,7 +154,9 @@ def test_a_cloud_frozen_then_killed_leaves_the_plant_under_the_local_pi_and_come
     assert len(active) == N
     _bounded(scenario, np.array(record["u"]))
     falls = [(k, detail) for k, kind, _, detail in events if kind == "fallback"]
-    assert len(falls) >= 2, events
+    said = [e for e in events if not e[3].startswith("actuator on")]
+    changes = [(k, a) for k, a in enumerate(active) if k == 0 or a != active[k - 1]]
+    assert len(falls) >= 2, f"events: {said}; the plant's hands: {changes}"
     frozen, killed = falls[0][0], falls[-1][0]
     assert Ne <= frozen < 2 * Ne and 2 * Ne <= killed < 3 * Ne, falls
     assert all("watchdog" in d for _, d in falls), falls

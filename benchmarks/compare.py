@@ -50,7 +50,10 @@ for name in ("lmpc", "nmpc"):
 out["echo round trip us"] = float(np.median(echo_round_trip(spec))) / 1e3
 import timeit
 from cloudapc.model import SURGE_TANK, rk4_step
-from cloudapc.selector.observer import DisturbanceObserver
+try:
+    from cloudapc.observer import DisturbanceObserver
+except ImportError:  # a tree from before it left the selector
+    from cloudapc.selector.observer import DisturbanceObserver
 def each_us(fn):
     return min(timeit.repeat(fn, number=2000, repeat=5)) / 2000 * 1e6
 x, u, d = [10.0, 1.4], [600.0, 150.0], [1.8]

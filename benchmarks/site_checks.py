@@ -16,9 +16,9 @@ import statistics
 import time
 
 from cloudapc.model import get_plant
+from cloudapc.observer import DisturbanceObserver
 from cloudapc.runtime import Hosting, close_sessions, open_sessions, run, scenario_spec
 from cloudapc.scenarios import load_scenario
-from cloudapc.selector import DisturbanceObserver
 from cloudapc.site import FaultInjector, SiteMonitor
 
 

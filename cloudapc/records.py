@@ -5,9 +5,10 @@ selector whose scores they carry), so that the ledger does not import the runtim
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
-from cloudapc.selector import Judgement, Score
+if TYPE_CHECKING:  # the cloud's horizon records name them; the site, which shares the rest,
+    from cloudapc.selector import Judgement, Score  # imports nothing of the selector
 
 #: what can happen on site or in the cloud at a sample (docs/ledger.md, table ``events``)
 EventKind = Literal[

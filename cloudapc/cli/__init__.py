@@ -7,9 +7,29 @@ One module per command group, each with its handlers and its options: ``compete`
 ``--predict`` is ``cloudapc.predict.cli``), ``ledger`` (``ledger``, ``ratings``), ``vendor``
 (``new-vendor``, ``keys``, ``sign``, ``trust``, ``vendors``), ``analyze``, ``bench`` (whose
 measuring is ``cloudapc.bench``); what they share in ``common``; the parser and the entry point
-in ``parser``.
+in ``parser``; the site's own entry point (``cloudapc-site``), which loads none of the others,
+in ``site``.
 """
 
-from cloudapc.cli.parser import build_parser, main
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``cloudapc-market``'s entry point (``parser.main``), imported only when called: the
+    site's process (``cloudapc-site``, ``site.py``) imports this package without every other
+    command group."""
+    from cloudapc.cli.parser import main as run
+
+    return run(argv)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from cloudapc.cli.parser import build_parser as build
+
+    return build()
+
 
 __all__ = ["build_parser", "main"]

@@ -7,25 +7,20 @@ import argparse
 import json
 import os
 from pathlib import Path
-from typing import Any, TypeAlias
+from typing import Any
 
 from rich.console import Console
 
+from cloudapc.cli.errors import CliError as CliError
+from cloudapc.cli.errors import Subparsers as Subparsers
 from cloudapc.ledger import Ledger, default_path
 from cloudapc.market.trust import TrustStore
-
-# what ``ArgumentParser.add_subparsers()`` returns; argparse names its type only privately
-Subparsers: TypeAlias = "argparse._SubParsersAction[argparse.ArgumentParser]"
 
 
 def console() -> Console:
     """Standard output; at least 120 columns when it is not a terminal, so tables stay whole."""
     term = Console()
     return term if term.is_terminal else Console(width=max(term.width, 120))
-
-
-class CliError(Exception):
-    """An expected failure: printed as one line, exit status 2."""
 
 
 def writable_file(path: Path, what: str) -> Path:

@@ -7,7 +7,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from cloudapc.cli import analyze, bench, compete, ledger, link, plant, site, store, vendor
+from cloudapc.cli import analyze, bench, compete, ledger, link, plant, serve, site, store, vendor
 from cloudapc.cli.common import CliError
 from cloudapc.conformance.kit import KitError
 from cloudapc.ledger import LedgerError
@@ -26,7 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "plant and hand the plant to the best.")
     sub = parser.add_subparsers(dest="command", required=True)
     # in --help order
-    for group in (compete, ledger, store, vendor, analyze, plant, site, link, bench):
+    for group in (compete, ledger, store, vendor, analyze, plant, site, serve, link, bench):
         group.add_parsers(sub)
     return parser
 

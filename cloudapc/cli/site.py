@@ -1,5 +1,10 @@
-"""``site`` and ``serve``: the site process at the plant and the cloud platform, two processes
-joined by the link (docs/deployment.md)."""
+"""The site process at the plant (docs/deployment.md): ``cloudapc-site``, and ``cloudapc-market
+site``, which calls the same code. It reads the plant on OPC UA, checks every reading, runs the
+safety layer and the local PI, and links to the cloud; the cloud's half is ``serve`` (``serve.py``).
+
+The site's process imports nothing of the runtime, the market, the sandbox, the ledger, the
+selector or the cloud's end of the link (``tests/site/test_site_imports.py`` holds that): what
+writes to a plant carries no cloud inside it."""
 
 from __future__ import annotations
 
@@ -7,9 +12,8 @@ import argparse
 import gc
 import json
 import logging
-import signal
 import sys
-import threading
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -17,11 +21,21 @@ import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from cloudapc.cli.common import CliError, Subparsers, open_ledger, split_names
-from cloudapc.cli.compete import sandbox_settings
-from cloudapc.link.certs import CLOUD_NAME, Identity, LinkKeyError, identity_in, site_name
-from cloudapc.scenarios import Scenario, load_scenario
-from cloudapc.selector import sse_per_output
+from cloudapc.cli.errors import CliError, Subparsers
+from cloudapc.indices import sse_per_output
+from cloudapc.link.certs import Identity, LinkKeyError, identity_in, site_name
+from cloudapc.link.channel import LinkDown, SiteLink
+from cloudapc.link.site import RemoteLink
+from cloudapc.scenarios import Scenario, ScenarioError, load_scenario
+from cloudapc.site.loop import SiteLoop
+from cloudapc.site.mapped import (
+    SECONDS,
+    MappedGateway,
+    MappingError,
+    ReconnectingGateway,
+    load_node_map,
+)
+from cloudapc.site.opcua import OpcUaGateway, PlantLinkError
 
 
 def _identity(folder: str, cn: str) -> Identity:
@@ -32,10 +46,6 @@ def _identity(folder: str, cn: str) -> Identity:
 
 
 def cmd_site(args: argparse.Namespace) -> int:
-    from cloudapc.link.channel import LinkDown, SiteLink
-    from cloudapc.link.site import RemoteLink
-    from cloudapc.site.loop import SiteLoop
-
     if args.deadline is not None and not (args.deadline > 0):
         raise CliError(f"site --deadline {args.deadline}: give a positive number of seconds")
     scenario = load_scenario(args.scenario)
@@ -86,15 +96,6 @@ def cmd_site(args: argparse.Namespace) -> int:
 
 def _plant(args: argparse.Namespace, scenario: Scenario) -> Any:
     """The plant ``--plant`` serves (``plant serve``), or the one ``--plant-map`` maps."""
-    from cloudapc.site.mapped import (
-        SECONDS,
-        MappedGateway,
-        MappingError,
-        ReconnectingGateway,
-        load_node_map,
-    )
-    from cloudapc.site.opcua import OpcUaGateway
-
     model, measured = scenario.model, scenario.disturbance_measured
     if args.plant_map is None:
         if args.plant is None:
@@ -150,56 +151,17 @@ def _summary(scenario: Scenario, site: Any, link: Any, plant: Any) -> dict[str, 
             "events": [[e.k, e.kind, e.controller, e.detail] for e in site.events]}
 
 
-def cmd_serve(args: argparse.Namespace) -> int:
-    from cloudapc.link.channel import CloudListener
-    from cloudapc.runtime.serve import CloudService
-    from cloudapc.runtime.sessions import Hosting
-
-    scenario = load_scenario(args.scenario)
-    sites = set(args.site or [])
-    if not sites:
-        raise CliError("serve: name the sites it serves with --site NAME (one each)")
-    for name in sites:
-        try:
-            site_name(name)
-        except LinkKeyError as exc:
-            raise CliError(str(exc)) from None
-    me = _identity(args.keys, CLOUD_NAME)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
-                        stream=sys.stderr, format="serve: %(message)s")
-    ledger = open_ledger(args)
-    hosting = Hosting(in_process=args.in_process, sandbox=sandbox_settings(args, scenario))
-    done = threading.Event()
-
-    def finished(site: str, result: Any) -> None:
-        print(f"site {site}: run finished, SSE total {result.sse_total:.4f} "
-              f"({len(result.horizons)} horizons in the ledger {ledger.path})", flush=True)
-        if args.once:
-            done.set()
-
-    service = CloudService(scenario, split_names(args.controllers), hosting, ledger, finished)
-    try:
-        listener = CloudListener(args.host, args.port, me, sites, service).start()
-    except OSError as exc:
-        raise CliError(f"serve: cannot listen on {args.host}:{args.port}: {exc}") from None
-    signal.signal(signal.SIGTERM, lambda *_: done.set())
-    print(f"serving {', '.join(sorted(sites))} at wss://{args.host}:{listener.port} "
-          f"({scenario.name})", flush=True)
-    try:
-        done.wait()
-    except KeyboardInterrupt:
-        pass
-    finally:
-        listener.close()
-        service.close()
-        ledger.close()
-    return 0
+HELP = "the site process: the plant on OPC UA, its checks, safety layer and local PI, linked " \
+       "to the cloud"
 
 
 def add_parsers(sub: Subparsers) -> None:
-    """``site``, ``serve``."""
-    s = sub.add_parser("site", help="the site process: the plant on OPC UA, its checks, "
-                                    "safety layer and local PI, linked to the cloud")
+    """``site``, a command of ``cloudapc-market``."""
+    add_arguments(sub.add_parser("site", help=HELP))
+
+
+def add_arguments(s: argparse.ArgumentParser) -> None:
+    """The site's options, for ``cloudapc-site`` and ``cloudapc-market site`` alike."""
     s.add_argument("--scenario", metavar="FILE", help="scenario TOML (default: the case study)")
     s.add_argument("--plant", metavar="URL", help="the plant's OPC UA server "
                    "(opc.tcp://host:port/path): one `plant serve` serves, stepped or in real "
@@ -229,27 +191,21 @@ def add_parsers(sub: Subparsers) -> None:
     s.add_argument("--out", metavar="FILE", help="write the site's record of the run as JSON")
     s.set_defaults(func=cmd_site)
 
-    v = sub.add_parser("serve", help="the cloud platform: a competition for each site that "
-                                     "dials in")
-    v.add_argument("--scenario", metavar="FILE", help="scenario TOML (default: the case study)")
-    v.add_argument("--keys", required=True, metavar="DIR",
-                   help="the folder with the cloud's key and the authority's certificate")
-    v.add_argument("--site", action="append", metavar="NAME",
-                   help="a site this cloud serves (repeat for each)")
-    v.add_argument("--host", default="127.0.0.1", help="address to listen on")
-    v.add_argument("--port", type=int, default=8443, help="TCP port (default 8443; 0: any)")
-    v.add_argument("--controllers", metavar="A,B", help="controllers to run (default: all "
-                                                        "installed)")
-    v.add_argument("--ledger", metavar="FILE", help="ledger file (default: the per-user one)")
-    v.add_argument("--in-process", action="store_true",
-                   help="DEVELOPMENT: run vendor plugins in this process, without a sandbox")
-    v.add_argument("--allow-unsigned", action="store_true",
-                   help="DEVELOPMENT: also run plugins with no signed manifest")
-    v.add_argument("--allow-unisolated", action="store_true",
-                   help="DEVELOPMENT: run vendor plugins even where bubblewrap cannot isolate "
-                        "them")
-    v.add_argument("--trust-dir", metavar="DIR", help="the trust store (docs/trust.md)")
-    v.add_argument("--log-dir", metavar="DIR", help="keep each sandboxed vendor's prints here")
-    v.add_argument("--once", action="store_true", help="stop after the first finished run")
-    v.add_argument("--verbose", action="store_true", help="log every run's start and end")
-    v.set_defaults(func=cmd_serve)
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``cloudapc-site``: the site's process, with its one-line errors and exit status 2."""
+    parser = argparse.ArgumentParser(prog="cloudapc-site", description=HELP)
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        return cmd_site(args)
+    except (CliError, ScenarioError, PlantLinkError, OSError) as exc:
+        print(f"cloudapc-site: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("cloudapc-site: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -30,6 +30,7 @@ import numpy as np
 from cloudapc.conformance.plant import Mismatch
 from cloudapc.conformance.response import Loop
 from cloudapc.conformance.sessions import Sessions
+from cloudapc.indices import IndexAccumulator
 from cloudapc.market import (
     Budget,
     InProcessSession,
@@ -40,11 +41,11 @@ from cloudapc.market import (
 from cloudapc.market.discovery import PluginEntry
 from cloudapc.market.scaling import ScaledSandboxSession, VendorScaling
 from cloudapc.market.trust import Admission
-from cloudapc.model import PlantModel, rk4_step
+from cloudapc.model import PlantModel, output_bounds, rk4_step
 from cloudapc.model.spec import plant_spec
 from cloudapc.protocol import ConstraintsUpdate, Observation, PlantSpec
 from cloudapc.scenarios.schema import SECONDS
-from cloudapc.selector import IndexAccumulator, output_bounds, shadow_move, shadow_observation
+from cloudapc.selector import shadow_move, shadow_observation
 from cloudapc.site import LOCAL_PI_NAME, LocalPI, SafetyLayer
 from cloudapc.wire import Mode, Tick
 

@@ -1,6 +1,6 @@
 """Plant models: the interface, the surge tank, linearisation and RK4 simulation."""
 
-from cloudapc.model.base import LinearModel, Parameter, PlantModel, Signal
+from cloudapc.model.base import LinearModel, Parameter, PlantModel, Signal, output_bounds
 from cloudapc.model.simulate import rk4_step, simulate
 from cloudapc.model.surge_tank import SURGE_TANK
 
@@ -19,5 +19,5 @@ def get_plant(name: str) -> PlantModel:
 
 __all__ = [
     "LinearModel", "PLANTS", "Parameter", "PlantModel", "SURGE_TANK", "Signal", "get_plant",
-    "rk4_step", "simulate",
+    "output_bounds", "rk4_step", "simulate",
 ]

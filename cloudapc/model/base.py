@@ -246,3 +246,8 @@ class PlantModel:
             raise ValueError(
                 f"plant {self.name!r}: input gains must be {self.n_u} positive numbers")
         return dataclasses.replace(self, input_gains=g)
+
+
+def output_bounds(model: PlantModel) -> tuple[list[float], list[float]]:
+    """Every output's hard bounds, ``(lo, hi)``: computed once, checked every sample."""
+    return [s.lo for s in model.outputs], [s.hi for s in model.outputs]

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from cloudapc.indices import IndexAccumulator
 from cloudapc.ledger import Ledger, RatingBook
 from cloudapc.market import Session, TickResult
 from cloudapc.market.signing import Verdict
@@ -36,7 +37,7 @@ from cloudapc.runtime import (
     tick_budget,
 )
 from cloudapc.scenarios import Scenario
-from cloudapc.selector import IndexAccumulator, Score, score, select, shadow_observation
+from cloudapc.selector import Score, score, select, shadow_observation
 from cloudapc.site import LOCAL_PI_NAME, SafetyLayer
 from cloudapc.wire import Tick
 

@@ -3,6 +3,7 @@ sample (``loop``) with every controller's shadow loop (``shadows``) and the orac
 each horizon on the true plant (``oracle``), what a run leaves behind (``records``), and a whole
 competition with its admission and ledger (``competition``)."""
 
+from cloudapc.model import output_bounds
 from cloudapc.records import Event, HorizonRecord, OracleRecord
 from cloudapc.runtime.cloud import CloudLoop, policy_of
 from cloudapc.runtime.competition import (
@@ -23,7 +24,7 @@ from cloudapc.runtime.sessions import (
     scenario_spec,
     tick_budget,
 )
-from cloudapc.selector import output_bounds, shadow_move
+from cloudapc.selector import shadow_move
 
 __all__ = [
     "Admitted", "Competition", "Event", "HorizonRecord", "CloudLoop", "Hosting", "OracleRecord",

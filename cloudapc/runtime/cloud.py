@@ -22,8 +22,10 @@ from typing import Any
 
 import numpy as np
 
+from cloudapc.indices import IndexAccumulator
 from cloudapc.ledger import RatingBook, RunRecorder, horizon_payments
 from cloudapc.market import SandboxSession, Session, SessionError, TickResult
+from cloudapc.model import output_bounds
 from cloudapc.protocol import ConstraintsUpdate, Observation, PlantSpec
 from cloudapc.records import CloudMove, Event, EventKind, HorizonRecord, OracleRecord, SiteReport
 from cloudapc.runtime.oracle import Oracle
@@ -31,16 +33,7 @@ from cloudapc.runtime.records import RunResult
 from cloudapc.runtime.sessions import scenario_spec, tick_budget
 from cloudapc.runtime.shadows import ShadowBank
 from cloudapc.scenarios import Scenario
-from cloudapc.selector import (
-    Decision,
-    IndexAccumulator,
-    Policy,
-    RealRecord,
-    Score,
-    output_bounds,
-    score,
-    select,
-)
+from cloudapc.selector import Decision, Policy, RealRecord, Score, score, select
 from cloudapc.site import LOCAL_PI_NAME, SafetyLayer
 from cloudapc.wire import Mode, Tick
 

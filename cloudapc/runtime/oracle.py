@@ -22,21 +22,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cloudapc.indices import IndexAccumulator
 from cloudapc.market import Budget, Session
-from cloudapc.model import PlantModel
+from cloudapc.model import PlantModel, output_bounds
 from cloudapc.records import OracleRecord
 from cloudapc.scenarios import Scenario
-from cloudapc.selector import (
-    IndexAccumulator,
-    Policy,
-    Score,
-    beats,
-    output_bounds,
-    score,
-    select,
-    shadow_move,
-    shadow_observation,
-)
+from cloudapc.selector import Policy, Score, beats, score, select, shadow_move, shadow_observation
 from cloudapc.site import LOCAL_PI_NAME, SafetyLayer
 from cloudapc.wire import Mode, Tick
 

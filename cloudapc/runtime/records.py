@@ -7,9 +7,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from cloudapc.indices import sse_per_output
 from cloudapc.records import Event, HorizonRecord
 from cloudapc.scenarios import Scenario
-from cloudapc.selector import sse_per_output
 
 
 @dataclass

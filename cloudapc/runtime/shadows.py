@@ -14,17 +14,13 @@ from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
 
+from cloudapc.indices import IndexAccumulator
 from cloudapc.market import TickResult
+from cloudapc.model import output_bounds
+from cloudapc.observer import DisturbanceTracker
 from cloudapc.protocol import Observation
 from cloudapc.scenarios import Scenario
-from cloudapc.selector import (
-    Clamp,
-    DisturbanceTracker,
-    IndexAccumulator,
-    output_bounds,
-    shadow_move,
-    shadow_observation,
-)
+from cloudapc.selector import Clamp, shadow_move, shadow_observation
 
 
 class ShadowBank:

@@ -19,9 +19,9 @@ from pydantic import (
     model_validator,
 )
 
+from cloudapc.indices import IndexKind
 from cloudapc.model import PlantModel, get_plant
 from cloudapc.protocol import ConstraintsUpdate
-from cloudapc.selector import IndexKind
 
 DEFAULT_SCENARIO = "case_study.toml"
 

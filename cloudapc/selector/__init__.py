@@ -1,16 +1,13 @@
-"""The selector: performance indices, the selection policy, the disturbance observer, every
-controller's shadow loop on its copy of the plant model, and the judging of the controller in
-control on the real plant. Pure computation, no I/O."""
+"""The selector: the selection policy, every controller's shadow loop on its copy of the plant
+model, and the judging of the controller in control on the real plant. Pure computation, no I/O.
+(The performance indices are ``cloudapc.indices``, the disturbance observer ``cloudapc.observer``:
+the site uses them too, and imports nothing of the selector.)"""
 
-from cloudapc.selector.indices import IndexAccumulator, sse_per_output
 from cloudapc.selector.judge import Judgement, RealRecord, flagged
-from cloudapc.selector.observer import DisturbanceObserver, DisturbanceTracker
-from cloudapc.selector.policy import Decision, IndexKind, Policy, Score, beats, score, select
-from cloudapc.selector.shadow import Clamp, output_bounds, shadow_move, shadow_observation
+from cloudapc.selector.policy import Decision, Policy, Score, beats, score, select
+from cloudapc.selector.shadow import Clamp, shadow_move, shadow_observation
 
 __all__ = [
-    "Clamp", "Decision", "DisturbanceObserver", "DisturbanceTracker", "IndexAccumulator",
-    "IndexKind", "Judgement",
-    "Policy", "RealRecord", "Score", "beats", "flagged", "output_bounds", "score", "select",
-    "shadow_move", "shadow_observation", "sse_per_output",
+    "Clamp", "Decision", "Judgement", "Policy", "RealRecord", "Score", "beats",
+    "flagged", "score", "select", "shadow_move", "shadow_observation",
 ]

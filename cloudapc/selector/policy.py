@@ -5,11 +5,8 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Literal
 
-from cloudapc.selector.indices import IndexAccumulator
-
-IndexKind = Literal["sse", "sse_du"]
+from cloudapc.indices import IndexAccumulator, IndexKind
 
 
 @dataclass(frozen=True, slots=True)

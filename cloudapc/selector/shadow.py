@@ -13,9 +13,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Protocol
 
+from cloudapc.indices import IndexAccumulator
 from cloudapc.model import PlantModel, rk4_step
 from cloudapc.protocol import Observation
-from cloudapc.selector.indices import IndexAccumulator
 
 
 class Clamp(Protocol):
@@ -23,11 +23,6 @@ class Clamp(Protocol):
 
     def clamp(self, u: Sequence[float], u_prev: Sequence[float]) -> tuple[list[float], bool]:
         ...
-
-
-def output_bounds(model: PlantModel) -> tuple[list[float], list[float]]:
-    """Every output's hard bounds, ``(lo, hi)``: computed once, checked every sample."""
-    return [s.lo for s in model.outputs], [s.hi for s in model.outputs]
 
 
 def shadow_observation(k: int, t: float, x: Sequence[float], u: Sequence[float],
@@ -45,7 +40,7 @@ def shadow_move(model: PlantModel, safety: Clamp, acc: IndexAccumulator, x: list
     """One sample of a controller's loop on the selector's model: its ``move`` (None: no
     answer, the input is held) clamped by the safety layer (a clamp is a violation), the model
     advanced from ``x`` under ``d``, the index added to ``acc`` (and an output outside its hard
-    ``bounds``, from :func:`output_bounds`: its excursion, ``IndexAccumulator.outside``).
+    ``bounds``, from ``cloudapc.model.output_bounds``: its excursion, ``IndexAccumulator.outside``).
     Returns the next state, the input applied and the next outputs."""
     if move is None:
         applied = u

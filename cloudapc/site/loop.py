@@ -22,11 +22,12 @@ from typing import Literal, Protocol
 
 import numpy as np
 
+from cloudapc.model import output_bounds
 from cloudapc.model.spec import plant_spec
+from cloudapc.observer import DisturbanceTracker
 from cloudapc.protocol import Observation, PlantSpec
 from cloudapc.records import Acted, CloudMove, Event, EventKind, SiteReport
 from cloudapc.scenarios import Scenario
-from cloudapc.selector import DisturbanceTracker, output_bounds
 from cloudapc.site.gateway import PlantGateway, Truth
 from cloudapc.site.local_pi import LOCAL_PI_NAME, LocalPI
 from cloudapc.site.monitor import Reading, SiteMonitor

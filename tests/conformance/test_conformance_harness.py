@@ -17,10 +17,11 @@ import pytest
 from cloudapc.conformance import Harness, run_kit
 from cloudapc.conformance.harness import Target
 from cloudapc.conformance.plant import GAIN_ERROR, Mismatch
+from cloudapc.indices import IndexAccumulator
 from cloudapc.market import InProcessSession
-from cloudapc.model import get_plant, rk4_step
+from cloudapc.model import get_plant, output_bounds, rk4_step
 from cloudapc.protocol import Observation
-from cloudapc.selector import IndexAccumulator, output_bounds, shadow_move, shadow_observation
+from cloudapc.selector import shadow_move, shadow_observation
 from cloudapc.site import LOCAL_PI_NAME, LocalPI, SafetyLayer
 
 MODEL = get_plant("surge-tank")

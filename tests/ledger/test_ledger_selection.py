@@ -121,7 +121,8 @@ def test_payments_are_for_the_time_in_control_only(unrestricted: Competition,
 
 
 def test_a_price_in_another_currency_is_not_compared() -> None:
-    from cloudapc.selector import IndexAccumulator, Policy, score
+    from cloudapc.indices import IndexAccumulator
+    from cloudapc.selector import Policy, score
 
     acc = IndexAccumulator((1.0,), (0.0,))
     site = Policy(max_price=10.0, currency="USD")

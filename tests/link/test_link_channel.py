@@ -25,7 +25,8 @@ from cloudapc.link.certs import (
     site_context,
     site_name,
 )
-from cloudapc.link.channel import CloudListener, LinkDown, SiteLink
+from cloudapc.link.channel import LinkDown, SiteLink
+from cloudapc.link.listener import CloudListener
 from cloudapc.link.messages import Hello, Move, Report, Welcome
 from cloudapc.records import CloudMove, SiteReport
 

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from cloudapc.model import SURGE_TANK, rk4_step
+from cloudapc.observer import DisturbanceObserver
 from cloudapc.report import calibration_line, report, write_figures
 from cloudapc.runtime import Competition, compete
 from cloudapc.scenarios import parse_scenario
-from cloudapc.selector import DisturbanceObserver
 
 TRUE = (0.95, 1.1)  # feed and water flow gains of the plant the observer does not know
 

@@ -10,9 +10,10 @@ from pathlib import Path
 
 import pytest
 
+from cloudapc.indices import IndexAccumulator
 from cloudapc.runtime import close_sessions, open_sessions, run, scenario_spec
 from cloudapc.scenarios import load_scenario
-from cloudapc.selector import IndexAccumulator, Policy, score, select
+from cloudapc.selector import Policy, score, select
 from cloudapc.site import LOCAL_PI_NAME
 
 DENSITY_BOUND = Path(__file__).parents[1] / "data" / "density_bound.toml"

@@ -7,14 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from cloudapc.selector import (
-    IndexAccumulator,
-    Policy,
-    Score,
-    score,
-    select,
-    sse_per_output,
-)
+from cloudapc.indices import IndexAccumulator, sse_per_output
+from cloudapc.selector import Policy, Score, score, select
 
 R = np.array([[10.0, 1.4], [10.0, 1.4], [10.0, 1.4]])
 Y = np.array([[11.0, 1.3], [8.0, 1.4], [10.0, 1.6]])

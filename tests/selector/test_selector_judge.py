@@ -13,6 +13,7 @@ from cloudapc_vendor_lmpc import LinearMPC
 
 from cloudapc.ledger import RatingBook
 from cloudapc.market import InProcessSession
+from cloudapc.model import output_bounds
 from cloudapc.protocol import ControllerInfo, Observation, PlantSpec
 from cloudapc.runtime import (
     Competition,
@@ -23,7 +24,7 @@ from cloudapc.runtime import (
     scenario_spec,
 )
 from cloudapc.scenarios import Scenario, ScenarioError, load_scenario, parse_scenario
-from cloudapc.selector import Judgement, RealRecord, flagged, output_bounds
+from cloudapc.selector import Judgement, RealRecord, flagged
 from cloudapc.site import LOCAL_PI_NAME
 from cloudapc.site.local_pi import LocalPI
 

@@ -7,10 +7,10 @@ from __future__ import annotations
 import numpy as np
 
 from cloudapc.model import get_plant, rk4_step
+from cloudapc.observer import DisturbanceObserver
 from cloudapc.runtime import Hosting, close_sessions, open_sessions, run, scenario_spec
 from cloudapc.scenarios import load_scenario
 from cloudapc.scenarios.schema import Scenario
-from cloudapc.selector import DisturbanceObserver
 
 
 def _track(gains: tuple[float, float], u: list[float], d_true: list[float], n: int

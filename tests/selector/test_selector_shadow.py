@@ -6,8 +6,9 @@ from __future__ import annotations
 
 import pytest
 
-from cloudapc.model import get_plant, rk4_step
-from cloudapc.selector import IndexAccumulator, output_bounds, shadow_move, shadow_observation
+from cloudapc.indices import IndexAccumulator
+from cloudapc.model import get_plant, output_bounds, rk4_step
+from cloudapc.selector import shadow_move, shadow_observation
 from cloudapc.site import SafetyLayer
 
 MODEL = get_plant("surge-tank")

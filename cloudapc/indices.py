@@ -5,8 +5,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
+
+#: which index a horizon is judged by: eq. min sse, or min sse_du (with the moves' cost)
+IndexKind = Literal["sse", "sse_du"]
 
 
 def sse_per_output(r: np.ndarray, y: np.ndarray) -> np.ndarray:

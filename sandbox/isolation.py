@@ -153,8 +153,11 @@ def module_paths(ep: EntryPoint, home: str | None = None) -> list[str]:
     """Where an entry point's top-level module lives (in ``home`` if given), found without
     importing it."""
     top = ep.value.split(":")[0].split(".")[0].strip()
-    spec = (importlib.machinery.PathFinder.find_spec(top, [home]) if home
-            else importlib.util.find_spec(top))
+    try:
+        spec = (importlib.machinery.PathFinder.find_spec(top, [home]) if home
+                else importlib.util.find_spec(top))
+    except (ValueError, ImportError):  # a name no finder takes (``__main__``, ``""``)
+        return []
     if spec is None:
         return []
     if spec.submodule_search_locations:

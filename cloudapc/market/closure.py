@@ -153,6 +153,13 @@ class Node:
     item: object
 
 
+def _merged(a: Requirement, b: Requirement) -> Requirement:
+    """One requirement asking what both ask: every specifier, every extra."""
+    extras = sorted(set(a.extras) | set(b.extras))
+    return Requirement(f"{a.name}{f'[{chr(44).join(extras)}]' if extras else ''}"
+                       f"{a.specifier & b.specifier}")
+
+
 def _needs(node: Node, extras: set[str]) -> list[tuple[Requirement, str]]:
     """What ``node`` requires, asked for with ``extras``, with who asks."""
     parent = f"{node.name} {node.version}"
@@ -160,19 +167,29 @@ def _needs(node: Node, extras: set[str]) -> list[tuple[Requirement, str]]:
             if applies(r, extras)]
 
 
+def platform_requires(name: str) -> tuple[str, ...]:
+    """The Requires-Dist of the platform's distribution ``name`` (none where it has none)."""
+    for d in platform_distributions():
+        if canonicalize_name(d.metadata["Name"] or "") == canonicalize_name(name):
+            return tuple(d.requires or ())
+    return ()
+
+
 def walk(requires: Sequence[str], by: str, provided: Mapping[str, str],
-         expand: Callable[[list[Requirement]], list[Node]]) -> list[Node]:
+         expand: Callable[[list[Requirement]], list[Node]],
+         provided_requires: Callable[[str], Sequence[str]] = platform_requires) -> list[Node]:
     """The distributions ``requires`` needs that ``provided`` (canonical name to version) does
     not have, theirs after them, level by level: ``expand`` turns one level's requirements
-    into nodes (each requirement's best version), in order. Extras asked for a distribution
-    already chosen bring what they require at the next level."""
+    (each with every specifier asked of it in that level) into nodes, in order. Extras asked
+    for a distribution already chosen, or one the platform has (its requirements read with
+    ``provided_requires``), bring what they require at the next level."""
     chosen: dict[str, Node] = {}
     asked: dict[str, list[tuple[Requirement, str]]] = {}
     extras: dict[str, set[str]] = {}
     level = [(r, by) for r in (requirement(t, by) for t in requires) if applies(r)]
     out: list[Node] = []
     while level:
-        new: list[tuple[Requirement, str]] = []
+        new: dict[str, tuple[Requirement, str]] = {}
         later: list[tuple[Requirement, str]] = []
         for req, who in level:
             key = canonicalize_name(req.name)
@@ -181,6 +198,11 @@ def walk(requires: Sequence[str], by: str, provided: Mapping[str, str],
                 if req.specifier and not req.specifier.contains(have, prereleases=True):
                     raise ClosureError(f"{who} needs {req}, and the platform has {req.name} "
                                        f"{have}, which a plugin may not replace")
+                fresh = set(req.extras) - extras.setdefault(key, set())
+                if fresh:  # the platform's copy, asked with extras: what they require
+                    extras[key] |= fresh
+                    later += _needs(Node(req.name, have, tuple(provided_requires(req.name)),
+                                         None), fresh)
                 continue
             node = chosen.get(key)
             if node is not None:
@@ -195,15 +217,16 @@ def walk(requires: Sequence[str], by: str, provided: Mapping[str, str],
                     later += _needs(node, fresh)
                 continue
             asked.setdefault(key, []).append((req, who))
-            if all(canonicalize_name(r.name) != key for r, _ in new):
-                new.append((req, who))
+            earlier = new.get(key)
+            new[key] = (req, who) if earlier is None else (_merged(earlier[0], req), earlier[1])
         level = later
-        for (req, who), node in zip(new, expand([r for r, _ in new]) if new else [],
-                                    strict=True):
+        for (req, _), node in zip(new.values(), expand([r for r, _ in new.values()])
+                                  if new else [], strict=True):
             key = canonicalize_name(req.name)
-            if not all(r.specifier.contains(node.version, prereleases=True)
-                       for r, _ in asked[key]):
-                raise ClosureError(f"{who} needs {req}, and got {node.name} {node.version}")
+            for r, asker in asked[key]:
+                if not r.specifier.contains(node.version, prereleases=True):
+                    raise ClosureError(f"{asker} needs {r}, and the closure has {node.name} "
+                                       f"{node.version}")
             chosen[key] = node
             out.append(node)
             extras[key] = {e for r, _ in asked[key] for e in r.extras}

@@ -47,34 +47,38 @@ class SandboxProcess:
         channel = Channel(rfd, wfd)
         inner = [*host_command(), *served.argv(), "--rfd", str(to_host_r),
                  "--wfd", str(from_host_w), "--limits", json.dumps(asdict(settings.limits))]
-        plan = machine_plan()
         cgroup: SandboxCgroup | None = None
         filter_fd = -1
-        ours = [to_host_r, from_host_w, log_w]  # closed here once the host has them
+        proc: subprocess.Popen[bytes] | None = None
         try:
+            plan = machine_plan()
             cgroup = SandboxCgroup(plan, settings.limits.memory_mb,
                                    settings.limits.processes) if plan.version else None
             filter_fd = seccomp_fd() if isolated else -1
-            if filter_fd >= 0:
-                ours.append(filter_fd)
             cmd = launch_command(served, inner, settings.limits, isolated, cgroup,
                                  filter_fd if filter_fd >= 0 else None)
             passed = (to_host_r, from_host_w, *([filter_fd] if filter_fd >= 0 else []))
             proc = subprocess.Popen(cmd, pass_fds=passed, stdin=subprocess.DEVNULL,
                                     stdout=log_w, stderr=log_w, start_new_session=True,
                                     cwd="/", env=sandbox_env())
-        except (CgroupError, LimitsUnavailable, OSError) as exc:
+            threading.Thread(target=drain, args=(log_r, log_path), daemon=True).start()
+        except BaseException as exc:  # nothing of a start that failed is left behind
+            if proc is not None:
+                cls(proc, cgroup, isolated).kill()
+            elif cgroup is not None:
+                cgroup.remove()
             channel.close()
             os.close(log_r)
-            if cgroup is not None:
-                cgroup.remove()
+            if not isinstance(exc, CgroupError | LimitsUnavailable | OSError):
+                raise
             what = "" if isinstance(exc, CgroupError | LimitsUnavailable) else \
                 "cannot start its sandbox: "
             raise StartError(f"{what}{exc}") from None
-        finally:
-            for fd in ours:
-                os.close(fd)
-        threading.Thread(target=drain, args=(log_r, log_path), daemon=True).start()
+        finally:  # the host has its ends (or there is no host)
+            for fd in (to_host_r, from_host_w, log_w, filter_fd):
+                if fd >= 0:
+                    os.close(fd)
+        assert proc is not None
         return cls(proc, cgroup, isolated), channel
 
     # -- what the platform reads of it ---------------------------------------------------

@@ -38,7 +38,7 @@ import uuid
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from importlib.metadata import distributions
+from importlib.metadata import PathDistribution, distributions
 from pathlib import Path
 
 from packaging.utils import canonicalize_name
@@ -167,11 +167,14 @@ def _write(p: Plan, folder: Path, site: Site) -> None:
     for w in (p.plugin, *p.requirements):
         write_files(w, folder)
     (folder / MARK).write_text(f"{p.plugin.distribution}\n{p.plugin.version}\n")
-    found = sorted(canonicalize_name(d.metadata["Name"] or "?")
-                   for d in distributions(path=[str(folder)]))
-    if found != sorted(w.key for w in (p.plugin, *p.requirements)):
-        raise StoreError(f"{p.plugin.label} as written holds the distributions "
-                         f"{', '.join(found)}, not the ones checked")
+    wheels = (p.plugin, *p.requirements)
+    for w in wheels:  # each metadata folder read by importlib as the name and version checked
+        d = PathDistribution(folder / w.dist_info)
+        if (canonicalize_name(d.metadata["Name"] or "?"), d.version) != (w.key, w.version):
+            raise StoreError(f"{w.label}: importlib reads its metadata as {d.metadata['Name']}"
+                             f" {d.version}, not as the store checked it")
+    if len(list(distributions(path=[str(folder)]))) != len(wheels):
+        raise StoreError(f"{p.plugin.label} as written holds a distribution not checked")
     if p.manifest is not None:  # what was written is what was signed, or nothing lands
         problem = check_folder(folder, p.manifest, site.provided)
         if problem is not None:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import base64
 import csv
+import email
 import hashlib
 import io
 import os
@@ -26,6 +27,7 @@ import zipfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
+from importlib.metadata import EntryPoint
 from pathlib import Path
 
 from packaging.utils import canonicalize_name
@@ -120,16 +122,18 @@ def names_of(entries: Iterable[str]) -> set[str]:
 
 
 def read_metadata(text: str) -> tuple[str, str, tuple[str, ...]]:
-    """Name, version and Requires-Dist of a METADATA file."""
-    fields: dict[str, list[str]] = {}
-    for line in text.split("\n\n", 1)[0].splitlines():
-        key, sep, value = line.partition(": ")
-        if sep and not line.startswith((" ", "\t")):
-            fields.setdefault(key.lower(), []).append(value.strip())
-    try:
-        return fields["name"][0], fields["version"][0], tuple(fields.get("requires-dist", []))
-    except KeyError:
-        raise WheelError("its METADATA names no Name or Version") from None
+    """Name, version and Requires-Dist of a METADATA file, read with the parser
+    ``importlib.metadata`` reads it with (the email package's), so that the name and version
+    the store checks are the ones discovery finds; a Name or Version given twice, or with
+    whitespace around it, is refused."""
+    msg = email.message_from_string(text)
+    out = []
+    for key in ("Name", "Version"):
+        values = msg.get_all(key) or []
+        if len(values) != 1 or not values[0] or values[0] != values[0].strip():
+            raise WheelError(f"its METADATA does not name one {key} plainly: {values!r:.80}")
+        out.append(str(values[0]))
+    return out[0], out[1], tuple(str(r) for r in msg.get_all("Requires-Dist") or ())
 
 
 def parse_entry_points(text: str) -> tuple[tuple[str, str, str], ...]:
@@ -293,7 +297,15 @@ def plugin_wheel(path: Path, taken: frozenset[str]) -> tuple[WheelFile, str]:
         problem = name_problem(name)
         if problem is not None:
             raise WheelError(f"{where}: entry point {problem}")
-    tops = {v.split(":")[0].split(".")[0].strip() for _, _, v in w.entry_points}
+    tops = set()
+    for _, name, value in w.entry_points:
+        found = EntryPoint(name, value, ENTRY_POINT_GROUP).pattern.match(value)
+        module = found.group("module") if found else ""
+        if not found or found.group("extras") or not all(
+                p.isidentifier() for p in module.split(".")):
+            raise WheelError(f"{where}: entry point {name!r} = {value!r} is not a module "
+                             f"(or module:attribute) of its package, with no extras")
+        tops.add(module.split(".")[0])
     if len(tops) != 1:
         raise WheelError(f"{where}: its entry points name more than one package: {sorted(tops)}")
     package = tops.pop()

@@ -377,3 +377,64 @@ def test_an_archive_no_reader_takes_is_one_line(site: Site) -> None:
     raw[first + 8] |= 0x1  # its member flagged encrypted
     plugin.write_bytes(bytes(raw))
     _refused(site, plugin, "not a readable wheel", allow_unsigned=True)
+
+
+def test_an_entry_point_with_extras_or_a_metadata_read_two_ways_is_refused(site: Site) -> None:
+    """``held = store_held[x]``: importlib imports ``store_held``, which the store's rules
+    would not have seen as the package (a requirement's ``store_held/`` could have run); and
+    a METADATA whose Name importlib reads otherwise than a line-by-line reader would."""
+    extras = wheel(site.tmp / "extras", "store-held", "1.0",
+                   {"store_held[x]/__init__.py": hold_source("held")},
+                   entry_points="[cloudapc.controllers]\nheld = store_held[x]\n")
+    _refused(site, extras, "is not a module (or module:attribute) of its package, with no "
+                           "extras", allow_unsigned=True)
+    twice = make_wheel(site.tmp / "twice")
+    with zipfile.ZipFile(twice) as zf:
+        members = {n: zf.read(n) for n in zf.namelist()}
+    meta = "store_held-1.0.dist-info/METADATA"
+    members[meta] = b"Metadata-Version: 2.1\nName:store-other\n" + members[meta].split(b"\n", 1)[1]
+    rebuilt = wheel(site.tmp / "rebuilt", "store-held", "1.0",
+                    {n: d for n, d in members.items() if ".dist-info/" not in n},
+                    entry_points=members["store_held-1.0.dist-info/entry_points.txt"].decode())
+    with zipfile.ZipFile(rebuilt) as zf:  # the hand-made METADATA, with both names in it
+        kept = {n: zf.read(n) for n in zf.namelist()}
+    kept[meta] = members[meta]
+    _rewrite(rebuilt, kept)
+    _refused(site, rebuilt, "does not name one Name plainly", allow_unsigned=True)
+
+
+def _rewrite(path: Path, members: dict[str, bytes]) -> None:
+    """``path`` as a wheel of exactly ``members``, its RECORD made to match them."""
+    import base64
+    import hashlib
+
+    record = next(n for n in members if n.endswith("/RECORD"))
+    def digest(d: bytes) -> str:
+        return base64.urlsafe_b64encode(hashlib.sha256(d).digest()).rstrip(b"=").decode()
+
+    rows = [f"{n},sha256={digest(d)},{len(d)}" for n, d in members.items() if n != record]
+    members[record] = ("\n".join([*rows, f"{record},,"]) + "\n").encode()
+    with zipfile.ZipFile(path, "w") as zf:
+        for n, d in members.items():
+            zf.writestr(n, d)
+
+
+def test_the_walk_meets_every_specifier_and_extras_of_the_platforms_copies() -> None:
+    from cloudapc.market.closure import Node, walk
+
+    versions = {"store-lib": ["1.0", "2.0"]}
+
+    def newest(reqs):  # type: ignore[no-untyped-def]
+        out = []
+        for r in reqs:
+            ok = [v for v in versions[r.name] if r.specifier.contains(v)]
+            out.append(Node(r.name, max(ok), (), None))
+        return out
+
+    for order in (["store-lib>=1", "store-lib<2"], ["store-lib<2", "store-lib>=1"]):
+        assert [(n.name, n.version) for n in walk(order, "plugin", {}, newest)] == [
+            ("store-lib", "1.0")]
+    extra = walk(["pydantic[email]"], "plugin", {"pydantic": "2.0"},
+                 lambda reqs: [Node(r.name, "2.1", (), None) for r in reqs],
+                 lambda name: ('email-validator>=2; extra == "email"', "typing-extensions"))
+    assert [n.name for n in extra] == ["email-validator", "typing-extensions"]

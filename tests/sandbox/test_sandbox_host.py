@@ -227,3 +227,28 @@ def test_every_start_walks_the_folder_a_restart_too(tmp_path: Path, store: Path)
         assert s.process is None and s.starts == 1
     finally:
         s.close()
+
+
+def test_a_start_that_fails_leaves_no_descriptor_no_cgroup_and_no_process(
+        tmp_path: Path, store: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from sandbox.cgroups import platform_groups
+
+    _installed(tmp_path, "broken")
+    s = _session("broken", tmp_path)
+    s.start(_spec())  # the first start: every lazy import and cache done
+    s.close()
+    fds, groups = len(os.listdir("/proc/self/fd")), platform_groups(os.getpid())
+
+    def refuse(*args: object, **kw: object) -> list[str]:
+        raise RuntimeError("a bug in the command line")
+
+    monkeypatch.setattr(process_module, "launch_command", refuse)
+    for _ in range(3):
+        with pytest.raises(RuntimeError, match="a bug in the command line"):
+            s.start(_spec())
+    monkeypatch.setattr(process_module, "launch_command", lambda *a, **k: ["/nonexistent"])
+    with pytest.raises(SessionError, match="cannot start its sandbox"):
+        s.start(_spec())
+    assert s.process is None
+    assert len(os.listdir("/proc/self/fd")) == fds
+    assert platform_groups(os.getpid()) == groups

@@ -80,6 +80,8 @@ SLOW_TESTS = (
     "tests/test_runtime.py::test_constraint_changes_reach_every_controller_and_the_safety_",
     "tests/test_oracle.py::",
     "tests/site/test_site_opcua.py::",  # each starts an OPC UA plant server (10-20 s loaded)
+    "tests/site/test_site_and_cloud.py::",  # real processes, some in real time: 10 s to 2 min
+    "tests/site/test_site_outage.py::",  # real time, 75 s
 )
 
 #: Folders whose tests share a costly session fixture across files (the conformance kit's
@@ -94,7 +96,8 @@ SHARED_GROUPS = {"tests/conformance/": "conformance",
                  # honest tick, but not above a tick starved by a dozen processes on two cores;
                  # and in real time a sample is 0.1 s: seen 1 late in 500 when they overlapped)
                  "tests/site/test_site_opcua.py": "case-study",
-                 "tests/site/test_site_and_cloud.py": "case-study"}
+                 "tests/site/test_site_and_cloud.py": "case-study",
+                 "tests/site/test_site_outage.py": "case-study"}
 
 
 @pytest.hookimpl(tryfirst=True)  # before ``-m`` deselects

@@ -124,13 +124,18 @@ def _plant(args: argparse.Namespace, scenario: Scenario) -> Any:
 
 def _summary(scenario: Scenario, site: Any, link: Any, plant: Any) -> dict[str, Any]:
     """The site's own record of the run: SSE on the plant, who drove it, what happened, and
-    what each sample cost (the link's round trips, the plant's reads and writes)."""
-    sse = sse_per_output(scenario.setpoint_samples()[1:], site.Y[1:])
+    what each sample cost (the link's round trips, the plant's reads and writes). The SSE
+    counts the samples whose every output was read and trusted; those the site estimated are
+    counted apart (``estimated``), and the estimates kept in ``y_estimated``."""
+    seen = np.isfinite(site.Y[1:]).all(axis=1)
+    sse = sse_per_output(scenario.setpoint_samples()[1:][seen], site.Y[1:][seen])
     total = float(np.dot(sse, scenario.W_e))
+    estimated = int((~seen).sum())
     share = {n: site.active_log.count(n) / len(site.active_log)
              for n in dict.fromkeys(site.active_log)}
     kinds = [e.kind for e in site.events]
-    line = (f"site: {len(site.active_log)} samples; SSE total {total:.4f}; in control: "
+    counted = f" (of {int(seen.sum())} read samples; {estimated} estimated)" if estimated else ""
+    line = (f"site: {len(site.active_log)} samples; SSE total {total:.4f}{counted}; in control: "
             + ", ".join(f"{n} {100 * s:.0f} %" for n, s in share.items())
             + f"; {kinds.count('fallback')} fallbacks, {link.losses} link losses")
     if plant.pace == "realtime":
@@ -146,7 +151,8 @@ def _summary(scenario: Scenario, site: Any, link: Any, plant: Any) -> dict[str, 
             "late": plant.late if plant.pace != "stepped" else 0, "behind": plant.behind,
             "round_ns": link.round_ns, "read_ns": plant.read_ns, "write_ns": plant.write_ns,
             "busy_s": plant.busy_s,
-            "sse": sse.tolist(), "sse_total": total, "y": site.Y.tolist(),
+            "sse": sse.tolist(), "sse_total": total, "estimated": estimated,
+            "y": site.Y.tolist(), "y_estimated": site.Y_estimated.tolist(),
             "u": site.U.tolist(), "active": site.active_log,
             "events": [[e.k, e.kind, e.controller, e.detail] for e in site.events]}
 

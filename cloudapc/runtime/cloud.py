@@ -16,6 +16,7 @@ copy of it is the site's.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -189,11 +190,19 @@ class CloudLoop:
         self.advance_shadows(k, answers, pause)
         return self.move(k, answers.get(self.active))
 
+    def checked(self, rep: SiteReport) -> list[float]:
+        """The outputs a report says the plant had: a simulation's truth, else the checked
+        readings (NaN where the site stood its estimate in: no figure counts an estimate)."""
+        if rep.truth_y is not None:
+            return list(rep.truth_y)
+        return [math.nan if s.name in rep.faulty else v
+                for s, v in zip(self.model.outputs, rep.y, strict=True)]
+
     def first(self, rep: SiteReport) -> None:
         """The run's first report: the outputs it starts from; the oracle where the site knows
         the truth (a simulation)."""
         sc = self.scenario
-        self.Y[rep.k] = rep.truth_y if rep.truth_y is not None else rep.y
+        self.Y[rep.k] = self.checked(rep)
         self.u_applied = list(rep.u_prev)
         if (self.compete and self.replays and sc.selector.oracle and rep.truth_x is not None
                 and rep.k == 0):
@@ -231,7 +240,7 @@ class CloudLoop:
         self.site_faulty = a.faulty
         self.u_applied = list(rep.u_prev)
         self.U[k] = rep.u_prev
-        self.Y[k + 1] = rep.truth_y if rep.truth_y is not None else rep.y
+        self.Y[k + 1] = self.checked(rep)
         self.active_log.append(a.controller)
         if not self.pause:
             self.judge_sample(k)

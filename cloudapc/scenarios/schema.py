@@ -135,6 +135,11 @@ class SiteSettings(BaseModel):
     clear_samples: int = Field(
         default=5, ge=1, description="samples a faulty signal must pass every check before the "
         "fault counts as cleared")
+    estimate_samples: int = Field(
+        default=10, ge=0, description="samples the local PI may act on the site's estimate of "
+        "an output it cannot read or trust; past them, and at once while the plant cannot be "
+        "read at all, the site holds the last checked move until the readings are back, and "
+        "the local PI starts again from them (docs/faults.md)")
 
 
 FaultKind = Literal["sensor-nan", "sensor-stuck", "sensor-spike", "link-loss", "actuator-stuck"]

@@ -81,18 +81,24 @@ class SiteLoop:
         self.pi = LocalPI()
         self.pi.init(spec if spec is not None else plant_spec(model, sc.W_e, sc.W_u))
         self.bounds = output_bounds(model)
-        self.output_names = {s.name for s in model.outputs}
+        self.model_output_names = [s.name for s in model.outputs]
+        self.output_names = set(self.model_output_names)
         self.active = initial
         self.pending = initial == LOCAL_PI_NAME  # the local PI back-initialises at its first
         self.u_applied = model.u_nominal.tolist() if u0 is None else list(u0)
         self.link_down = self.link_was_down = False
         self.d_sound = True  # the measured disturbance reads as numbers
+        self.unreadable = False  # no output of the plant read as a number this sample
+        self.holding = False  # the last checked move held: see must_hold
         self.acted: Acted | None = None  # the last sample's, for the next report
         self.seen: Reading | None = None
         self.obs: Observation | None = None
         # the site's own record of the run: the outputs (true, where a simulation says; else
         # as checked), the inputs applied, who drove each sample, and every event of the site
         self.Y = np.full((self.N + 1, model.n_y), np.nan)
+        #: a real plant's outputs where the site estimated them (NaN where read and trusted):
+        #: kept apart, for no figure of the run counts an estimate as the plant
+        self.Y_estimated = np.full((self.N + 1, model.n_y), np.nan)
         self.U = np.full((self.N, model.n_u), np.nan)
         self.active_log: list[str] = []
         self.events: list[Event] = []
@@ -111,9 +117,10 @@ class SiteLoop:
         N = self.N
         self.link_down = self.link.down(N)
         sensed = self.plant.sense(N)
-        y = self.monitor.sensors(sensed.y, self.u_applied, self.tracker.d).y
+        seen = self.monitor.sensors(sensed.y, self.u_applied, self.tracker.d)
+        y = seen.y
         truth = _finite(self.plant.truth())
-        self.Y[N] = y if truth is None else truth.y
+        self.record_outputs(N, seen, truth)
         report = SiteReport(N, tuple(y), self.monitor.faulty, tuple(self.u_applied), None,
                             self.link_down, None if truth is None else tuple(truth.x),
                             None if truth is None else tuple(truth.y), (), self.acted)
@@ -130,6 +137,7 @@ class SiteLoop:
             self.pi.constraints(limits)
         events: list[Event] = []
         sensed = self.plant.sense(k)
+        self.unreadable = not any(math.isfinite(v) for v in sensed.y)
         mon = self.monitor
         seen = (mon.first(sensed.y) if k == 0 else
                 mon.sensors(sensed.y, self.u_applied, self.tracker.d))
@@ -147,7 +155,7 @@ class SiteLoop:
         truth = _finite(self.plant.truth())
         if truth is None:  # a real plant: a hard bound is watched on the checked readings
             self.bound_check(events, k, seen.y)
-        self.Y[k] = seen.y if truth is None else truth.y
+        self.record_outputs(k, seen, truth)
         d = self.disturbance(events, k, sensed.d)
         self.events.extend(events)
         self.tracker.sense(k, seen.y, self.u_applied, bool(seen.faulty & self.output_names),
@@ -162,6 +170,15 @@ class SiteLoop:
                             self.acted)
         self.acted = None
         return report
+
+    def record_outputs(self, k: int, seen: Reading, truth: Truth | None) -> None:
+        """The site's record of the outputs at ``k``: a simulation's truth; on a real plant
+        the checked readings, and apart from them the estimates that stood in."""
+        if truth is not None:
+            self.Y[k] = truth.y
+            return
+        for j, name in enumerate(self.model_output_names):
+            (self.Y_estimated if name in seen.faulty else self.Y)[k, j] = seen.y[j]
 
     def disturbance(self, events: list[Event], k: int, d: Sequence[float] | None
                     ) -> list[float] | None:
@@ -192,17 +209,20 @@ class SiteLoop:
         events: list[Event] = []
         if move is not None and not self.follow(k, move.controller, events):
             move = None
+        hold = self.must_hold(k, events)
         mode = "observe" if self.active != LOCAL_PI_NAME else (
             "handover" if self.pending else "step")
-        self.pending = False
-        local = self.local_pi(k, obs, mode, None)
+        local = None
+        if not hold:  # held, the local PI is left as it was: it never follows an estimate
+            self.pending = False
+            local = self.local_pi(k, obs, mode, None)
         real = local if self.active == LOCAL_PI_NAME else (
             move.u if move is not None else None)
         why, fallback = self.fallback_reason(seen, move)
         if why is not None:
-            real = self.fall_back(k, obs, why, events)
-        if real is None:  # the local PI itself failed: hold the input, the safest move there is
-            real = self.u_applied
+            real = self.fall_back(k, obs, why, events, step=not hold)
+        if hold or real is None:  # held, or the local PI itself failed: the input stays put,
+            real = self.u_applied  # the safest move there is
         applied, clamped = self.safety.clamp(real, self.u_applied)
         if clamped:
             self.event(events, k, "clamp", self.active, f"{list(real)} -> {applied}",
@@ -292,10 +312,38 @@ class SiteLoop:
             self.event(events, k, "fault", LOCAL_PI_NAME, why, verdict,
                        active=self.active == LOCAL_PI_NAME)
 
-    def fall_back(self, k: int, obs: Observation, why: str, events: list[Event]
-                  ) -> list[float] | None:
+    def fall_back(self, k: int, obs: Observation, why: str, events: list[Event],
+                  step: bool = True) -> list[float] | None:
         """The plant goes to the local PI within this sample, back-initialised from the applied
-        input; its move (None if it failed)."""
+        input; its move (None if it failed, or with ``step`` False: the move is held, and the
+        local PI takes over once the readings are back)."""
         self.event(events, k, "fallback", LOCAL_PI_NAME, why, active=True)
         self.active = LOCAL_PI_NAME
+        if not step:
+            self.pending = True
+            return None
+        self.pending = False
         return self.local_pi(k, obs, "handover", events)
+
+    def must_hold(self, k: int, events: list[Event]) -> bool:
+        """Whether the site holds the last checked move over ``k``: while the plant cannot be
+        read at all (nothing can be written to it either), and once an output's estimate has
+        stood in for more than ``estimate_samples`` (an open-loop estimate drifts with the
+        plant/model mismatch: a controller acting on it drove the plant, not the process).
+        Said once when it starts and once when it ends; on the readings' return the local PI
+        starts again from them (a handover: bumpless from the real outputs and the held move)."""
+        age = max(self.monitor.estimated)
+        stale = age > self.scenario.site.estimate_samples
+        hold = self.unreadable or stale
+        if hold and not self.holding:
+            why = ("the plant cannot be read" if self.unreadable else
+                   f"an output has been estimated for {age} samples")
+            self.event(events, k, "site-fault", "site", f"{why}: the last checked move is "
+                       f"held until the readings are back")
+        elif self.holding and not hold:
+            self.event(events, k, "fault-cleared", "site", "readings back and checked: the "
+                       "local PI starts again from them")
+            if self.active == LOCAL_PI_NAME:
+                self.pending = True
+        self.holding = hold
+        return hold

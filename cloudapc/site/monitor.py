@@ -22,7 +22,11 @@ is over); a lasting offset, when the reading has moved as the model moves it for
 ``LASTING x clear_samples`` samples (the open-loop estimate drifts with the plant/model mismatch:
 by then a consistent reading is the better guess). Every other fault clears when the reading has
 behaved like the process for ``clear_samples`` samples (finite, in range, moving from its
-previous reading as the model moves it, and for a stuck sensor moving at all). Actuators: the
+previous reading as the model moves it, and for a stuck sensor moving at all), but for a
+reading that was missing (``non-finite``): it is trusted again as soon as two fresh readings
+agree with each other as the model moves the process (the estimate that stood in for it may
+have drifted far: nothing fresher is to be had). How long each output has stood on the
+estimate is counted (:attr:`SiteMonitor.estimated`), for the site to bound. Actuators: the
 position read back must match the command (``actuator``). docs/faults.md.
 """
 
@@ -95,6 +99,8 @@ class SiteMonitor:
         self.motion: list[float] = [0.0] * model.n_y  # the motion the model predicted last
         self.act_cause: dict[int, str] = {}
         self.act_passed: dict[int, int] = {}
+        #: samples each output has stood on the estimate, in a row (0: read and trusted)
+        self.estimated: list[int] = [0] * model.n_y
 
     @property
     def faulty(self) -> frozenset[str]:
@@ -147,7 +153,9 @@ class SiteMonitor:
                 self.consistent[j] = self.consistent[j] + 1 if sound else 0
             else:
                 self.passed[j] = self.passed[j] + 1 if sound else 0
-            if (self.passed[j] >= self.clear_samples
+            # a reading back from missing: the first fresh one it agrees with is its proof
+            need = 1 if self.cause[j] == "non-finite" else self.clear_samples
+            if (self.passed[j] >= need
                     or self.consistent[j] >= LASTING * self.clear_samples):
                 del self.cause[j], self.passed[j], self.consistent[j]
                 cleared.append(self.names[j])
@@ -156,6 +164,7 @@ class SiteMonitor:
                 y.append(p)
         for j, i in enumerate(self.out):
             self.x[i] = y[j]
+            self.estimated[j] = self.estimated[j] + 1 if j in self.cause else 0
         self.raw2, self.raw = self.raw, list(z)
         self.motion = motion
         return Reading(y=y, faulty=self.faulty, found=found, cleared=cleared)

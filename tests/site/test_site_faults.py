@@ -197,9 +197,12 @@ def test_the_monitor_names_each_check() -> None:
     y0 = m.x_nominal.tolist()
     assert mon.first(y0).found == []
     assert [f.check for f in mon.sensors([math.nan, 1.4], u, d).found] == ["non-finite"]
-    for _ in range(2):  # back from NaN: the first reading tells nothing, then two must pass
-        assert mon.sensors([10.0, 1.4], u, d).faulty == {"v"}
+    # back from NaN: the first reading tells nothing; the next, agreeing with it, clears it
+    # (not clear_samples of them: the estimate that stood in may have drifted far)
+    assert mon.sensors([10.0, 1.4], u, d).faulty == {"v"}
+    assert mon.estimated == [2, 0]
     assert mon.sensors([10.0, 1.4], u, d).cleared == ["v"]
+    assert mon.estimated == [0, 0]
     assert [f.check for f in mon.sensors([30.0, 1.4], u, d).found] == ["range"]
     mon = SiteMonitor(m, tolerance=0.05, clear_samples=2)
     mon.first(y0)

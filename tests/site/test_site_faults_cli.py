@@ -30,7 +30,7 @@ def test_compete_reports_and_records_a_sensor_fault(tmp_path: Path) -> None:
     data = json.loads(report.read_text())
     assert data["fallback"] == [[0.6, 1.0]]
     assert data["alone"] == {}
-    assert data["platform"]["site_faults"] == 1
+    assert data["platform"]["site_faults"] == 2  # the NaN, and the move held past 10 samples
     assert data["disturbance"] == "measured"
     kinds = [e["kind"] for e in data["events"]]
     assert {"site-fault", "fallback", "fault-cleared", "handover"} <= set(kinds)
@@ -41,8 +41,11 @@ def test_compete_reports_and_records_a_sensor_fault(tmp_path: Path) -> None:
     with Ledger(ledger, readonly=True) as led:
         rows = led.rows("SELECT kind, controller, detail, while_active FROM events "
                         "WHERE kind IN ('site-fault', 'fault-cleared', 'fallback') ORDER BY seq")
-        assert [r["kind"] for r in rows] == ["site-fault", "fallback", "fault-cleared"]
+        assert [r["kind"] for r in rows] == ["site-fault", "fallback", "site-fault",
+                                             "fault-cleared", "fault-cleared"]
         assert rows[0]["detail"].startswith("non-finite on rho")
+        assert "the last checked move is held" in rows[2]["detail"]
+        assert "the local PI starts again from them" in rows[4]["detail"]
         verification, missing = led.verify()
         assert verification.ok and not missing
         # the vendor that was driving is not blamed for the site's fault

@@ -45,7 +45,7 @@ from cloudapc.model import PlantModel, output_bounds, rk4_step
 from cloudapc.model.spec import plant_spec
 from cloudapc.protocol import ConstraintsUpdate, Observation, PlantSpec
 from cloudapc.scenarios.schema import SECONDS
-from cloudapc.selector import shadow_move, shadow_observation
+from cloudapc.selector import ShadowCopy
 from cloudapc.site import LOCAL_PI_NAME, LocalPI, SafetyLayer
 from cloudapc.wire import Mode, Tick
 
@@ -258,58 +258,25 @@ class Harness:
         r = r or (lambda k: m.x_nominal[self.out].tolist())
         d = d or (lambda k: m.d_nominal.tolist())
         safety = SafetyLayer(self.u_min.tolist(), self.u_max.tolist(), self.du_max.tolist())
-        shadow = None if alone else _ShadowLoop(m, safety, x, u)
         trace = Trace(np.empty((n + 1, m.n_y)), np.empty((n, m.n_u)),
                       np.full((n, m.n_u), np.nan), np.full((n, m.n_u), np.nan),
                       np.asarray(u, dtype=float), np.full((n + 1, m.n_y), np.nan))
-        trace.y[0] = self.y_of(x)
-        if shadow is not None:
-            trace.shadow_y[0] = trace.y[0]
-        clock = _Idle(session)
+        run = _Experiment(self, session, safety, trace, x, u, alone)
         for i in range(n):
-            k = k0 + i
             if constraints_at and i in constraints_at:
                 c = constraints_at[i]
-                safety.u_min, safety.u_max = list(c.u_min), list(c.u_max)
-                safety.du_max = list(c.du_max)
+                safety.set_limits(c)
                 fault = session.constraints(c, PATIENCE)
                 if fault is not None:
                     trace.verdicts.append((i, "crash", fault))
                     break
             mode: Mode = (modes(i) if modes is not None else "observe" if i < observe_first
                           else "handover" if i == observe_first else "step")
-            r_i = tuple(r(i))
-            real = Observation(k=k, t=k * m.dt, y=tuple(self.y_of(x)), r=r_i, u_prev=tuple(u))
             if pauses is not None and pauses(i) > 0:
                 time.sleep(pauses(i))
-            clock.before(trace, i > 0)
-            t0 = time.perf_counter()
-            session.submit(Tick(k=k, shadow=None if shadow is None else
-                                shadow.observation(k, r_i), real=real, mode=mode), PATIENCE)
-            res = session.collect()
-            trace.round_trip_s.append(time.perf_counter() - t0)
-            clock.after()
-            if res.cpu_ns is not None:
-                trace.cpu_s.append(res.cpu_ns / 1e9)
-            if res.verdict is not None:
-                trace.verdicts.append((i, res.verdict, res.detail))
+            if not run.sample(i, k0 + i, mode, tuple(r(i)), list(d(i)), list(r(i + 1))):
                 break
-            d_i = list(d(i))
-            if shadow is not None:
-                shadow.advance(res.shadow_u, d_i, list(r(i + 1)))
-                trace.shadow_y[i + 1] = shadow.y
-            if res.shadow_u is not None:
-                trace.shadow[i] = res.shadow_u
-            if mode != "observe":
-                if res.u is None:
-                    trace.verdicts.append((i, "protocol", f"no real move in {mode}"))
-                    break
-                trace.raw[i] = res.u
-                u, _ = safety.clamp(res.u, u)
-            x = rk4_step(self.plant, x, u, d_i, m.dt)
-            trace.u[i] = u
-            trace.y[i + 1] = self.y_of(x)
-        trace.shadow_violations = 0 if shadow is None else shadow.acc.violations
+        trace.shadow_violations = 0 if run.shadow is None else run.shadow_acc.violations
         limits = (np.asarray(safety.u_min), np.asarray(safety.u_max), np.asarray(safety.du_max))
         self._ended(session, k0 + len(trace.round_trip_s), trace, limits)
         return trace
@@ -331,26 +298,58 @@ class Harness:
             trace.shadow_y = trace.shadow_y[:last + 1]
 
 
-class _ShadowLoop:
-    """The controller's shadow loop in one experiment: the selector's copy of the plant (the
-    nominal model), advanced with its shadow moves by the competition's own code."""
+class _Experiment:
+    """One closed-loop experiment's state: the real plant (its state and the input applied to
+    it) and the controller's shadow loop on the nominal model, which starts where the plant
+    does (as a competition's shadow copies start where the plant does) and advances with its
+    shadow moves by the competition's own code (none: ``alone``)."""
 
-    def __init__(self, model: PlantModel, safety: SafetyLayer, x: list[float],
-                 u: list[float]) -> None:
-        self.model, self.safety = model, safety
-        self.x, self.u = list(x), list(u)
-        self.out = list(model.output_states)
-        self.bounds = output_bounds(model)
-        self.acc = IndexAccumulator((1.0,) * model.n_y, (0.0,) * model.n_u)
-        self.y = [self.x[i] for i in self.out]
+    def __init__(self, harness: Harness, session: Session, safety: SafetyLayer, trace: Trace,
+                 x: list[float], u: list[float], alone: bool) -> None:
+        self.h, self.session, self.safety, self.trace = harness, session, safety, trace
+        self.x, self.u = x, u
+        m = harness.model
+        self.shadow = None if alone else ShadowCopy(m, x, u, output_bounds(m))
+        self.shadow_acc = IndexAccumulator((1.0,) * m.n_y, (0.0,) * m.n_u)
+        trace.y[0] = harness.y_of(x)
+        if self.shadow is not None:
+            trace.shadow_y[0] = trace.y[0]
+        self.clock = _Idle(session)
 
-    def observation(self, k: int, r: tuple[float, ...]) -> Observation:
-        return shadow_observation(k, k * self.model.dt, self.x, self.u, r, self.out)
-
-    def advance(self, move: Sequence[float] | None, d: list[float], r_next: list[float]
-                ) -> None:
-        self.x, self.u, self.y = shadow_move(self.model, self.safety, self.acc, self.x,
-                                             self.u, move, d, r_next, self.bounds)
+    def sample(self, i: int, k: int, mode: Mode, r: tuple[float, ...], d: list[float],
+               r_next: list[float]) -> bool:
+        """Sample ``i`` of the experiment (``k`` of the session); False: a verdict ends it."""
+        h, trace, shadow, m = self.h, self.trace, self.shadow, self.h.model
+        real = Observation(k=k, t=k * m.dt, y=tuple(h.y_of(self.x)), r=r,
+                           u_prev=tuple(self.u))
+        self.clock.before(trace, i > 0)
+        t0 = time.perf_counter()
+        self.session.submit(Tick(k=k, shadow=None if shadow is None else
+                                 shadow.observation(k, k * m.dt, r), real=real, mode=mode),
+                            PATIENCE)
+        res = self.session.collect()
+        trace.round_trip_s.append(time.perf_counter() - t0)
+        self.clock.after()
+        if res.cpu_ns is not None:
+            trace.cpu_s.append(res.cpu_ns / 1e9)
+        if res.verdict is not None:
+            trace.verdicts.append((i, res.verdict, res.detail))
+            return False
+        if shadow is not None:
+            trace.shadow_y[i + 1] = shadow.advance(res.shadow_u, d, r_next, self.safety,
+                                                   self.shadow_acc)
+        if res.shadow_u is not None:
+            trace.shadow[i] = res.shadow_u
+        if mode != "observe":
+            if res.u is None:
+                trace.verdicts.append((i, "protocol", f"no real move in {mode}"))
+                return False
+            trace.raw[i] = res.u
+            self.u, _ = self.safety.clamp(res.u, self.u)
+        self.x = rk4_step(h.plant, self.x, self.u, d, m.dt)
+        trace.u[i] = self.u
+        trace.y[i + 1] = h.y_of(self.x)
+        return True
 
 
 def sandbox_cpu_ns(session: Session) -> int | None:

@@ -21,7 +21,7 @@ import numpy as np
 
 from cloudapc.indices import IndexAccumulator
 from cloudapc.ledger import Ledger, RatingBook
-from cloudapc.market import Session, TickResult
+from cloudapc.market import Session
 from cloudapc.market.signing import Verdict
 from cloudapc.predict.trace import PredictionPlan
 from cloudapc.runtime import (
@@ -30,14 +30,16 @@ from cloudapc.runtime import (
     close_sessions,
     hosting_for,
     open_session_groups,
-    output_bounds,
     policy_of,
     scenario_spec,
-    shadow_move,
     tick_budget,
 )
+from cloudapc.runtime.arbiter import Scorer
+from cloudapc.runtime.pool import ControllerPool
+from cloudapc.runtime.recorder import EventLog
+from cloudapc.runtime.shadows import ShadowBank
 from cloudapc.scenarios import Scenario
-from cloudapc.selector import Score, score, select, shadow_observation
+from cloudapc.selector import Score, select
 from cloudapc.site import LOCAL_PI_NAME, SafetyLayer
 from cloudapc.wire import Tick
 
@@ -127,88 +129,80 @@ def simulate(plan: PredictionPlan, sessions: Sequence[Session],
     changes them.
     """
     started = time.perf_counter()
-    scenario = plan.scenario
-    model = scenario.model
-    names = [s.name for s in sessions]
-    if LOCAL_PI_NAME not in names:
-        raise ValueError("the local PI must be among the sessions: it is the fallback")
-    policy = policy_of(scenario)
+    sc = plan.scenario
+    model = sc.model
+    N, Ne, dt = sc.n_samples, sc.horizon_samples, model.dt
+    # the competition's parts: a prediction's controllers are never restarted
+    pool = ControllerPool(sessions, scenario_spec(sc), tick_budget(sc), 0, EventLog(dt))
+    names = pool.names
     ratings = ratings if ratings is not None else RatingBook()
     rating = {n: None if n == LOCAL_PI_NAME else ratings.rating(n) for n in names}
-    infos = {s.name: s.info for s in sessions}
-    N, Ne, dt = scenario.n_samples, scenario.horizon_samples, model.dt
-    horizon_hours = Ne * scenario.sample_hours
-    d = scenario.disturbance_samples()
-    r = scenario.setpoint_samples()
+    scorer = Scorer(policy_of(sc), {s.name: s.info for s in sessions},
+                    Ne * sc.sample_hours, rating.__getitem__)
+    bank = ShadowBank(sc, names)  # every controller's loop on the nominal model
+    d, r = sc.disturbance_samples(), sc.setpoint_samples()
     safety = SafetyLayer(model.u_min.tolist(), model.u_max.tolist(), model.du_max.tolist())
-    out = list(model.output_states)
-    bounds = output_bounds(model)
-    budget = tick_budget(scenario)
-
-    x = {n: model.x_nominal.tolist() for n in names}
-    u = {n: model.u_nominal.tolist() for n in names}
-    Y = {n: np.empty((N + 1, model.n_y)) for n in names}
-    U = {n: np.empty((N, model.n_u)) for n in names}
-    for n in names:
-        Y[n][0] = [x[n][i] for i in out]
-    acc = {n: IndexAccumulator(scenario.W_e, scenario.W_u, scenario.Psi) for n in names}
-    whole = {n: IndexAccumulator(scenario.W_e, scenario.W_u, scenario.Psi) for n in names}
+    acc = {n: IndexAccumulator(sc.W_e, sc.W_u, sc.Psi) for n in names}
+    whole = {n: IndexAccumulator(sc.W_e, sc.W_u, sc.Psi) for n in names}
     faults: dict[str, tuple[float, str]] = {}
     horizons: list[PredictedHorizon] = []
-
     for k in range(N):
-        t = k * dt
-        r_k = tuple(r[k].tolist())
-        r_next = r[k + 1].tolist()
-        d_k = d[k].tolist()
-        live = [s for s in sessions if s.name not in faults]
-        for s in live:  # every tick goes out before any answer is awaited
-            obs = shadow_observation(k, t, x[s.name], u[s.name], r_k, out)
-            s.submit(Tick.model_construct(k=k, shadow=obs, real=obs, mode="observe"), budget)
-        answers: dict[str, TickResult] = {s.name: s.collect() for s in live}
-        for s in live:
-            res = answers[s.name]
+        t, r_k = k * dt, tuple(r[k].tolist())
+        ticks = {}
+        for n in names:
+            if n not in faults:  # its own simulated observation is its real one: it observes
+                obs = bank.observation(n, k, t, r_k)
+                ticks[n] = Tick.model_construct(k=k, shadow=obs, real=obs, mode="observe")
+        answers = pool.tick(ticks)
+        for n, res in answers.items():
             if res.verdict is not None:
-                acc[s.name].faults.append(f"{res.verdict}: {res.detail}")
-                faults[s.name] = (t, f"{res.verdict}: {res.detail}")
-                s.stop()
-        for n in names:  # the very step of a competition's shadow loop
-            got = answers.get(n)  # none: out after a fault, the input is held
-            x[n], u[n], Y[n][k + 1] = shadow_move(model, safety, acc[n], x[n], u[n],
-                                                  got.shadow_u if got is not None else None,
-                                                  d_k, r_next, bounds)
-            U[n][k] = u[n]
-
+                acc[n].faults.append(f"{res.verdict}: {res.detail}")
+                faults[n] = (t, f"{res.verdict}: {res.detail}")
+                pool.exclude(n)  # out for the trace (the local PI too): its input is held
+        bank.advance(k, answers, False, safety, acc, r[k + 1].tolist(), d[k].tolist())
         if (k + 1) % Ne == 0:
-            h = (k + 1) // Ne - 1
-            scores = {}
-            for n in names:
-                a = acc[n]
-                if n in faults and not a.faults:
-                    a.faults.append(f"out since its fault at t = {faults[n][0]:.3f}")
-                scores[n] = score(n, a, infos[n].price, horizon_hours, policy, rating[n],
-                                  infos[n].currency)
-                _add(whole[n], a)
-                a.reset()
-            winner = select(scores, NO_INCUMBENT, LOCAL_PI_NAME, policy).winner
-            horizons.append(PredictedHorizon(index=h, start=h * scenario.horizon_h,
-                                             end=(h + 1) * scenario.horizon_h, scores=scores,
-                                             winner=winner))
+            horizons.append(_horizon(plan, (k + 1) // Ne - 1, scorer, acc, whole, faults))
         if progress is not None:
             progress(k + 1)
+    return _ranked(plan, pool, scorer, whole, horizons, faults, bank, started)
 
-    trace_hours = N * scenario.sample_hours
-    totals = {n: score(n, whole[n], infos[n].price, trace_hours, policy, rating[n],
-                       infos[n].currency) for n in names}
+
+def _horizon(plan: PredictionPlan, h: int, scorer: Scorer, acc: dict[str, IndexAccumulator],
+             whole: dict[str, IndexAccumulator], faults: dict[str, tuple[float, str]]
+             ) -> PredictedHorizon:
+    """Horizon ``h`` scored, its best eligible chosen, its sums added to the whole trace's."""
+    scores = {}
+    for n, a in acc.items():
+        if n in faults and not a.faults:
+            a.faults.append(f"out since its fault at t = {faults[n][0]:.3f}")
+        scores[n] = scorer(n, a)
+        _add(whole[n], a)
+        a.reset()
+    winner = select(scores, NO_INCUMBENT, LOCAL_PI_NAME, scorer.policy).winner
+    hz = plan.scenario.horizon_h
+    return PredictedHorizon(index=h, start=h * hz, end=(h + 1) * hz, scores=scores,
+                            winner=winner)
+
+
+def _ranked(plan: PredictionPlan, pool: ControllerPool, scorer: Scorer,
+            whole: dict[str, IndexAccumulator], horizons: list[PredictedHorizon],
+            faults: dict[str, tuple[float, str]], bank: ShadowBank, started: float
+            ) -> Prediction:
+    """The whole trace's ranking (stable: the local PI first among equals)."""
+    sc, names = plan.scenario, pool.names
+    trace_hours = sc.n_samples * sc.sample_hours
+    totals = {n: scorer(n, whole[n], hours=trace_hours) for n in names}
     won = {n: sum(h.winner == n for h in horizons) for n in names}
-    order = sorted(names, key=lambda n: _rank_key(totals[n]))  # stable: the local PI first
-    hosting = {s.name: s.hosting for s in sessions}
+    order = sorted(names, key=lambda n: _rank_key(totals[n]))
+    infos = scorer.infos
     ranking = [Ranked(rank=i + 1, controller=n, score=totals[n], price=infos[n].price,
-                      currency=infos[n].currency, rating=rating[n], horizons_won=won[n],
-                      hosting=hosting[n]) for i, n in enumerate(order)]
-    selected = select(totals, NO_INCUMBENT, LOCAL_PI_NAME, policy).winner
+                      currency=infos[n].currency, rating=scorer.rating(n),
+                      horizons_won=won[n], hosting=pool.by_name[n].hosting)
+               for i, n in enumerate(order)]
+    selected = select(totals, NO_INCUMBENT, LOCAL_PI_NAME, scorer.policy).winner
     return Prediction(plan=plan, ranking=ranking, horizons=horizons, selected=selected,
-                      t=np.arange(N + 1) * dt, r=r, d=d, y=Y, u=U, faults=faults,
+                      t=np.arange(sc.n_samples + 1) * sc.model.dt, r=sc.setpoint_samples(),
+                      d=sc.disturbance_samples(), y=bank.Y, u=bank.U, faults=faults,
                       wall_s=time.perf_counter() - started)
 
 

@@ -5,7 +5,8 @@ competition with its admission and ledger (``competition``)."""
 
 from cloudapc.model import output_bounds
 from cloudapc.records import Event, HorizonRecord, OracleRecord
-from cloudapc.runtime.cloud import CloudLoop, policy_of
+from cloudapc.runtime.arbiter import policy_of
+from cloudapc.runtime.cloud import CloudLoop
 from cloudapc.runtime.competition import (
     Admitted,
     Competition,

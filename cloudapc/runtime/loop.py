@@ -49,9 +49,10 @@ def run(
     sc = scenario
     cloud = CloudLoop(sc, sessions, initial, compete, recorder, ratings, spec)
     if plant is None:
-        plant = simulated(sc.model, sc.true_plant, cloud.d, sc.disturbance_measured, sc.faults)
+        plant = simulated(sc.model, sc.true_plant, sc.disturbance_samples(),
+                          sc.disturbance_measured, sc.faults)
     site = SiteLoop(sc, plant, InProcessLink(cloud, sc.model, sc.faults), initial,
-                    cloud.spec)
+                    cloud.pool.spec)
     for k in range(sc.n_samples):
         site.sample(k)
         if progress is not None:

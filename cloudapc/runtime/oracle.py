@@ -26,8 +26,9 @@ from cloudapc.indices import IndexAccumulator
 from cloudapc.market import Budget, Session
 from cloudapc.model import PlantModel, output_bounds
 from cloudapc.records import OracleRecord
+from cloudapc.runtime.pool import fan_out
 from cloudapc.scenarios import Scenario
-from cloudapc.selector import Policy, Score, beats, score, select, shadow_move, shadow_observation
+from cloudapc.selector import Policy, Score, ShadowCopy, beats, score, select
 from cloudapc.site import LOCAL_PI_NAME, SafetyLayer
 from cloudapc.wire import Mode, Tick
 
@@ -61,7 +62,6 @@ class Oracle:
         self.scenario, self.plant, self.policy, self.budget = scenario, true_plant, policy, budget
         self.d, self.r = d, r
         self.bounds = output_bounds(true_plant)
-        self.out = list(true_plant.output_states)
         self.start: _Start | None = None
         self.missing: dict[str, str] = {}
 
@@ -109,40 +109,36 @@ class Oracle:
 
     def _run(self, st: _Start, running: list[Session]) -> dict[str, IndexAccumulator]:
         """The horizon, a sample at a time, every copy ticked before any answer is awaited."""
-        sc, budget = self.scenario, self.budget
+        sc, budget, dt = self.scenario, self.budget, self.plant.dt
         safety = SafetyLayer(*(list(v) for v in st.limits))
-        W = (sc.W_e, sc.W_u, sc.Psi)
-        accs = {s.name: IndexAccumulator(*W) for s in running}
-        x = {s.name: list(st.x) for s in running}
-        u = {s.name: list(st.u) for s in running}
+        accs = {s.name: IndexAccumulator(sc.W_e, sc.W_u, sc.Psi) for s in running}
+        copies = {s.name: ShadowCopy(self.plant, st.x, st.u, self.bounds) for s in running}
         ticking = list(running)
-        dt = self.plant.dt
         for k in range(st.k, st.k + sc.horizon_samples):
             limits = sc.limits_from(k)
             if limits is not None:
-                safety.u_min, safety.u_max = list(limits.u_min), list(limits.u_max)
-                safety.du_max = list(limits.du_max)
+                safety.set_limits(limits)
                 for s in list(ticking):
                     fault = s.constraints(limits, budget)
                     if fault is not None:
                         accs[s.name].faults.append(f"crash: {fault}")
                         ticking.remove(s)
             r = tuple(self.r[k].tolist())
+            ticks = {}
             for s in ticking:
                 mode: Mode = ("step" if k > st.k or (s.name == st.active and not st.handover)
                               else "handover")
-                obs = shadow_observation(k, k * dt, x[s.name], u[s.name], r, self.out)
-                s.submit(Tick(k=k, shadow=None, real=obs, mode=mode), budget)
+                obs = copies[s.name].observation(k, k * dt, r)
+                ticks[s] = Tick(k=k, shadow=None, real=obs, mode=mode)
+            answers = fan_out(ticks, budget)
             d, r_next = self.d[k].tolist(), self.r[k + 1].tolist()
             for s in list(ticking):
-                res = s.collect()
+                res = answers[s.name]
                 if res.verdict is not None:
                     accs[s.name].faults.append(f"{res.verdict}: {res.detail}")
                     ticking.remove(s)
                     continue
-                x[s.name], u[s.name], _ = shadow_move(self.plant, safety, accs[s.name],
-                                                      x[s.name], u[s.name], res.u, d, r_next,
-                                                      self.bounds)
+                copies[s.name].advance(res.u, d, r_next, safety, accs[s.name])
         return accs
 
     def _record(self, st: _Start, scores: dict[str, Score], missing: dict[str, str],

@@ -130,7 +130,7 @@ class CloudService:
             loop = CloudLoop(sc, sessions, initial, compete, recorder, book, spec,
                              start=hello.k, oracle=hello.pace == "stepped")
             if hello.k > 0:  # the site has its local PI in control since it lost the link
-                loop.resume_under_local_pi()
+                loop.arbiter.resume_under_local_pi(loop.start)
         except BaseException:
             close_sessions(sessions)
             raise
@@ -150,7 +150,7 @@ class CloudService:
                 raise Refused(f"a report for sample {rep.k}, this run wants {run.next_k}")
             a = rep.acted
             if rep.k > loop.start and (a is None or a.k != rep.k - 1
-                                       or a.controller not in loop.by_name):
+                                       or not loop.knows(a.controller)):
                 raise Refused(f"a report for sample {rep.k} that does not say what the site "
                               f"did over sample {rep.k - 1} with a controller of this run")
             if len(rep.y) != loop.model.n_y or len(rep.u_prev) != loop.model.n_u:
@@ -184,7 +184,7 @@ class CloudService:
             return
         with run.lock:
             try:
-                run.loop.settle()
+                run.loop.recorder.settle()
             except Exception as exc:  # the ledger could not take it: the run cannot go on
                 with self.lock:
                     self.end(run, "failed", f"the ledger: {type(exc).__name__}: {exc}")

@@ -20,7 +20,7 @@ from cloudapc.model import output_bounds
 from cloudapc.observer import DisturbanceTracker
 from cloudapc.protocol import Observation
 from cloudapc.scenarios import Scenario
-from cloudapc.selector import Clamp, shadow_move, shadow_observation
+from cloudapc.selector import Clamp, ShadowCopy
 
 
 class ShadowBank:
@@ -32,13 +32,14 @@ class ShadowBank:
         N = sc.n_samples
         self.names = set(names)
         self.out = list(model.output_states)
-        self.bounds = output_bounds(model)
-        self.x = {n: model.x_nominal.tolist() for n in self.names}
-        self.u = {n: model.u_nominal.tolist() for n in self.names}
+        bounds = output_bounds(model)
+        #: every controller's copy of the plant, from the nominal point
+        self.copies = {n: ShadowCopy(model, model.x_nominal.tolist(), model.u_nominal.tolist(),
+                                     bounds) for n in self.names}
         self.Y = {n: np.empty((N + 1, model.n_y)) for n in self.names}
         self.U = {n: np.empty((N, model.n_u)) for n in self.names}
         for n in self.names:
-            self.Y[n][0] = [self.x[n][i] for i in self.out]
+            self.Y[n][0] = self.copies[n].y
         self.D = np.empty((N, model.n_d))  # the disturbance that drove them
         calibrate = sc.selector.calibrate and bool(model.uncertain_gains)
         self.tracker = DisturbanceTracker(model, model.uncertain_gains if calibrate else (),
@@ -71,10 +72,10 @@ class ShadowBank:
         """The site's checked reading ``y`` at ``k``: every copy set to it when a resync is due,
         the disturbance tracked (``DisturbanceTracker.sense``), the model recalibrated."""
         if self.resync_due and not sensor_fault:  # every shadow copy set to the measured plant
-            for n in self.names:
+            for c in self.copies.values():
                 for j, i in enumerate(self.out):
-                    self.x[n][i] = y[j]
-                self.u[n] = list(u_applied)
+                    c.x[i] = y[j]
+                c.u = list(u_applied)
         self.resync_due = False
         self.tracker.sense(k, y, u_applied, sensor_fault, site_fault, measured)
         obs = self.tracker.observer
@@ -84,20 +85,22 @@ class ShadowBank:
 
     def observation(self, name: str, k: int, t: float, r: tuple[float, ...]) -> Observation:
         """What ``name``'s shadow loop sees at ``k``."""
-        return shadow_observation(k, t, self.x[name], self.u[name], r, self.out)
+        return self.copies[name].observation(k, t, r)
 
     def advance(self, k: int, answers: Mapping[str, TickResult], pause: bool, safety: Clamp,
-                accs: Mapping[str, IndexAccumulator], r_next: list[float]) -> None:
+                accs: Mapping[str, IndexAccumulator], r_next: list[float],
+                d: list[float] | None = None) -> None:
         """Each copy over sample ``k`` with its controller's shadow move (none: excluded or
         faulted, the input is held), scored into ``accs``; held, and not scored, while the site
-        pauses scoring."""
-        self.D[k] = self.d
-        for name in self.names:
+        pauses scoring. ``d``: the disturbance over it where it is known in advance (a
+        prediction's trace), else as tracked."""
+        d = self.d if d is None else d
+        self.D[k] = d
+        for name, c in self.copies.items():
             if pause:
                 self.Y[name][k + 1] = self.Y[name][k]
             else:
                 got = answers.get(name)
-                self.x[name], self.u[name], self.Y[name][k + 1] = shadow_move(
-                    self.shadow_model, safety, accs[name], self.x[name], self.u[name],
-                    got.shadow_u if got is not None else None, self.d, r_next, self.bounds)
-            self.U[name][k] = self.u[name]
+                self.Y[name][k + 1] = c.advance(got.shadow_u if got is not None else None, d,
+                                                r_next, safety, accs[name], self.shadow_model)
+            self.U[name][k] = c.u

@@ -5,9 +5,9 @@ the site uses them too, and imports nothing of the selector.)"""
 
 from cloudapc.selector.judge import Judgement, RealRecord, flagged
 from cloudapc.selector.policy import Decision, Policy, Score, beats, score, select
-from cloudapc.selector.shadow import Clamp, shadow_move, shadow_observation
+from cloudapc.selector.shadow import Clamp, ShadowCopy, shadow_move, shadow_observation
 
 __all__ = [
     "Clamp", "Decision", "Judgement", "Policy", "RealRecord", "Score", "beats",
-    "flagged", "score", "select", "shadow_move", "shadow_observation",
+    "ShadowCopy", "flagged", "score", "select", "shadow_move", "shadow_observation",
 ]

@@ -55,3 +55,36 @@ def shadow_move(model: PlantModel, safety: Clamp, acc: IndexAccumulator, x: list
         acc.outside(y_next, *bounds)
     acc.add(r_next, y_next, du)
     return x_next, applied, y_next
+
+
+class ShadowCopy:
+    """One controller's copy of the plant in its shadow loop: the copy's state and the input it
+    applied last, handed to the controller (:meth:`observation`) and advanced with its answer
+    (:meth:`advance`). The competition's shadows, the oracle's replay on the true plant, the
+    predictive selection and the kit's bench each hold their copies as these."""
+
+    __slots__ = ("model", "x", "u", "out", "bounds")
+
+    def __init__(self, model: PlantModel, x: Sequence[float], u: Sequence[float],
+                 bounds: tuple[list[float], list[float]]) -> None:
+        """``bounds``: the outputs' hard bounds (``cloudapc.model.output_bounds``)."""
+        self.model = model
+        self.x, self.u = list(x), list(u)
+        self.out = list(model.output_states)
+        self.bounds = bounds
+
+    @property
+    def y(self) -> list[float]:
+        return [self.x[i] for i in self.out]
+
+    def observation(self, k: int, t: float, r: tuple[float, ...]) -> Observation:
+        return shadow_observation(k, t, self.x, self.u, r, self.out)
+
+    def advance(self, move: Sequence[float] | None, d: list[float], r_next: list[float],
+                safety: Clamp, acc: IndexAccumulator, model: PlantModel | None = None
+                ) -> list[float]:
+        """One sample with ``move`` (:func:`shadow_move`; on ``model`` where the selector's
+        model has changed since, a calibrated one); the next outputs."""
+        self.x, self.u, y = shadow_move(self.model if model is None else model, safety, acc,
+                                        self.x, self.u, move, d, r_next, self.bounds)
+        return y

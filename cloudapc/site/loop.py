@@ -132,8 +132,7 @@ class SiteLoop:
         """Read and check the plant at ``k`` (docs/faults.md); the report for the cloud."""
         limits = self.scenario.limits_from(k)
         if limits is not None:  # the site enforces them; the local PI plans within them
-            self.safety.u_min, self.safety.u_max = list(limits.u_min), list(limits.u_max)
-            self.safety.du_max = list(limits.du_max)
+            self.safety.set_limits(limits)
             self.pi.constraints(limits)
         events: list[Event] = []
         sensed = self.plant.sense(k)

@@ -6,9 +6,21 @@ import math
 import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 #: Relative slack on the bounds, so that a move computed exactly at a limit is not a clamp.
 TOLERANCE = 1e-9
+
+
+class Limits(Protocol):
+    """MV limits as the site sets them (``cloudapc.protocol.ConstraintsUpdate``)."""
+
+    @property
+    def u_min(self) -> Sequence[float]: ...
+    @property
+    def u_max(self) -> Sequence[float]: ...
+    @property
+    def du_max(self) -> Sequence[float]: ...
 
 
 @dataclass(slots=True)
@@ -18,6 +30,12 @@ class SafetyLayer:
     u_min: list[float]
     u_max: list[float]
     du_max: list[float]
+
+    def set_limits(self, limits: Limits) -> None:
+        """New MV limits from now on (the site's; every copy of the safety layer takes the
+        same)."""
+        self.u_min, self.u_max = list(limits.u_min), list(limits.u_max)
+        self.du_max = list(limits.du_max)
 
     def valid(self, u: Sequence[float] | None) -> str | None:
         """None if ``u`` is a usable move; otherwise why not (a fault of the controller)."""

@@ -14,6 +14,7 @@ if TYPE_CHECKING:  # the cloud's horizon records name them; the site, which shar
 EventKind = Literal[
     "handover", "handover-held", "fault", "fallback", "restart", "retired", "clamp",
     "output-bound", "underperformed", "constraints", "site-fault", "fault-cleared", "unscored",
+    "late",
 ]
 
 

@@ -40,7 +40,7 @@ SLOW_FIXTURES = frozenset({
     "case_study", "setpoint_changes",              # tests/conftest.py
     "kit_runs",                                    # tests/conformance/conftest.py
     "hostile_run", "probed", "write_run", "read_run",  # tests/sandbox/test_sandbox_hostile.py
-    "fresh",                                       # tests/test_golden.py
+    "fresh",                                       # tests/runtime/test_runtime_golden.py
     "both",                                        # tests/scaling/test_scaling_invariance.py
     "calibrated",                                  # tests/selector/test_selector_calibration.py
     "two_hours",                                   # tests/site/conftest.py
@@ -51,7 +51,7 @@ SLOW_FIXTURES = frozenset({
 #: was loaded by other work (about 3 s and more on a quiet one); mostly a ``compete`` or the
 #: conformance kit in a subprocess. Re-measure with ``pytest -p no:xdist --durations=60``.
 SLOW_TESTS = (
-    "tests/test_cli.py::",
+    "tests/cli/test_cli_compete.py::",
     "tests/sandbox/",
     "tests/market/test_market_admission.py::",
     "tests/market/test_market_pip_install.py::",
@@ -77,11 +77,12 @@ SLOW_TESTS = (
     "tests/stability/test_stability_guard.py::test_the_case_study_is_admitted_with_the_",
     "tests/site/test_site_faults_cli.py::",
     "tests/site/test_site_faults.py::test_the_dwell_time_holds_a_handover_back",
-    "tests/test_runtime.py::test_constraint_changes_reach_every_controller_and_the_safety_",
-    "tests/test_oracle.py::",
+    "tests/runtime/test_runtime_competition.py::test_constraint_changes_reach_every_controller_and_the_safety_",
+    "tests/runtime/test_runtime_oracle.py::",
     "tests/site/test_site_opcua.py::",  # each starts an OPC UA plant server (10-20 s loaded)
     "tests/site/test_site_and_cloud.py::",  # real processes, some in real time: 10 s to 2 min
     "tests/site/test_site_outage.py::",  # real time, 75 s
+    "tests/plant/test_plant_server.py::",  # each starts an OPC UA plant server
 )
 
 #: Folders whose tests share a costly session fixture across files (the conformance kit's
@@ -97,7 +98,8 @@ SHARED_GROUPS = {"tests/conformance/": "conformance",
                  # and in real time a sample is 0.1 s: seen 1 late in 500 when they overlapped)
                  "tests/site/test_site_opcua.py": "case-study",
                  "tests/site/test_site_and_cloud.py": "case-study",
-                 "tests/site/test_site_outage.py": "case-study"}
+                 "tests/site/test_site_outage.py": "case-study",
+                 "tests/plant/": "case-study"}
 
 
 @pytest.hookimpl(tryfirst=True)  # before ``-m`` deselects
@@ -109,7 +111,7 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
         path = nodeid.split("::", 1)[0]
         group = next((g for prefix, g in SHARED_GROUPS.items() if path.startswith(prefix)), path)
         if SLOW_FIXTURES.intersection(item.fixturenames) & {"case_study", "setpoint_changes"}:
-            group = "case-study"  # tests/test_runtime.py and tests/scenarios/ share them
+            group = "case-study"  # tests/runtime/ and tests/scenarios/ share them
         item.add_marker(pytest.mark.xdist_group(group))
 
 

@@ -6,11 +6,11 @@ import argparse
 import asyncio
 import gc
 import ipaddress
-import logging
 import math
 import sys
 
 from cloudapc.cli.common import CliError, Subparsers
+from cloudapc.cli.errors import log_to_stderr
 from cloudapc.scenarios import load_scenario
 
 
@@ -34,9 +34,7 @@ def cmd_plant_serve(args: argparse.Namespace) -> int:
     from cloudapc.plant.server import PlantServer
 
     scenario = load_scenario(args.scenario)
-    logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
-                        format="plant serve: %(message)s")
-    logging.getLogger("asyncua").setLevel(logging.CRITICAL)  # its own lines are per request
+    log_to_stderr("plant serve")  # asyncua's own lines (per request) only with --verbose
     pace = "stepped" if args.stepped else "realtime"
     try:
         server = PlantServer(scenario, args.host, args.port, pace,

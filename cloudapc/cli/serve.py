@@ -4,15 +4,14 @@
 from __future__ import annotations
 
 import argparse
-import logging
 import signal
-import sys
 import threading
 from pathlib import Path
 from typing import Any
 
 from cloudapc.cli.common import CliError, Subparsers, open_ledger, split_names
 from cloudapc.cli.compete import sandbox_settings
+from cloudapc.cli.errors import log_to_stderr
 from cloudapc.link.certs import CLOUD_NAME, Identity, LinkKeyError, identity_in, site_name
 from cloudapc.scenarios import load_scenario
 
@@ -39,8 +38,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         except LinkKeyError as exc:
             raise CliError(str(exc)) from None
     me = _identity(args.keys, CLOUD_NAME)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
-                        stream=sys.stderr, format="serve: %(message)s")
+    log_to_stderr("serve", args.verbose)
     ledger = open_ledger(args)
     hosting = Hosting(in_process=args.in_process, sandbox=sandbox_settings(args, scenario))
     done = threading.Event()

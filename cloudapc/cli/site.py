@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import gc
 import json
-import logging
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -21,7 +20,7 @@ import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from cloudapc.cli.errors import CliError, Subparsers
+from cloudapc.cli.errors import CliError, Subparsers, log_to_stderr
 from cloudapc.indices import sse_per_output
 from cloudapc.link.certs import Identity, LinkKeyError, identity_in, site_name
 from cloudapc.link.channel import LinkDown, SiteLink
@@ -53,14 +52,14 @@ def cmd_site(args: argparse.Namespace) -> int:
         me = _identity(args.keys, site_name(args.name))
     except LinkKeyError as exc:
         raise CliError(str(exc)) from None
-    logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
-                        format=f"site {args.name}: %(message)s")
+    log_to_stderr(f"site {args.name}", args.verbose)
     plant = _plant(args, scenario)
     deadline = args.deadline if args.deadline is not None else (
         30.0 if plant.pace == "stepped" else 0.5 * plant.period_s)
     pace: Literal["stepped", "realtime"] = "stepped" if plant.pace == "stepped" else "realtime"
     link = RemoteLink(SiteLink(args.cloud, me, args.name, scenario.name, alone=args.alone,
-                               pace=pace), deadline, args.redial)
+                               pace=pace), deadline, args.redial, last_k=scenario.n_samples,
+                      end_wait_s=min(30.0, args.connect_timeout))
     try:
         link.connect(0, args.connect_timeout)
     except LinkDown as exc:
@@ -91,6 +90,11 @@ def cmd_site(args: argparse.Namespace) -> int:
     err.print(summary["line"])
     if args.out:
         Path(args.out).write_text(json.dumps(summary, indent=1), encoding="utf-8")
+    if site.pace.alarms:  # the run was not kept in real time: not a clean run
+        err.print(f"site: the run was not kept in real time: {len(site.pace.late)} of "
+                  f"{scenario.n_samples} samples began late, the pace alarm raised "
+                  f"{site.pace.alarms} times (a slower --speed, or a faster machine)")
+        return PACE_LOST
     return 0
 
 
@@ -122,6 +126,10 @@ def _plant(args: argparse.Namespace, scenario: Scenario) -> Any:
                                model, measured, args.redial)
 
 
+#: the site's exit status for a run it could not keep in real time (the pace alarm)
+PACE_LOST = 3
+
+
 def _summary(scenario: Scenario, site: Any, link: Any, plant: Any) -> dict[str, Any]:
     """The site's own record of the run: SSE on the plant, who drove it, what happened, and
     what each sample cost (the link's round trips, the plant's reads and writes). The SSE
@@ -140,15 +148,18 @@ def _summary(scenario: Scenario, site: Any, link: Any, plant: Any) -> dict[str, 
             + f"; {kinds.count('fallback')} fallbacks, {link.losses} link losses")
     if plant.pace == "realtime":
         line += (f"; real time, {plant.period_s:g} s a sample: {plant.late} samples the plant "
-                 f"got no move in, {len(plant.behind)} the site found it past")
+                 f"got no move in, {len(plant.behind)} the site found it past, the pace alarm "
+                 f"raised {site.pace.alarms} times")
     elif plant.pace == "site":
         unread = getattr(plant, "unread", [])
         line += (f"; the site's clock, {plant.period_s:g} s a sample: {len(plant.behind)} "
-                 f"begun a sample late; the plant could not be read in {len(unread)} samples "
+                 f"begun a sample late (the pace alarm raised {site.pace.alarms} times); the "
+                 f"plant could not be read in {len(unread)} samples "
                  f"({getattr(plant, 'losses', 0)} losses), nothing written in them")
     return {"line": line, "pace": plant.pace, "period_s": plant.period_s,
             "unread": getattr(plant, "unread", []),
             "late": plant.late if plant.pace != "stepped" else 0, "behind": plant.behind,
+            "pace_alarms": site.pace.alarms, "kept_pace": not site.pace.alarms,
             "round_ns": link.round_ns, "read_ns": plant.read_ns, "write_ns": plant.write_ns,
             "busy_s": plant.busy_s,
             "sse": sse.tolist(), "sse_total": total, "estimated": estimated,
@@ -195,6 +206,8 @@ def add_arguments(s: argparse.ArgumentParser) -> None:
                    help="seconds between redials of the cloud, and of a mapped plant, after "
                         "it was lost (default 1)")
     s.add_argument("--out", metavar="FILE", help="write the site's record of the run as JSON")
+    s.add_argument("--verbose", action="store_true",
+                   help="log the site's notes and the libraries' own lines (asyncua, websockets)")
     s.set_defaults(func=cmd_site)
 
 

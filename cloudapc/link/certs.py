@@ -187,3 +187,17 @@ def identity_in(folder: Path, cn: str) -> Identity:
             raise LinkKeyError(f"{path} is missing: make it with `cloudapc-market link issue "
                                f"--dir {folder}` (the authority's folder)")
     return me
+
+
+def tls_refusal(reason: str, me: str, peer: str) -> str | None:
+    """What a failed TLS handshake's ``reason`` (``ssl.SSLError.reason``) says, seen by ``me``
+    talking to ``peer`` (``"site tank"``, ``"the cloud"``), in words a person can act on: whose
+    certificate was refused, and by whom; None where it is not about a certificate."""
+    if "ALERT" in reason:  # the peer sent an alert: it refused our certificate
+        return (f"{peer} refused the certificate of {me} in the TLS handshake ({reason}): "
+                f"it trusts only certificates its operator's authority issued "
+                f"(`cloudapc-market link issue`)")
+    if "CERTIFICATE_VERIFY_FAILED" in reason:
+        return (f"{me} refused the certificate of {peer} in the TLS handshake ({reason}): "
+                f"the authority in {me}'s keys folder (ca.pem) did not issue it")
+    return None

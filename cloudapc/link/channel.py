@@ -20,6 +20,8 @@ is small, pure Python and well kept.
 from __future__ import annotations
 
 import logging
+import ssl
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Literal
@@ -28,7 +30,7 @@ from pydantic import ValidationError
 from websockets.exceptions import ConnectionClosed, InvalidHandshake
 from websockets.sync.client import ClientConnection, connect
 
-from cloudapc.link.certs import Identity, site_context, site_name
+from cloudapc.link.certs import Identity, site_context, site_name, tls_refusal
 from cloudapc.link.messages import Hello, Move, Numbering, Refused, Report, Welcome, parse
 from cloudapc.records import CloudMove, SiteReport
 
@@ -59,13 +61,15 @@ class SiteLink:
     keys ``me``."""
 
     def __init__(self, url: str, me: Identity, site: str, scenario: str,
-                 open_timeout_s: float = 10.0, alone: str | None = None,
+                 open_timeout_s: float = 20.0, alone: str | None = None,
                  pace: Literal["stepped", "realtime"] = "stepped") -> None:
         self.url, self.me, self.site, self.scenario = url, me, site, scenario
         self.open_timeout_s, self.alone, self.pace = open_timeout_s, alone, pace
         self.conn: ClientConnection | None = None
         self.seq = Numbering()
         self.refused = Refusals()
+        self.lock = threading.Lock()  # over conn: a dial in the background may end any time
+        self.dials = 0  # bumped by give_up: a dial whose ticket is older is not used
 
     @property
     def up(self) -> bool:
@@ -73,32 +77,80 @@ class SiteLink:
 
     def dial(self, k: int) -> int:
         """Connect and say hello, the next report being for sample ``k``; the sample the cloud
-        wants reported next (``k``, or an earlier one it missed). LinkDown if the cloud cannot
-        be reached or refuses this site."""
+        wants reported next (``k``, or an earlier one it missed). The whole dial, the cloud's
+        welcome included, takes at most ``open_timeout_s``. LinkDown if the cloud cannot be
+        reached in that time or refuses this site, or if the dial was given up meanwhile
+        (:meth:`give_up`: its connection is closed, never used)."""
         site_name(self.site)  # a name a certificate can carry
-        self.close()  # a new connection replaces the old one
+        with self.lock:
+            self.close()  # a new connection replaces the old one
+            ticket = self.dials
         if not self.url.startswith("wss://"):
             raise LinkDown(f"cloud address {self.url}: the link is TLS only (wss://host:port)")
+        end = time.monotonic() + self.open_timeout_s
         try:
             conn = connect(self.url, ssl=site_context(self.me), open_timeout=self.open_timeout_s,
                            max_size=MAX_MESSAGE, compression=None, proxy=None,
                            legacy=True)  # the site redials by itself, with its own pace
         except (OSError, InvalidHandshake, TimeoutError, ConnectionClosed, ValueError) as exc:
-            raise LinkDown(f"cannot reach the cloud at {self.url}: {exc}") from None
-        self.seq = Numbering()
+            raise LinkDown(f"cannot reach the cloud at {self.url}: {self._why(exc)}") from None
+        seq = Numbering()
         try:
             conn.send(Hello(site=self.site, scenario=self.scenario, k=k, alone=self.alone,
                             pace=self.pace).model_dump_json())
-            welcome = parse(conn.recv(timeout=self.open_timeout_s))
+            welcome = parse(conn.recv(timeout=max(0.0, end - time.monotonic())))
             if not isinstance(welcome, Welcome) or welcome.k > k:
                 raise Refused(f"a {welcome.kind} message where a welcome for sample {k} or "
                               f"before was due")
-        except (ConnectionClosed, TimeoutError, Refused) as exc:
+        except TimeoutError:
             conn.close()
-            raise LinkDown(f"the cloud at {self.url} did not welcome this site: "
-                           f"{exc or type(exc).__name__}") from None
-        self.conn = conn
+            raise LinkDown(f"the cloud at {self.url} did not welcome this site within "
+                           f"{self.open_timeout_s:g} s") from None
+        except ConnectionClosed as exc:
+            conn.close()
+            said = exc.rcvd.reason if exc.rcvd is not None and exc.rcvd.reason else None
+            raise LinkDown(f"the cloud at {self.url} turned site {self.site} away: {said}"
+                           if said else f"the cloud at {self.url} did not welcome site "
+                           f"{self.site}: {self._why(exc)}") from None
+        except Refused as exc:
+            conn.close()
+            raise LinkDown(f"the cloud at {self.url} did not welcome site {self.site}: "
+                           f"{exc}") from None
+        with self.lock:
+            if ticket != self.dials:  # given up while it dialled: another dial has the link
+                conn.close()
+                raise LinkDown(f"a dial to {self.url} given up (it took over "
+                               f"{self.open_timeout_s:g} s)")
+            self.conn, self.seq = conn, seq
         return welcome.k
+
+    def _why(self, exc: BaseException) -> str:
+        """Why a connection failed, in words a person can act on: a certificate refused, and
+        by whom, where TLS says so; a connection the cloud closed right after the handshake
+        (how TLS 1.3 mostly shows a client certificate refused: the alert is seldom read)."""
+        chain: list[BaseException] = []
+        e: BaseException | None = exc
+        while e is not None and len(chain) < 8:
+            chain.append(e)
+            e = e.__cause__ or e.__context__
+        for e in chain:
+            if isinstance(e, ssl.SSLError):
+                said = tls_refusal(str(e.reason or e), f"site {self.site}", "the cloud")
+                if said is not None:
+                    return said
+        if any(isinstance(e, (EOFError, ssl.SSLZeroReturnError, ssl.SSLEOFError))
+               for e in chain[1:]):
+            return (f"the cloud closed the connection right after the TLS handshake: it "
+                    f"refused the certificate of site {self.site} (check that the operator's "
+                    f"authority issued it, `cloudapc-market link issue --site {self.site}`), "
+                    f"or it is no cloudapc cloud")
+        return str(exc) or type(exc).__name__
+
+    def give_up(self) -> None:
+        """The dial under way, if any, is given up: whatever it gets is closed, not used (a
+        dial hung past its time, in a thread that cannot be stopped)."""
+        with self.lock:
+            self.dials += 1
 
     def send(self, report: SiteReport) -> bool:
         """Send ``report`` without waiting for its move (a sample the cloud missed); False

@@ -12,7 +12,7 @@ from typing import Protocol
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.server import Server, ServerConnection, serve
 
-from cloudapc.link.certs import Identity, cloud_context, peer_name
+from cloudapc.link.certs import Identity, cloud_context, peer_name, tls_refusal
 from cloudapc.link.channel import MAX_MESSAGE, Refusals, log
 from cloudapc.link.messages import Hello, Move, Numbering, Refused, Report, Welcome, parse
 from cloudapc.records import CloudMove
@@ -32,7 +32,9 @@ def _logging_handshakes(ctx: ssl.SSLContext, refused: Refusals) -> ssl.SSLContex
                 except OSError:
                     who = "a peer"
                 reason = getattr(exc, "reason", None) or str(exc) or type(exc).__name__
-                refused.refuse(who, f"TLS handshake failed: {reason}")
+                said = tls_refusal(str(reason), "the cloud", f"the site at {who}"
+                                   if who != "a peer" else "a site")
+                refused.refuse(who, f"TLS handshake failed: {said or reason}")
                 raise
 
     ctx.sslsocket_class = Socket

@@ -3,9 +3,12 @@ connection of ``channel.py`` kept up, its reports kept until the cloud answers t
 
 The site never waits for the link. The first connection is made before the run starts (a run
 begins with the cloud); after a loss the site dials again in the background, once every
-``redial_s``, while its local PI keeps the plant. Every report is kept until a move for it (or
-a later sample) arrives: when the link is back, the cloud says where it stopped and the site
-sends what it missed first (a cloud that restarted has lost its run and wants none of them).
+``redial_s``, while its local PI keeps the plant. A dial takes at most its link's
+``open_timeout_s``, the cloud's welcome included; one that is still under way past that (hung
+where no timeout reaches) is given up, whatever it gets closed unused, and the next one starts.
+Every report is kept until a move for it (or a later sample) arrives: when the link is back,
+the cloud says where it stopped and the site sends what it missed first (a cloud that restarted
+has lost its run and wants none of them).
 """
 
 from __future__ import annotations
@@ -22,16 +25,21 @@ log = logging.getLogger("cloudapc.link")
 
 
 class RemoteLink:
-    """``link``, with a watchdog ``deadline_s`` for each sample's move."""
+    """``link``, with a watchdog ``deadline_s`` for each sample's move. ``last_k``: the run's
+    last report (after its last sample), whose answer is the cloud's word that the run is over:
+    waited for up to ``end_wait_s``, for no sample is lived meanwhile."""
 
-    def __init__(self, link: SiteLink, deadline_s: float, redial_s: float = 1.0) -> None:
+    def __init__(self, link: SiteLink, deadline_s: float, redial_s: float = 1.0,
+                 last_k: int | None = None, end_wait_s: float = 30.0) -> None:
         self.link, self.deadline_s, self.redial_s = link, deadline_s, redial_s
+        self.last_k, self.end_wait_s = last_k, end_wait_s
         self.up = False
         self.kept: list[SiteReport] = []  # not yet answered by the cloud
         self.sent = 0  # how many of them went out on this connection
         self.dialer: threading.Thread | None = None
         self.welcomed: int | None = None  # a background dial got through: the sample wanted
-        self.last_dial = -float("inf")
+        self.last_dial = -float("inf")  # when the last dial started
+        self.given_up = 0  # dials given up past their time
         self.why = ""  # why the link is down, the last time it was
         self.losses = 0
         self.round_ns: list[int] = []  # each sample's report-to-move round trip
@@ -61,8 +69,14 @@ class RemoteLink:
         if self.up:
             return False
         now = time.monotonic()
-        if (self.dialer is None or not self.dialer.is_alive()) and (
-                now - self.last_dial >= self.redial_s):
+        dialling = self.dialer is not None and self.dialer.is_alive()
+        if dialling and now - self.last_dial > self.link.open_timeout_s + self.redial_s:
+            self.link.give_up()  # hung past its own timeouts: the next dial starts now
+            self.given_up += 1
+            dialling = False
+            log.warning("site: a dial to the cloud still under way after %.3g s given up; "
+                        "dialling again", now - self.last_dial)
+        if not dialling and now - self.last_dial >= self.redial_s:
             self.last_dial = now
             self.dialer = threading.Thread(target=self._dial, args=(k,), daemon=True,
                                            name="cloudapc-site-dial")
@@ -72,7 +86,7 @@ class RemoteLink:
     def _dial(self, k: int) -> None:
         try:
             self.welcomed = self.link.dial(k)
-        except LinkDown as exc:
+        except LinkDown as exc:  # a dial given up ends here too, its connection closed
             self.why = str(exc)
 
     def exchange(self, report: SiteReport) -> CloudMove | None:
@@ -85,7 +99,9 @@ class RemoteLink:
                 self.sent += 1
             self.sent += 1
             t0 = time.perf_counter_ns()
-            move = self.link.exchange(report, self.deadline_s)
+            deadline = self.deadline_s if report.k != self.last_k else max(self.deadline_s,
+                                                                            self.end_wait_s)
+            move = self.link.exchange(report, deadline)
             if move is not None:
                 self.round_ns.append(time.perf_counter_ns() - t0)
         except LinkDown as exc:

@@ -52,6 +52,7 @@ class SiteRun:
     recorder: RunRecorder | None
     next_k: int
     lock: threading.Lock = field(default_factory=threading.Lock)
+    over: bool = False  # its last report answered: the run ends once the answer is out
 
 
 class CloudService:
@@ -165,16 +166,7 @@ class CloudService:
             run.next_k = rep.k + 1
             if rep.k < loop.N:
                 return move
-            try:
-                result = loop.result()  # the last horizon into the ledger
-            except Exception as exc:
-                with self.lock:
-                    self.end(run, "failed", f"{type(exc).__name__}: {exc}")
-                raise
-            with self.lock:
-                self.end(run, "finished", result=result)
-            if self.finished is not None:
-                self.finished(site, result)
+            run.over = True  # the run's end is a message: the ledger's record waits for it
             return CloudMove(rep.k, loop.active, None, "the run is over")
 
     def settle(self, site: str) -> None:
@@ -184,10 +176,18 @@ class CloudService:
             return
         with run.lock:
             try:
-                run.loop.recorder.settle()
+                if not run.over:
+                    run.loop.recorder.settle()
+                    return
+                result = run.loop.result()  # the last horizon into the ledger
             except Exception as exc:  # the ledger could not take it: the run cannot go on
                 with self.lock:
                     self.end(run, "failed", f"the ledger: {type(exc).__name__}: {exc}")
+                return
+            with self.lock:
+                self.end(run, "finished", result=result)
+        if self.finished is not None:
+            self.finished(site, result)
 
     def end(self, run: SiteRun, status: str, why: str = "",
             result: RunResult | None = None) -> None:

@@ -135,6 +135,10 @@ class SiteSettings(BaseModel):
     clear_samples: int = Field(
         default=5, ge=1, description="samples a faulty signal must pass every check before the "
         "fault counts as cleared")
+    late_share: Number = Field(
+        default=0.1, gt=0, le=1, description="share of a horizon's samples the site may begin "
+        "late (behind a plant in real time) within the last horizon's worth before the pace "
+        "alarm hands the plant to the local PI (docs/faults.md, \"Pace\")")
     estimate_samples: int = Field(
         default=10, ge=0, description="samples the local PI may act on the site's estimate of "
         "an output it cannot read or trust; past them, and at once while the plant cannot be "

@@ -31,6 +31,7 @@ from cloudapc.scenarios import Scenario
 from cloudapc.site.gateway import PlantGateway, Truth
 from cloudapc.site.local_pi import LOCAL_PI_NAME, LocalPI
 from cloudapc.site.monitor import Reading, SiteMonitor
+from cloudapc.site.pace import PACE, PaceWatch
 from cloudapc.site.safety import SafetyLayer
 
 log = logging.getLogger("cloudapc.site")
@@ -78,6 +79,7 @@ class SiteLoop:
         calibrate = sc.selector.calibrate and bool(model.uncertain_gains)
         self.tracker = DisturbanceTracker(model, model.uncertain_gains if calibrate else (),
                                           sc.disturbance_measured)
+        self.pace = PaceWatch(plant, sc.horizon_samples, sc.site.late_share)
         self.pi = LocalPI()
         self.pi.init(spec if spec is not None else plant_spec(model, sc.W_e, sc.W_u))
         self.bounds = output_bounds(model)
@@ -121,7 +123,7 @@ class SiteLoop:
         y = seen.y
         truth = _finite(self.plant.truth())
         self.record_outputs(N, seen, truth)
-        report = SiteReport(N, tuple(y), self.monitor.faulty, tuple(self.u_applied), None,
+        report = SiteReport(N, tuple(y), self.faulty, tuple(self.u_applied), None,
                             self.link_down, None if truth is None else tuple(truth.x),
                             None if truth is None else tuple(truth.y), (), self.acted)
         self.link.exchange(report)
@@ -136,6 +138,7 @@ class SiteLoop:
             self.pi.constraints(limits)
         events: list[Event] = []
         sensed = self.plant.sense(k)
+        self.keep_pace(events, k)
         self.unreadable = not any(math.isfinite(v) for v in sensed.y)
         mon = self.monitor
         seen = (mon.first(sensed.y) if k == 0 else
@@ -148,8 +151,8 @@ class SiteLoop:
         self.link_down = self.link.down(k)
         if self.link_down != self.link_was_down:
             self.event(events, k, "site-fault" if self.link_down else "fault-cleared", "site",
-                       "link to the cloud lost: no answer within the sample (watchdog)"
-                       if self.link_down else "link to the cloud back")
+                       "link to the cloud lost: the local PI keeps the plant, the site dials "
+                       "again" if self.link_down else "link to the cloud back")
             self.link_was_down = self.link_down
         truth = _finite(self.plant.truth())
         if truth is None:  # a real plant: a hard bound is watched on the checked readings
@@ -162,13 +165,32 @@ class SiteLoop:
         self.seen = seen
         self.obs = Observation(k=k, t=k * self.dt, y=tuple(seen.y), r=tuple(self.r[k].tolist()),
                                u_prev=tuple(self.u_applied))
-        report = SiteReport(k, tuple(seen.y), seen.faulty, tuple(self.u_applied),
+        report = SiteReport(k, tuple(seen.y), self.faulty, tuple(self.u_applied),
                             None if d is None else tuple(d), self.link_down,
                             None if truth is None else tuple(truth.x),
                             None if truth is None else tuple(truth.y), tuple(events),
                             self.acted)
         self.acted = None
         return report
+
+    @property
+    def faulty(self) -> frozenset[str]:
+        """The signals the site holds faulty, and ``pace`` while the pace alarm stands."""
+        faulty = self.monitor.faulty
+        return faulty | {PACE} if self.pace.alarm else faulty
+
+    def keep_pace(self, events: list[Event], k: int) -> None:
+        """Each sample the site began late, an event; the pace alarm raised or cleared."""
+        late, turned = self.pace.sample(k)
+        for j in late:
+            self.event(events, k, "late", "site", f"sample {j} began late: the site is behind "
+                       f"the plant's clock")
+        if turned is True:
+            self.event(events, k, "site-fault", "site", f"pace: {self.pace.text()}: the local "
+                       f"PI keeps the plant until the site keeps pace")
+        elif turned is False:
+            self.event(events, k, "fault-cleared", "site", f"pace: {self.pace.window} samples "
+                       f"in a row on time")
 
     def record_outputs(self, k: int, seen: Reading, truth: Truth | None) -> None:
         """The site's record of the outputs at ``k``: a simulation's truth; on a real plant
@@ -217,7 +239,7 @@ class SiteLoop:
             local = self.local_pi(k, obs, mode, None)
         real = local if self.active == LOCAL_PI_NAME else (
             move.u if move is not None else None)
-        why, fallback = self.fallback_reason(seen, move)
+        why, fallback = self.fallback_reason(k, seen, move)
         if why is not None:
             real = self.fall_back(k, obs, why, events, step=not hold)
         if hold or real is None:  # held, or the local PI itself failed: the input stays put,
@@ -241,8 +263,7 @@ class SiteLoop:
         self.U[k] = moved
         self.active_log.append(self.active)
         self.events.extend(events)
-        self.acted = Acted(k, self.active, fallback, clamped, self.monitor.faulty,
-                           tuple(events))
+        self.acted = Acted(k, self.active, fallback, clamped, self.faulty, tuple(events))
 
     def follow(self, k: int, controller: str, events: list[Event]) -> bool:
         """The cloud's choice of controller: the local PI at once, a vendor only at a
@@ -260,7 +281,7 @@ class SiteLoop:
         self.active = controller
         return True
 
-    def fallback_reason(self, seen: Reading, move: CloudMove | None
+    def fallback_reason(self, k: int, seen: Reading, move: CloudMove | None
                         ) -> tuple[str | None, Literal["site", "vendor"] | None]:
         """Why the local PI must take the plant from a vendor now, and for whose fault."""
         active = self.active
@@ -270,9 +291,14 @@ class SiteLoop:
             vendors = move is not None and move.u is not None
             return (f"site fault on {', '.join(sorted(seen.faulty))}",
                     "site" if vendors or self.link_down else "vendor")
+        if self.pace.alarm:
+            return f"pace: {self.pace.text()}", "site"
         if self.link_down:
-            return f"watchdog: no move from {active} (link to the cloud lost)", "site"
+            return f"link to the cloud lost: no move from {active}", "site"
         if move is None:
+            if self.link.down(k):  # it dropped while the site waited for the move
+                return f"link to the cloud lost while the site waited for {active}'s move", \
+                    "site"
             return f"watchdog: no move from {active} by the deadline", "site"
         if move.fallback is not None:
             return move.fallback, "vendor"

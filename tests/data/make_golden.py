@@ -1,7 +1,7 @@
 """Regenerate the golden closed-loop trajectories: ``python tests/data/make_golden.py``.
 
 Run it only after a change that is meant to alter the controllers' behaviour, and say why in the
-commit; ``tests/test_golden.py`` fails on any other change of a trajectory.
+commit; ``tests/runtime/test_runtime_golden.py`` fails on any other change of a trajectory.
 """
 
 from __future__ import annotations

@@ -111,16 +111,24 @@ def test_a_key_another_authority_signed_is_refused_at_the_handshake(
     stranger = keys["stranger"]
     site = SiteLink(_url(cloud), Identity(stranger.cert, stranger.key, keys["tank"].ca),
                     "tank", "case-study", open_timeout_s=5)
-    with pytest.raises(LinkDown, match="cannot reach the cloud"):
+    with pytest.raises(LinkDown, match=r"cannot reach the cloud at wss://127.0.0.1:\d+: the "
+                                       r"cloud (refused the certificate of site tank in the TLS "
+                                       r"handshake \(TLSV1_ALERT_\w+\)|closed the connection "
+                                       r"right after the TLS handshake: it refused the "
+                                       r"certificate of site tank)"):
         site.dial(0)
     for _ in range(50):  # the cloud's handshake thread logs as the connection drops
         if cloud.refused.reasons:
             break
         time.sleep(0.02)
     (why,) = cloud.refused.reasons
-    assert why.startswith("127.0.0.1: refused: TLS handshake failed: CERTIFICATE_VERIFY_FAILED")
+    assert why.startswith("127.0.0.1: refused: TLS handshake failed: the cloud refused the "
+                          "certificate of the site at 127.0.0.1 in the TLS handshake "
+                          "(CERTIFICATE_VERIFY_FAILED): the authority in the cloud's keys "
+                          "folder (ca.pem) did not issue it"), why
     # and the other way round: a site that does not trust the operator never talks to the cloud
-    with pytest.raises(LinkDown, match="certificate verify failed"):
+    with pytest.raises(LinkDown, match=r"site tank refused the certificate of the cloud in the "
+                                       r"TLS handshake \(CERTIFICATE_VERIFY_FAILED\)"):
         SiteLink(_url(cloud), stranger, "tank", "case-study", open_timeout_s=5).dial(0)
 
 

@@ -5,7 +5,7 @@ relative. The scaled problem is the physical one up to rounding (every tuning nu
 with its signal), so OSQP normally takes the same iterations and the runs agree to rounding:
 measured 5e-14 m3 on the level and 6e-12 m3/h on the moves. Should a rounding difference end
 one solve an iteration earlier, a move may differ by OSQP's tolerance, 1e-6 of a rate limit
-(1e-4 m3/h): the bounds are those of tests/test_golden.py, ten times that.
+(1e-4 m3/h): the bounds are those of tests/runtime/test_runtime_golden.py, ten times that.
 """
 
 from __future__ import annotations

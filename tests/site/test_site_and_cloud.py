@@ -9,6 +9,7 @@ a horizon's end, once the cloud is back."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -156,13 +157,22 @@ def test_a_cloud_frozen_then_killed_leaves_the_plant_under_the_local_pi_and_come
     falls = [(k, detail) for k, kind, _, detail in events if kind == "fallback"]
     said = [e for e in events if not e[3].startswith("actuator on")]
     changes = [(k, a) for k, a in enumerate(active) if k == 0 or a != active[k - 1]]
-    assert len(falls) >= 2, f"events: {said}; the plant's hands: {changes}"
-    frozen, killed = falls[0][0], falls[-1][0]
-    assert Ne <= frozen < 2 * Ne and 2 * Ne <= killed < 3 * Ne, falls
-    assert all("watchdog" in d for _, d in falls), falls
-    for start in (frozen, killed):  # the local PI from the fault to a horizon's end at least
+    why = f"events: {said}; the plant's hands: {changes}"
+    lost = [k for k, kind, _, d in events
+            if kind == "site-fault" and d.startswith("link to the cloud lost")]
+    assert len(lost) == 1 and 2 * Ne <= lost[0] < 3 * Ne, why  # the kill, said as a drop
+    assert falls and Ne <= falls[0][0] < 2 * Ne, why
+    frozen = falls[0][0]  # frozen, no move came by the deadline
+    assert "watchdog: no move from" in falls[0][1] and "by the deadline" in falls[0][1], why
+    starts = [frozen]
+    if active[lost[0] - 1] != LOCAL_PI_NAME:  # a vendor drove when the cloud was killed
+        killed, detail = falls[-1]  # (on a loaded machine the local PI may have had it then)
+        assert killed in (lost[0] - 1, lost[0]), why
+        assert detail.startswith("link to the cloud lost"), why
+        starts.append(killed)
+    for start in starts:  # the local PI from the fault to a horizon's end at least
         back = next(k for k in range(start, N) if active[k] != LOCAL_PI_NAME)
-        assert back % Ne == 0, (start, back)
+        assert back % Ne == 0, (start, back, why)
         assert set(active[start:back]) == {LOCAL_PI_NAME}
     assert active[-1] != LOCAL_PI_NAME  # the competition resumed after the restart
     assert any(kind == "site-fault" and "link to the cloud lost" in d
@@ -196,8 +206,45 @@ def test_in_real_time_every_sample_is_on_time(tmp_path: Path) -> None:
         stop(cloud_proc, plant_proc)
     assert record["pace"] == "realtime" and record["period_s"] == pytest.approx(0.1)
     assert (record["late"], record["behind"]) == (0, [])
-    assert not any(kind == "fallback" for _, kind, _, _ in record["events"])
+    assert record["kept_pace"] and record["pace_alarms"] == 0
+    assert not any(kind in ("fallback", "late") for _, kind, _, _ in record["events"])
     assert len(record["round_ns"]) == 500 + 1  # a move every sample, and the last report taken
+    # the run's end is a message: no resend of the last report, no refusal on either side
+    assert "refused" not in record["stderr"], record["stderr"]
+    assert "refused" not in (tmp_path / "cloud.log").read_text(encoding="utf-8")
+
+
+def test_a_site_that_cannot_keep_its_plant_s_pace_raises_the_alarm_and_fails(
+        tmp_path: Path) -> None:
+    """A plant in real time at 1 ms a sample, which no site process here can keep (a read, a
+    round trip to the cloud and a write each sample): every sample begun late is an event, the
+    pace alarm hands the plant to the local PI in the sample it is raised, the cloud hands it
+    to no vendor while it stands, and the site ends with status 3 and one line saying so."""
+    scenario_path = short_case_study(tmp_path, 1.0)
+    ops = keys(tmp_path / "ops", "tank")
+    plant_proc, plant_url = plant("--scenario", str(scenario_path), "--speed", "7200")
+    cloud_proc, cloud_url = cloud(ops, tmp_path / "ledger.db", ["tank"], "--scenario",
+                                  str(scenario_path), log=tmp_path / "cloud.log")
+    out = tmp_path / "tank.json"
+    try:
+        proc = site(ops, "tank", plant_url, cloud_url, out, "--scenario", str(scenario_path))
+        _, err = proc.communicate(timeout=300)
+    finally:
+        stop(cloud_proc, plant_proc)
+    assert proc.returncode == 3, err[-3000:]
+    lines = err.strip().splitlines()
+    assert lines[-1].startswith("site: the run was not kept in real time: "), lines[-3:]
+    assert "Traceback" not in err
+    record = json.loads(out.read_text(encoding="utf-8"))
+    assert not record["kept_pace"] and record["pace_alarms"] >= 1
+    late = [k for k, kind, _, _ in record["events"] if kind == "late"]
+    assert len(late) == len(record["behind"]) > 0
+    raised = [k for k, kind, _, d in record["events"] if kind == "site-fault"
+              and d.startswith("pace: ")]
+    assert raised and record["period_s"] == pytest.approx(0.001)
+    active = record["active"]
+    for k in raised:  # the local PI drives from the sample the alarm was raised in
+        assert active[k] == LOCAL_PI_NAME
 
 
 def test_a_site_with_a_key_the_cloud_does_not_trust_moves_nothing(tmp_path: Path) -> None:

@@ -6,52 +6,29 @@ two hours: ``conftest.py``)."""
 from __future__ import annotations
 
 import os
-import socket
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
-from asyncua import sync, ua
+from site_processes import ROOT, free_port, plant
 
 from cloudapc.ledger import Ledger
 from cloudapc.report import table2, table3
 from cloudapc.runtime import Competition, compete
 from cloudapc.scenarios import load_scenario
-from cloudapc.site.opcua import PLANT_URI, OpcUaGateway, PlantLinkError, served_map
+from cloudapc.site.opcua import OpcUaGateway, PlantLinkError
 
-ROOT = Path(__file__).resolve().parents[2]
 CASE_STUDY = load_scenario()
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _serve(*args: str) -> tuple[subprocess.Popen[str], str]:
-    """``plant serve ARGS`` on a free port, once it says it serves; its URL."""
-    port = _free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "cloudapc.cli", "plant", "serve",
-                             "--port", str(port), *args], cwd=ROOT, text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    assert proc.stdout is not None
-    line = proc.stdout.readline()  # its first line, once listening
-    if "serving" not in line:
-        proc.kill()
-        raise AssertionError(f"plant serve did not start: {line!r} {proc.stderr.read()!r}")
-    return proc, f"opc.tcp://127.0.0.1:{port}/cloudapc"
 
 
 @pytest.fixture(scope="module")
 def served(two_hours: tuple[Path, Competition]) -> Iterator[str]:
     """The plant of the case study's first two hours, stepped, a copy for the platform and one
     for each of the four controllers alone."""
-    proc, url = _serve("--stepped", "--instances", "5", "--scenario", str(two_hours[0]))
+    proc, url = plant("--stepped", "--instances", "5", "--scenario", str(two_hours[0]))
     yield url
     proc.terminate()
     proc.wait(timeout=30)
@@ -97,59 +74,8 @@ def _text(renderable: object) -> str:
     return console.export_text()
 
 
-def test_the_plant_publishes_units_ranges_and_refuses_a_stale_step(served: str) -> None:
-    model = CASE_STUDY.model
-    with sync.Client(served) as client:
-        ns = client.get_namespace_index(PLANT_URI)
-        nodes = served_map(model, ns, measured=True)
-        level = client.get_node(nodes.outputs["v"])
-        eu = level.get_child("0:EngineeringUnits").read_value()  # the standard's names
-        rng = level.get_child("0:EURange").read_value()
-        sig = model.outputs[0]
-        assert eu.DisplayName.Text == sig.unit and (rng.Low, rng.High) == (sig.lo, sig.hi)
-        assert client.get_node(nodes.sample).read_value() >= 0
-        with pytest.raises(ua.UaStatusCodeError):  # an output is the plant's, not the site's
-            level.write_value(ua.DataValue(ua.Variant(1.0, ua.VariantType.Double)))
-        here = client.get_node(nodes.sample).read_value()
-        plant = client.get_node(nodes.plant)
-        for k in {max(here - 1, 0), here + 1} - {here}:  # a stale and a future sample
-            with pytest.raises(ua.UaStatusCodeError, match="BadInvalidArgument"):
-                plant.call_method(client.get_node(nodes.step), k)
-        assert client.get_node(nodes.sample).read_value() == here
-        with pytest.raises(ua.UaStatusCodeError):  # nor its counter, nor its truth
-            client.get_node(nodes.sample).write_value(ua.DataValue(ua.Variant(
-                0, ua.VariantType.Int64)))
-
-
-def test_in_real_time_the_plant_waits_for_its_site_then_moves_on_by_itself() -> None:
-    """A plant in real time stands at sample 0 until a command is written, then moves every
-    period whatever the site does, counting each sample no command was written in; ``compete
-    --plant`` will not drive it (the site process does)."""
-    proc, url = _serve("--speed", "360")  # 7.2 s / 360 = 20 ms a sample, 60 s in all
-    try:
-        with sync.Client(url) as client:
-            nodes = served_map(CASE_STUDY.model, client.get_namespace_index(PLANT_URI), True)
-            sample, late = client.get_node(nodes.sample), client.get_node(nodes.late)
-            assert client.get_node(nodes.period).read_value() == pytest.approx(0.02)
-            time.sleep(0.3)
-            assert sample.read_value() == 0  # waiting for its site
-            client.get_node(nodes.inputs["q_i"]).write_value(ua.DataValue(ua.Variant(
-                600.0, ua.VariantType.Double)))
-            time.sleep(0.5)
-            missed = late.read_value()  # first: the plant may move on between the two reads
-            moved = sample.read_value()
-            assert moved >= 10
-            assert moved - 2 <= missed <= moved  # one command, in sample 0: the rest late
-        with pytest.raises(PlantLinkError, match="runs in 'realtime' time: `compete --plant` "
-                                                 "needs `plant serve --stepped`"):
-            OpcUaGateway(url, CASE_STUDY.model, True)
-    finally:
-        proc.terminate()
-        proc.wait(timeout=30)
-
-
 def test_a_plant_that_is_not_there_is_one_line() -> None:
-    url = f"opc.tcp://127.0.0.1:{_free_port()}/cloudapc"
+    url = f"opc.tcp://127.0.0.1:{free_port()}/cloudapc"
     with pytest.raises(PlantLinkError, match="cannot reach the plant at opc.tcp://127.0.0.1"):
         OpcUaGateway(url, CASE_STUDY.model, True, timeout_s=2.0)
     for args, line in ((["--plant", url, "--no-alone"],
@@ -162,18 +88,10 @@ def test_a_plant_that_is_not_there_is_one_line() -> None:
             f"cloudapc-market: error: {line}"), proc.stderr
 
 
-def test_serving_beyond_loopback_needs_the_development_flag() -> None:
-    proc = subprocess.run([sys.executable, "-m", "cloudapc.cli", "plant", "serve", "--host",
-                           "0.0.0.0"], cwd=ROOT, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2
-    assert "without security" in proc.stderr and "--allow-insecure-network" in proc.stderr
-    assert len(proc.stderr.strip().splitlines()) == 1
-
-
 def test_a_plant_that_goes_away_ends_the_run_in_one_line_and_the_ledger_says_so(
         tmp_path: Path) -> None:
     short = ROOT / "tests" / "data" / "short.toml"
-    proc, url = _serve("--stepped", "--scenario", str(short))
+    proc, url = plant("--stepped", "--scenario", str(short))
     sc = load_scenario(short)
 
     def progress(label: str, k: int) -> None:

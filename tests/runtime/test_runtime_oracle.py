@@ -23,7 +23,7 @@ from cloudapc.runtime.oracle import value
 from cloudapc.scenarios import Scenario, load_scenario
 from cloudapc.site import LOCAL_PI_NAME
 
-SHORT = Path(__file__).parent / "data" / "short.toml"
+SHORT = Path(__file__).parents[1] / "data" / "short.toml"
 VENDORS = ["inverse", "lmpc", "nmpc"]
 
 

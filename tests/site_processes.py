@@ -15,7 +15,7 @@ from typing import Any
 
 from cloudapc.link.certs import CLOUD_NAME, issue, make_authority, site_name
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def free_port() -> int:

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-DATA = Path(__file__).parent / "data"
+DATA = Path(__file__).parents[1] / "data"
 _spec = importlib.util.spec_from_file_location("make_golden", DATA / "make_golden.py")
 assert _spec is not None and _spec.loader is not None
 make_golden = importlib.util.module_from_spec(_spec)

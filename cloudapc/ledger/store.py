@@ -17,7 +17,6 @@ import subprocess
 import time
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -31,25 +30,22 @@ from cloudapc.ledger.migrations import (
     guard_triggers,
     ledger_tables,
 )
-from cloudapc.ledger.payments import Payment
 from cloudapc.ledger.ratings import (
     COUNTS_SQL,
     FAULTS_SQL,
     INCIDENTS_SQL,
     PAID_SQL,
     History,
-    faults_json,
     histories,
 )
+from cloudapc.ledger.runs import RunRecorder
+from cloudapc.ledger.runs import clip as _clip
+from cloudapc.ledger.runs import now as _now
 
 if TYPE_CHECKING:  # the records a run leaves (cloudapc/records.py)
-    from cloudapc.records import Event, HorizonRecord, OracleRecord
     from cloudapc.scenarios import Scenario
 
 ENV = "CLOUDAPC_LEDGER"
-#: longest vendor-supplied text kept in a row (fault details, reasons), and faults per score
-MAX_TEXT = 2000
-MAX_FAULTS = 20
 
 
 class LedgerError(Exception):
@@ -64,10 +60,6 @@ def default_path() -> Path:
     base = os.environ.get("XDG_DATA_HOME") or os.path.join(os.path.expanduser("~"), ".local",
                                                             "share")
     return Path(base) / "cloudapc" / "ledger.db"
-
-
-def _now() -> str:
-    return datetime.now(UTC).isoformat(timespec="microseconds")
 
 
 def code_version() -> str:
@@ -110,10 +102,6 @@ class RememberedPass:
 
     checked_at: str
     loops: str | None
-
-
-def _clip(text: str) -> str:
-    return text if len(text) <= MAX_TEXT else text[:MAX_TEXT] + " [...]"
 
 
 class Ledger:
@@ -423,70 +411,3 @@ class CalibratedGains:
     def as_json(self) -> dict[str, Any]:
         return {"from_run": self.run_id, "horizon": self.horizon, "gains": self.gains,
                 "std": self.std}
-
-
-def _oracle_rows(run: int, h: int, o: OracleRecord) -> list[dict[str, Any]]:
-    """The oracle's score of every controller it replayed, and why it did not replay the rest."""
-    rows: list[dict[str, Any]] = [{
-        "run_id": run, "horizon": h, "vendor": name, "replayed": True,
-        "performance_index": s.index, "move_penalty": s.move_penalty,
-        "excursion": s.excursion, "total": s.total, "violations": s.violations,
-        "faults": faults_json(_clip(f) for f in s.faults[:MAX_FAULTS]),
-        "eligible": s.eligible, "reason": _clip(s.reason)} for name, s in o.scores.items()]
-    return rows + [{"run_id": run, "horizon": h, "vendor": name, "replayed": False,
-                    "faults": "[]", "reason": _clip(why)} for name, why in o.missing.items()]
-
-
-class RunRecorder:
-    """Writes one run: each horizon in its own transaction as it ends, then the run's end."""
-
-    def __init__(self, ledger: Ledger, run_id: int) -> None:
-        self.ledger = ledger
-        self.run_id = run_id
-        self.write_ns: list[int] = []  # time spent writing, for the benchmark
-
-    def horizon(self, record: HorizonRecord, events: Sequence[Event],
-                payments: Sequence[Payment], ratings: Mapping[str, float | None]) -> None:
-        t0 = time.perf_counter_ns()
-        run, h = self.run_id, record.index
-        led = self.ledger
-        o = record.oracle
-        with led._write():
-            led._append("horizons", [{"run_id": run, "idx": h, "start": record.start,
-                                      "end": record.end, "active": record.active,
-                                      "winner": record.winner, "recorded_at": _now(),
-                                      **({} if o is None else {
-                                          "oracle_winner": o.winner, "agrees": o.agrees,
-                                          "real_index": o.real, "regret": o.regret,
-                                          "miss": o.miss})}])
-            if o is not None:
-                led._append("oracle_scores", _oracle_rows(run, h, o))
-            if record.gains:
-                led._append("calibration", [
-                    {"run_id": run, "horizon": h, "input": name, "gain": g, "std": std}
-                    for name, (g, std) in record.gains.items()])
-            led._append("scores", [{
-                "run_id": run, "horizon": h, "vendor": name,
-                "performance_index": s.index, "move_penalty": s.move_penalty,
-                "price_term": s.price_term, "excursion": s.excursion, "total": s.total,
-                "violations": s.violations,
-                "faults": faults_json(_clip(f) for f in s.faults[:MAX_FAULTS]),
-                "eligible": s.eligible,
-                "reason": _clip(s.reason), "rating": ratings.get(name),
-            } for name, s in record.scores.items()])
-            led._append("events", [{
-                "run_id": run, "horizon": h, "k": e.k, "t": e.t, "kind": e.kind,
-                "controller": e.controller, "while_active": e.active, "verdict": e.verdict,
-                "detail": _clip(e.detail)} for e in events])
-            led._append("payments", [{"run_id": run, "horizon": h, **asdict(p)}
-                                     for p in payments])
-        self.write_ns.append(time.perf_counter_ns() - t0)
-
-    def end(self, status: str, detail: str = "", sse_total: float | None = None,
-            wall_s: float | None = None) -> None:
-        t0 = time.perf_counter_ns()
-        with self.ledger._write():
-            self.ledger._append("run_ends", [{
-                "run_id": self.run_id, "ended_at": _now(), "status": status,
-                "detail": _clip(detail), "sse_total": sse_total, "wall_s": wall_s}])
-        self.write_ns.append(time.perf_counter_ns() - t0)

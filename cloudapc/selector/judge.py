@@ -34,7 +34,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 #: an error this share of an output's range counts as being at the set-point (the kit's
-#: offset-free tolerance, ``conformance.checks.OFFSET_SHARE``)
+#: offset-free tolerance, ``conformance.checks.base.OFFSET_SHARE``)
 AT_SETPOINT = 0.002
 
 

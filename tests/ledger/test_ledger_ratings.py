@@ -133,7 +133,7 @@ def test_the_rating_each_vendor_was_held_to_is_in_its_score_row(ledger: Ledger) 
 
 def test_long_and_many_fault_texts_are_clipped_one_by_one(ledger: Path) -> None:
     from cloudapc.ledger import views
-    from cloudapc.ledger.store import MAX_FAULTS, MAX_TEXT
+    from cloudapc.ledger.runs import MAX_FAULTS, MAX_TEXT
 
     noisy = tuple(f"crash: {i} " + "\x00" * 5000 for i in range(30))
     _write(ledger, [(_horizon(0, "local-pi", "local-pi", a=_score("a", faults=noisy)), [])])

@@ -7,7 +7,16 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from cloudapc.cli import analyze, bench, compete, ledger, link, plant, serve, site, store, vendor
+import cloudapc.cli.analyze as analyze
+import cloudapc.cli.bench as bench
+import cloudapc.cli.compete as compete
+import cloudapc.cli.ledger as ledger
+import cloudapc.cli.link as link
+import cloudapc.cli.plant as plant
+import cloudapc.cli.serve as serve
+import cloudapc.cli.site as site
+import cloudapc.cli.store as store
+import cloudapc.cli.vendor as vendor
 from cloudapc.cli.common import CliError
 from cloudapc.conformance.kit import KitError
 from cloudapc.ledger import LedgerError

@@ -10,8 +10,8 @@ from pathlib import Path
 from typing import Any
 
 from cloudapc.cli.common import CliError, Subparsers, open_ledger, split_names
-from cloudapc.cli.compete import sandbox_settings
 from cloudapc.cli.errors import log_to_stderr
+from cloudapc.cli.hosting import sandbox_settings
 from cloudapc.link.certs import CLOUD_NAME, Identity, LinkKeyError, identity_in, site_name
 from cloudapc.scenarios import load_scenario
 

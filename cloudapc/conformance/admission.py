@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 from cloudapc.conformance.harness import Target
 from cloudapc.conformance.kit import KIT_VERSION, Report, run_kit
-from cloudapc.conformance.response import Loop
+from cloudapc.conformance.loops import Loop
 from cloudapc.ledger import Ledger
 from cloudapc.market import SandboxSettings
 from cloudapc.market.discovery import PluginEntry

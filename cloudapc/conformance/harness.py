@@ -27,8 +27,8 @@ from typing import Any
 
 import numpy as np
 
+from cloudapc.conformance.loops import Loop
 from cloudapc.conformance.plant import Mismatch
-from cloudapc.conformance.response import Loop
 from cloudapc.conformance.sessions import Sessions
 from cloudapc.indices import IndexAccumulator
 from cloudapc.market import (

@@ -30,8 +30,8 @@ from typing import Any, Literal
 
 from cloudapc.conformance.checks import CHECKS, Check, CheckFailed, CheckSkipped
 from cloudapc.conformance.harness import Harness, Target
+from cloudapc.conformance.loops import Loop
 from cloudapc.conformance.plant import Mismatch, new_seed
-from cloudapc.conformance.response import Loop
 from cloudapc.market import SandboxSettings, SessionError, find_plugin
 from cloudapc.market.discovery import PluginEntry
 from cloudapc.market.isolation import isolation

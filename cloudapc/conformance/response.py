@@ -13,12 +13,13 @@ and the settling time in the 2 % band.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-if TYPE_CHECKING:  # the harness stores what a check measured in these
+from cloudapc.conformance.loops import Loop
+
+if TYPE_CHECKING:  # the experiments run on the harness (which imports nothing of this)
     from cloudapc.conformance.harness import Harness, Trace
 
 #: settled: within this share of the initial error (or of the step)
@@ -37,28 +38,6 @@ OBSERVE_SHARE = 0.1
 #: the share of the final value that defines the rise time ``t63`` (a first-order loop's time
 #: constant)
 RISE = 0.632
-
-
-@dataclass(frozen=True, slots=True)
-class Loop:
-    """One output's closed loop under one controller, from a small set-point step on it.
-
-    ``settling``: the time after which the output stays within ``BAND`` of the step, in the
-    plant's time unit; None if it had not settled by the end of the experiment (or went
-    non-finite). ``bandwidth``: ``1 / t63`` in rad per time unit; 0 if it never reached 63 %."""
-
-    output: str
-    settling: float | None
-    bandwidth: float
-
-    def as_json(self) -> dict[str, Any]:
-        return {"output": self.output, "settling": self.settling, "bandwidth": self.bandwidth}
-
-    @classmethod
-    def from_json(cls, data: dict[str, Any]) -> Loop:
-        settling = data.get("settling")
-        return cls(str(data["output"]), None if settling is None else float(settling),
-                   float(data["bandwidth"]))
 
 
 def settling_times(y: np.ndarray, r: Sequence[float] | np.ndarray, e0: Sequence[float]

@@ -14,13 +14,20 @@ from rich.console import Console
 from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from cloudapc.cli import common
-from cloudapc.cli.compete import print_admission, print_isolation, sandbox_settings
+from cloudapc.cli.common import (
+    CliError,
+    console,
+    open_ledger,
+    split_names,
+    writable_dir,
+    writable_file,
+)
+from cloudapc.cli.hosting import print_admission, print_isolation, sandbox_settings
 from cloudapc.ledger import Ledger, default_path
 from cloudapc.predict.loop import Prediction, predict
 from cloudapc.predict.report import horizons_table, ranking_table, report
 from cloudapc.predict.trace import PredictionPlan, load_trace
-from cloudapc.runtime import Hosting
+from cloudapc.runtime.sessions import Hosting
 from cloudapc.scenarios import load_scenario
 
 
@@ -35,7 +42,7 @@ def _ledger(args: argparse.Namespace, out: Console) -> Ledger | None:
             out.print(f"ledger: none at {escape(str(path))} yet: every vendor rated neutral")
             return None
         return Ledger(path, readonly=True)
-    return common.open_ledger(args)
+    return open_ledger(args)
 
 
 def _run(args: argparse.Namespace, plan: PredictionPlan, ledger: Ledger | None) -> Prediction:
@@ -56,7 +63,7 @@ def _run(args: argparse.Namespace, plan: PredictionPlan, ledger: Ledger | None) 
                       f"{', '.join(todo)} (versions not yet known to pass; the outcome goes "
                       f"into the ledger)")
 
-        return predict(plan, common.split_names(args.controllers), hosting=hosting, ledger=ledger,
+        return predict(plan, split_names(args.controllers), hosting=hosting, ledger=ledger,
                        conformance=not args.skip_conformance, progress=progress,
                        announce=announce)
 
@@ -64,10 +71,10 @@ def _run(args: argparse.Namespace, plan: PredictionPlan, ledger: Ledger | None) 
 def cmd_predict(args: argparse.Namespace) -> int:
     """Rank the controllers on the trace in ``args.predict`` and say which would be selected."""
     if args.plot:
-        raise common.CliError("--predict draws no figures; drop --plot")
-    json_path = common.writable_file(Path(args.json), "--json") if args.json else None
-    args.log_dir = common.writable_dir(Path(args.log_dir), "--log-dir") if args.log_dir else None
-    out = common.console()
+        raise CliError("--predict draws no figures; drop --plot")
+    json_path = writable_file(Path(args.json), "--json") if args.json else None
+    args.log_dir = writable_dir(Path(args.log_dir), "--log-dir") if args.log_dir else None
+    out = console()
     if args.in_process:
         out.print("[bold red]DEBUG: --in-process: vendor plugins run inside the platform's "
                   "process, NOT sandboxed[/]")

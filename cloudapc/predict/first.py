@@ -18,7 +18,7 @@ from cloudapc.ledger import RatingBook
 from cloudapc.market import Session
 from cloudapc.predict.loop import simulate
 from cloudapc.predict.trace import plan_prediction, trace_of
-from cloudapc.runtime import tick_budget
+from cloudapc.runtime.sessions import tick_budget
 from cloudapc.scenarios import Scenario
 from cloudapc.site import LOCAL_PI_NAME
 

@@ -24,19 +24,17 @@ from cloudapc.ledger import Ledger, RatingBook
 from cloudapc.market import Session
 from cloudapc.market.signing import Verdict
 from cloudapc.predict.trace import PredictionPlan
-from cloudapc.runtime import (
+from cloudapc.runtime.admission import admit_controllers, hosting_for
+from cloudapc.runtime.arbiter import Scorer, policy_of
+from cloudapc.runtime.pool import ControllerPool
+from cloudapc.runtime.recorder import EventLog
+from cloudapc.runtime.sessions import (
     Hosting,
-    admit_controllers,
     close_sessions,
-    hosting_for,
     open_session_groups,
-    policy_of,
     scenario_spec,
     tick_budget,
 )
-from cloudapc.runtime.arbiter import Scorer
-from cloudapc.runtime.pool import ControllerPool
-from cloudapc.runtime.recorder import EventLog
 from cloudapc.runtime.shadows import ShadowBank
 from cloudapc.scenarios import Scenario
 from cloudapc.selector import Score, select

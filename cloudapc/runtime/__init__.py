@@ -5,15 +5,10 @@ competition with its admission and ledger (``competition``)."""
 
 from cloudapc.model import output_bounds
 from cloudapc.records import Event, HorizonRecord, OracleRecord
+from cloudapc.runtime.admission import Admitted, admit_controllers, hosting_for
 from cloudapc.runtime.arbiter import policy_of
 from cloudapc.runtime.cloud import CloudLoop
-from cloudapc.runtime.competition import (
-    Admitted,
-    Competition,
-    admit_controllers,
-    compete,
-    hosting_for,
-)
+from cloudapc.runtime.competition import Competition, compete
 from cloudapc.runtime.loop import Progress, run
 from cloudapc.runtime.records import RunResult
 from cloudapc.runtime.sessions import (

@@ -23,13 +23,12 @@ from cloudapc.ledger import Ledger, RatingBook, RunRecorder
 from cloudapc.link.messages import Hello, Refused, Report
 from cloudapc.market import Session
 from cloudapc.records import CloudMove
+from cloudapc.runtime.admission import admit_controllers, hosting_for
 from cloudapc.runtime.cloud import CloudLoop
 from cloudapc.runtime.competition import (
     _open_groups,
     _vendor_entries,
-    admit_controllers,
     first_controller,
-    hosting_for,
     vendor_model,
 )
 from cloudapc.runtime.records import RunResult

@@ -135,15 +135,15 @@ def _summary(scenario: Scenario, site: Any, link: Any, plant: Any) -> dict[str, 
     what each sample cost (the link's round trips, the plant's reads and writes). The SSE
     counts the samples whose every output was read and trusted; those the site estimated are
     counted apart (``estimated``), and the estimates kept in ``y_estimated``."""
-    seen = np.isfinite(site.Y[1:]).all(axis=1)
-    sse = sse_per_output(scenario.setpoint_samples()[1:][seen], site.Y[1:][seen])
+    seen = np.isfinite(site.record.Y[1:]).all(axis=1)
+    sse = sse_per_output(scenario.setpoint_samples()[1:][seen], site.record.Y[1:][seen])
     total = float(np.dot(sse, scenario.W_e))
     estimated = int((~seen).sum())
-    share = {n: site.active_log.count(n) / len(site.active_log)
-             for n in dict.fromkeys(site.active_log)}
-    kinds = [e.kind for e in site.events]
+    share = {n: site.record.active.count(n) / len(site.record.active)
+             for n in dict.fromkeys(site.record.active)}
+    kinds = [e.kind for e in site.record.events]
     counted = f" (of {int(seen.sum())} read samples; {estimated} estimated)" if estimated else ""
-    line = (f"site: {len(site.active_log)} samples; SSE total {total:.4f}{counted}; in control: "
+    line = (f"site: {len(site.record.active)} samples; SSE total {total:.4f}{counted}; in control: "
             + ", ".join(f"{n} {100 * s:.0f} %" for n, s in share.items())
             + f"; {kinds.count('fallback')} fallbacks, {link.losses} link losses")
     if plant.pace == "realtime":
@@ -163,9 +163,9 @@ def _summary(scenario: Scenario, site: Any, link: Any, plant: Any) -> dict[str, 
             "round_ns": link.round_ns, "read_ns": plant.read_ns, "write_ns": plant.write_ns,
             "busy_s": plant.busy_s,
             "sse": sse.tolist(), "sse_total": total, "estimated": estimated,
-            "y": site.Y.tolist(), "y_estimated": site.Y_estimated.tolist(),
-            "u": site.U.tolist(), "active": site.active_log,
-            "events": [[e.k, e.kind, e.controller, e.detail] for e in site.events]}
+            "y": site.record.Y.tolist(), "y_estimated": site.record.Y_estimated.tolist(),
+            "u": site.record.U.tolist(), "active": site.record.active,
+            "events": [[e.k, e.kind, e.controller, e.detail] for e in site.record.events]}
 
 
 HELP = "the site process: the plant on OPC UA, its checks, safety layer and local PI, linked " \

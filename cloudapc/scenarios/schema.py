@@ -135,6 +135,10 @@ class SiteSettings(BaseModel):
     clear_samples: int = Field(
         default=5, ge=1, description="samples a faulty signal must pass every check before the "
         "fault counts as cleared")
+    calibrate: bool | None = Field(
+        default=None, description="the site's own observer learns the plant's uncertain gains "
+        "(its estimate of a reading it cannot trust, and of the disturbance, use them); "
+        "default: as [selector] calibrate (docs/calibration.md)")
     late_share: Number = Field(
         default=0.1, gt=0, le=1, description="share of a horizon's samples the site may begin "
         "late (behind a plant in real time) within the last horizon's worth before the pace "
@@ -258,6 +262,8 @@ class Scenario(BaseModel):
                              f"horizons of {self.horizon_h}")
         _check_constraints(plant, self.constraints)
         _check_faults(plant, self.faults, self.duration_h)
+        if self.site.calibrate is None:  # the site reads its own settings only
+            self.site.calibrate = self.selector.calibrate
         sel = self.selector
         if sel.W_e is not None and len(sel.W_e) != plant.n_y:
             raise ValueError(f"selector.W_e needs {plant.n_y} weights, one per output")

@@ -20,8 +20,6 @@ import math
 from collections.abc import Sequence
 from typing import Literal, Protocol
 
-import numpy as np
-
 from cloudapc.model import output_bounds
 from cloudapc.model.spec import plant_spec
 from cloudapc.observer import DisturbanceTracker
@@ -29,9 +27,11 @@ from cloudapc.protocol import Observation, PlantSpec
 from cloudapc.records import Acted, CloudMove, Event, EventKind, SiteReport
 from cloudapc.scenarios import Scenario
 from cloudapc.site.gateway import PlantGateway, Truth
+from cloudapc.site.hold import HoldRule
 from cloudapc.site.local_pi import LOCAL_PI_NAME, LocalPI
 from cloudapc.site.monitor import Reading, SiteMonitor
 from cloudapc.site.pace import PACE, PaceWatch
+from cloudapc.site.record import SiteRecord
 from cloudapc.site.safety import SafetyLayer
 
 log = logging.getLogger("cloudapc.site")
@@ -71,43 +71,32 @@ class SiteLoop:
         self.scenario = sc = scenario
         self.model = model = sc.model
         self.plant, self.link = plant, link
-        self.dt, self.Ne, self.N = model.dt, sc.horizon_samples, sc.n_samples
         self.r = sc.setpoint_samples()
         self.monitor = SiteMonitor(model, sc.site.sensor_tolerance, sc.site.clear_samples)
         self.safety = SafetyLayer(model.u_min.tolist(), model.u_max.tolist(),
                                   model.du_max.tolist())
-        calibrate = sc.selector.calibrate and bool(model.uncertain_gains)
+        calibrate = bool(sc.site.calibrate) and bool(model.uncertain_gains)
         self.tracker = DisturbanceTracker(model, model.uncertain_gains if calibrate else (),
                                           sc.disturbance_measured)
         self.pace = PaceWatch(plant, sc.horizon_samples, sc.site.late_share)
         self.pi = LocalPI()
         self.pi.init(spec if spec is not None else plant_spec(model, sc.W_e, sc.W_u))
         self.bounds = output_bounds(model)
-        self.model_output_names = [s.name for s in model.outputs]
-        self.output_names = set(self.model_output_names)
+        self.output_names = {s.name for s in model.outputs}
         self.active = initial
         self.pending = initial == LOCAL_PI_NAME  # the local PI back-initialises at its first
         self.u_applied = model.u_nominal.tolist() if u0 is None else list(u0)
         self.link_down = self.link_was_down = False
         self.d_sound = True  # the measured disturbance reads as numbers
-        self.unreadable = False  # no output of the plant read as a number this sample
-        self.holding = False  # the last checked move held: see must_hold
+        self.hold = HoldRule(sc.site.estimate_samples)
         self.acted: Acted | None = None  # the last sample's, for the next report
         self.seen: Reading | None = None
         self.obs: Observation | None = None
-        # the site's own record of the run: the outputs (true, where a simulation says; else
-        # as checked), the inputs applied, who drove each sample, and every event of the site
-        self.Y = np.full((self.N + 1, model.n_y), np.nan)
-        #: a real plant's outputs where the site estimated them (NaN where read and trusted):
-        #: kept apart, for no figure of the run counts an estimate as the plant
-        self.Y_estimated = np.full((self.N + 1, model.n_y), np.nan)
-        self.U = np.full((self.N, model.n_u), np.nan)
-        self.active_log: list[str] = []
-        self.events: list[Event] = []
+        self.record = SiteRecord(model, sc.n_samples)
 
     def event(self, events: list[Event], k: int, kind: EventKind, controller: str,
               detail: str = "", verdict: str | None = None, active: bool = False) -> None:
-        events.append(Event(k, k * self.dt, kind, controller, detail, verdict, active))
+        events.append(Event(k, k * self.model.dt, kind, controller, detail, verdict, active))
 
     def sample(self, k: int) -> None:
         """Sample ``k``: sense, report, move."""
@@ -116,13 +105,13 @@ class SiteLoop:
 
     def finish(self) -> SiteReport:
         """After the last sample: the final reading, checked, reported (no move is due)."""
-        N = self.N
+        N = self.scenario.n_samples
         self.link_down = self.link.down(N)
         sensed = self.plant.sense(N)
         seen = self.monitor.sensors(sensed.y, self.u_applied, self.tracker.d)
         y = seen.y
         truth = _finite(self.plant.truth())
-        self.record_outputs(N, seen, truth)
+        self.record.outputs(N, seen.y, seen.faulty, None if truth is None else truth.y)
         report = SiteReport(N, tuple(y), self.faulty, tuple(self.u_applied), None,
                             self.link_down, None if truth is None else tuple(truth.x),
                             None if truth is None else tuple(truth.y), (), self.acted)
@@ -139,7 +128,7 @@ class SiteLoop:
         events: list[Event] = []
         sensed = self.plant.sense(k)
         self.keep_pace(events, k)
-        self.unreadable = not any(math.isfinite(v) for v in sensed.y)
+        self.hold.read(sensed.y)
         mon = self.monitor
         seen = (mon.first(sensed.y) if k == 0 else
                 mon.sensors(sensed.y, self.u_applied, self.tracker.d))
@@ -157,14 +146,14 @@ class SiteLoop:
         truth = _finite(self.plant.truth())
         if truth is None:  # a real plant: a hard bound is watched on the checked readings
             self.bound_check(events, k, seen.y)
-        self.record_outputs(k, seen, truth)
+        self.record.outputs(k, seen.y, seen.faulty, None if truth is None else truth.y)
         d = self.disturbance(events, k, sensed.d)
-        self.events.extend(events)
+        self.record.events.extend(events)
         self.tracker.sense(k, seen.y, self.u_applied, bool(seen.faulty & self.output_names),
                            bool(seen.faulty) or self.link_down, d)
         self.seen = seen
-        self.obs = Observation(k=k, t=k * self.dt, y=tuple(seen.y), r=tuple(self.r[k].tolist()),
-                               u_prev=tuple(self.u_applied))
+        self.obs = Observation(k=k, t=k * self.model.dt, y=tuple(seen.y),
+                               r=tuple(self.r[k].tolist()), u_prev=tuple(self.u_applied))
         report = SiteReport(k, tuple(seen.y), self.faulty, tuple(self.u_applied),
                             None if d is None else tuple(d), self.link_down,
                             None if truth is None else tuple(truth.x),
@@ -191,15 +180,6 @@ class SiteLoop:
         elif turned is False:
             self.event(events, k, "fault-cleared", "site", f"pace: {self.pace.window} samples "
                        f"in a row on time")
-
-    def record_outputs(self, k: int, seen: Reading, truth: Truth | None) -> None:
-        """The site's record of the outputs at ``k``: a simulation's truth; on a real plant
-        the checked readings, and apart from them the estimates that stood in."""
-        if truth is not None:
-            self.Y[k] = truth.y
-            return
-        for j, name in enumerate(self.model_output_names):
-            (self.Y_estimated if name in seen.faulty else self.Y)[k, j] = seen.y[j]
 
     def disturbance(self, events: list[Event], k: int, d: Sequence[float] | None
                     ) -> list[float] | None:
@@ -260,9 +240,8 @@ class SiteLoop:
         after = _finite(self.plant.truth())
         if after is not None:
             self.bound_check(events, k + 1, after.y)
-        self.U[k] = moved
-        self.active_log.append(self.active)
-        self.events.extend(events)
+        self.record.moved(k, moved, self.active)
+        self.record.events.extend(events)
         self.acted = Acted(k, self.active, fallback, clamped, self.faulty, tuple(events))
 
     def follow(self, k: int, controller: str, events: list[Event]) -> bool:
@@ -273,7 +252,7 @@ class SiteLoop:
         if controller == LOCAL_PI_NAME:
             self.active, self.pending = LOCAL_PI_NAME, True
             return True
-        if k % self.Ne != 0:
+        if k % self.scenario.horizon_samples != 0:
             self.event(events, k, "site-fault", "site",
                        f"the cloud named {controller} in control mid-horizon (sample {k}): "
                        f"refused, {self.active} keeps the plant")
@@ -351,24 +330,16 @@ class SiteLoop:
         return self.local_pi(k, obs, "handover", events)
 
     def must_hold(self, k: int, events: list[Event]) -> bool:
-        """Whether the site holds the last checked move over ``k``: while the plant cannot be
-        read at all (nothing can be written to it either), and once an output's estimate has
-        stood in for more than ``estimate_samples`` (an open-loop estimate drifts with the
-        plant/model mismatch: a controller acting on it drove the plant, not the process).
-        Said once when it starts and once when it ends; on the readings' return the local PI
-        starts again from them (a handover: bumpless from the real outputs and the held move)."""
-        age = max(self.monitor.estimated)
-        stale = age > self.scenario.site.estimate_samples
-        hold = self.unreadable or stale
-        if hold and not self.holding:
-            why = ("the plant cannot be read" if self.unreadable else
-                   f"an output has been estimated for {age} samples")
-            self.event(events, k, "site-fault", "site", f"{why}: the last checked move is "
+        """Whether the site holds the last checked move over ``k`` (``hold.py``), said once
+        when it starts and once when it ends; on the readings' return the local PI starts
+        again from them (a handover: bumpless from the real outputs and the held move)."""
+        hold, said = self.hold.decide(self.monitor.estimated)
+        if said:
+            self.event(events, k, "site-fault", "site", f"{said}: the last checked move is "
                        f"held until the readings are back")
-        elif self.holding and not hold:
+        elif said == "":
             self.event(events, k, "fault-cleared", "site", "readings back and checked: the "
                        "local PI starts again from them")
             if self.active == LOCAL_PI_NAME:
                 self.pending = True
-        self.holding = hold
         return hold

@@ -120,7 +120,7 @@ def test_thirty_cloud_restarts_each_resume_and_leave_a_ledger_that_verifies(
     for k_r in restarted:  # each restart taken up within the bound
         back = next((k for k in range(k_r, N) if up[k]), None)
         assert back is not None and back - k_r <= BOUND, (k_r, back)
-    u = np.vstack([sc.model.u_nominal, site.U])
+    u = np.vstack([sc.model.u_nominal, site.record.U])
     assert np.all(np.isfinite(u))
     assert np.all(u >= sc.model.u_min - 1e-9) and np.all(u <= sc.model.u_max + 1e-9)
     assert np.all(np.abs(np.diff(u, axis=0)) <= sc.model.du_max + 1e-9)

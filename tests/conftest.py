@@ -83,6 +83,12 @@ SLOW_TESTS = (
     "tests/site/test_site_and_cloud.py::",  # real processes, some in real time: 10 s to 2 min
     "tests/site/test_site_outage.py::",  # real time, 75 s
     "tests/plant/test_plant_server.py::",  # each starts an OPC UA plant server
+    "tests/site/test_site_restarts.py::",  # thirty cloud restarts in one run, 30 s
+    # measured over 10 s in the fast lane (issue 26, `-m "not slow" --durations=12`)
+    "tests/market/test_market_store.py::test_a_store_that_overlaps_the_platform_s_environment",
+    "tests/conformance/test_conformance_cli.py::test_good_plugin_exits_0_and_prints_counts_and",
+    "tests/link/test_link_channel.py::test_the_operator_makes_the_keys_with_the_projects_comma",
+    "tests/market/test_market_identity.py::test_the_store_refuses_the_sites_names_and_non_asci",
 )
 
 #: Folders whose tests share a costly session fixture across files (the conformance kit's

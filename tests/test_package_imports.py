@@ -1,6 +1,9 @@
 """The package's imports form no cycle (issue 26), counting every import wherever it is written:
 at a module's top, inside a function, under ``TYPE_CHECKING``. A cycle is two parts that cannot
-be understood, tested or cut apart one without the other."""
+be understood, tested or cut apart one without the other. An import counts as an edge to the
+module it names (``from a.b import c``: ``a.b``, and ``a.b.c`` where that is a module), not to
+the packages above it, whose ``__init__`` Python runs first: a package that re-exports its
+modules would otherwise be a cycle with each of them."""
 
 from __future__ import annotations
 

@@ -189,11 +189,18 @@ def identity_in(folder: Path, cn: str) -> Identity:
     return me
 
 
+#: the TLS alerts a peer sends about the certificate it was shown (RFC 8446, 6.2)
+CERTIFICATE_ALERTS = ("BAD_CERTIFICATE", "UNSUPPORTED_CERTIFICATE", "CERTIFICATE_REVOKED",
+                      "CERTIFICATE_EXPIRED", "CERTIFICATE_UNKNOWN", "UNKNOWN_CA",
+                      "ACCESS_DENIED", "DECRYPT_ERROR", "CERTIFICATE_REQUIRED")
+
+
 def tls_refusal(reason: str, me: str, peer: str) -> str | None:
     """What a failed TLS handshake's ``reason`` (``ssl.SSLError.reason``) says, seen by ``me``
     talking to ``peer`` (``"site tank"``, ``"the cloud"``), in words a person can act on: whose
     certificate was refused, and by whom; None where it is not about a certificate."""
-    if "ALERT" in reason:  # the peer sent an alert: it refused our certificate
+    if "ALERT" in reason and any(a in reason for a in CERTIFICATE_ALERTS):  # the peer
+        # sent an alert about our certificate: it refused it
         return (f"{peer} refused the certificate of {me} in the TLS handshake ({reason}): "
                 f"it trusts only certificates its operator's authority issued "
                 f"(`cloudapc-market link issue`)")

@@ -95,6 +95,10 @@ class SiteLink:
         except (OSError, InvalidHandshake, TimeoutError, ConnectionClosed, ValueError) as exc:
             raise LinkDown(f"cannot reach the cloud at {self.url}: {self._why(exc)}") from None
         seq = Numbering()
+        if ticket != self.dials:  # given up while it connected: no hello, no run started
+            conn.close()
+            raise LinkDown(f"a dial to {self.url} given up (it took over "
+                           f"{self.open_timeout_s:g} s)")
         try:
             conn.send(Hello(site=self.site, scenario=self.scenario, k=k, alone=self.alone,
                             pace=self.pace).model_dump_json())

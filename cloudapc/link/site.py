@@ -37,7 +37,9 @@ class RemoteLink:
         self.kept: list[SiteReport] = []  # not yet answered by the cloud
         self.sent = 0  # how many of them went out on this connection
         self.dialer: threading.Thread | None = None
-        self.welcomed: int | None = None  # a background dial got through: the sample wanted
+        #: a background dial got through: its generation, and the sample the cloud wants
+        self.welcomed: tuple[int, int] | None = None
+        self.generation = 0  # bumped when a dial is given up: an older one's result is not used
         self.last_dial = -float("inf")  # when the last dial started
         self.given_up = 0  # dials given up past their time
         self.why = ""  # why the link is down, the last time it was
@@ -59,33 +61,45 @@ class RemoteLink:
                 log.info("site: %s; dialling again", exc)
                 time.sleep(self.redial_s)
 
+    def _adopt(self, k: int) -> None:
+        """A background dial that got through, taken up: from the sample the cloud wants (one
+        given up meanwhile is not ours: its connection is closed by its link)."""
+        got, self.welcomed = self.welcomed, None
+        if got is None or got[0] != self.generation:
+            return
+        want = got[1]
+        self.kept = [r for r in self.kept if r.k >= want]
+        self.up, self.sent = True, 0
+        log.warning("site: the link to the cloud is back at sample %d (the cloud wants "
+                    "sample %d on)", k, want)
+
+    def _give_up(self) -> None:
+        """The dial under way is given up: whatever it gets is not used."""
+        self.generation += 1
+        self.link.give_up()
+        self.given_up += 1
+
     def down(self, k: int) -> bool:
-        if self.welcomed is not None:  # the background dial got through: from what it wants
-            want, self.welcomed = self.welcomed, None
-            self.kept = [r for r in self.kept if r.k >= want]
-            self.up, self.sent = True, 0
-            log.warning("site: the link to the cloud is back at sample %d (the cloud "
-                        "wants sample %d on)", k, want)
+        self._adopt(k)
         if self.up:
             return False
         now = time.monotonic()
         dialling = self.dialer is not None and self.dialer.is_alive()
         if dialling and now - self.last_dial > self.link.open_timeout_s + self.redial_s:
-            self.link.give_up()  # hung past its own timeouts: the next dial starts now
-            self.given_up += 1
+            self._give_up()  # hung past its own timeouts: the next dial starts now
             dialling = False
             log.warning("site: a dial to the cloud still under way after %.3g s given up; "
                         "dialling again", now - self.last_dial)
         if not dialling and now - self.last_dial >= self.redial_s:
             self.last_dial = now
-            self.dialer = threading.Thread(target=self._dial, args=(k,), daemon=True,
-                                           name="cloudapc-site-dial")
+            self.dialer = threading.Thread(target=self._dial, args=(k, self.generation),
+                                           daemon=True, name="cloudapc-site-dial")
             self.dialer.start()
         return True
 
-    def _dial(self, k: int) -> None:
+    def _dial(self, k: int, generation: int) -> None:
         try:
-            self.welcomed = self.link.dial(k)
+            self.welcomed = (generation, self.link.dial(k))
         except LinkDown as exc:  # a dial given up ends here too, its connection closed
             self.why = str(exc)
 
@@ -119,8 +133,10 @@ class RemoteLink:
         end = time.monotonic() + timeout_s
         if self.dialer is not None:  # a background dial owns the connection until it ends
             self.dialer.join(timeout=max(0.0, timeout_s))
+            if self.dialer.is_alive():  # hung: given up, this thread dials from now on
+                self._give_up()
         if self.kept:
-            self.down(self.kept[-1].k)  # takes up a connection that background dial made
+            self._adopt(self.kept[-1].k)  # a connection that background dial made
         while self.kept and time.monotonic() < end:
             last = self.kept[-1]
             if not self.up:

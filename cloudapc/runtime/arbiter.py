@@ -9,6 +9,7 @@ control drove, the site's own fallback) and decides at each horizon's end
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping, Sequence
 
 from cloudapc.indices import IndexAccumulator
@@ -97,9 +98,11 @@ class Arbiter:
                      y_shadow: Sequence[float], y_local: Sequence[float]) -> None:
         """Sample ``k`` of the one in control (``y_shadow``: its shadow's outputs after it;
         ``y_local``: the local PI's shadow's, the yardstick) added to its real and predicted
-        indices; past the site's hard threshold (``selector.real_ratio_hard``) it loses the
-        plant at once."""
+        indices (not where the site estimated an output: NaN, no figure of the plant); past
+        the site's hard threshold (``selector.real_ratio_hard``) it loses the plant at once."""
         name = self.active
+        if not all(math.isfinite(v) for v in y_real):  # the site estimated it: not the plant
+            return
         self.real.add(name, r_next, y_real, y_shadow, y_local)
         hard = self.scenario.selector.real_ratio_hard
         if hard is not None and name not in self.flagged_now and name != LOCAL_PI_NAME:

@@ -32,6 +32,7 @@ from cloudapc.runtime.shadows import ShadowBank
 from cloudapc.runtime.siteview import SiteView
 from cloudapc.scenarios import Scenario
 from cloudapc.site import LOCAL_PI_NAME, SafetyLayer
+from cloudapc.site.pace import PACE
 from cloudapc.wire import Mode, Tick
 
 
@@ -166,7 +167,7 @@ class CloudLoop:
         self.recorder.log.extend(rep.events)
         sensor_fault = self.site.read(rep, scored=bool(self.bank.names))
         self.bank.sense(rep.k, rep.y, self.site.u_applied, sensor_fault,
-                        bool(rep.faulty) or rep.link_down, rep.d)
+                        bool(rep.faulty - {PACE}) or rep.link_down, rep.d)  # as the site
 
     def tick(self, k: int, obs: Observation) -> dict[str, TickResult]:
         """Every live controller's tick: its shadow observation and the real one, which the one

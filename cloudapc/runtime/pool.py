@@ -79,11 +79,13 @@ class ControllerPool:
                 for n in self.by_name if not self.live(n)}
 
     def exclude(self, name: str, stop: bool = True) -> None:
-        """A verdict against ``name``: a vendor is stopped (``stop`` False: it is broken
-        already) and ticks no more until its restart."""
-        if name != LOCAL_PI_NAME:
-            if stop:
-                self.by_name[name].stop()
+        """A verdict against ``name``: a vendor is stopped and ticks no more until its
+        restart. ``stop`` False: its session broke its wire already (the oracle's copy), and
+        is restarted at the horizon's end whoever it is, the local PI's included."""
+        if not stop:
+            self.excluded.add(name)
+        elif name != LOCAL_PI_NAME:
+            self.by_name[name].stop()
             self.excluded.add(name)
 
     def constraints(self, limits: ConstraintsUpdate) -> dict[str, str]:

@@ -29,7 +29,9 @@ class HoldRule:
         stood on its estimate), and what changed: why the hold starts, ``""`` when it ends,
         None when neither."""
         age = max(estimated, default=0)
-        hold = self.unreadable or age > self.estimate_samples
+        # once held, held until every output reads and is trusted again: never let go on an
+        # estimate, however short the outage was
+        hold = self.unreadable or age > self.estimate_samples or (self.holding and age > 0)
         said: str | None = None
         if hold and not self.holding:
             said = ("the plant cannot be read" if self.unreadable else

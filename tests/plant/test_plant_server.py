@@ -41,9 +41,11 @@ def test_the_plant_publishes_units_ranges_and_refuses_a_stale_step(served: str) 
         assert client.get_node(nodes.sample).read_value() >= 0
         with pytest.raises(ua.UaStatusCodeError):  # an output is the plant's, not the site's
             level.write_value(ua.DataValue(ua.Variant(1.0, ua.VariantType.Double)))
-        here = client.get_node(nodes.sample).read_value()
         plant = client.get_node(nodes.plant)
-        for k in {max(here - 1, 0), here + 1} - {here}:  # a stale and a future sample
+        plant.call_method(client.get_node(nodes.step), 0)  # one step: sample 0 is past
+        here = client.get_node(nodes.sample).read_value()
+        assert here == 1
+        for k in (here - 1, here + 1):  # a stale and a future sample
             with pytest.raises(ua.UaStatusCodeError, match="BadInvalidArgument"):
                 plant.call_method(client.get_node(nodes.step), k)
         assert client.get_node(nodes.sample).read_value() == here

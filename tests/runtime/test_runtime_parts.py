@@ -275,14 +275,24 @@ def test_alone_a_controller_the_site_took_the_plant_from_gets_it_back() -> None:
 
 
 def test_the_scorer_holds_a_vendor_to_its_price_and_rating() -> None:
-    sc = _scenario()
+    sc = parse_scenario(SHORT.read_text() + "\n[selector]\noracle = false\nprice_weight = 0.01\n"
+                        "min_rating = 0.3\n")
     sessions, _ = _sessions(sc)
     infos = {s.name: s.info for s in sessions}
-    scorer = Scorer(policy_of(sc), infos, 0.5, lambda n: None if n == LOCAL_PI_NAME else 0.1)
+    ratings = {"fragile": 0.1}
+    scorer = Scorer(policy_of(sc), infos, 0.5, lambda n: ratings.get(n))
     acc = IndexAccumulator(sc.W_e, sc.W_u, sc.Psi)
     acc.error = 1.0
     s = scorer("fragile", acc)
-    assert s.name == "fragile" and math.isfinite(s.total)
+    assert s.name == "fragile"
+    assert s.price_term == pytest.approx(0.01 * infos["fragile"].price * 0.5)
+    assert s.total == pytest.approx(1.0 + s.price_term)
+    assert not s.eligible and "rating 0.100 below the site's minimum 0.3" in s.reason
+    ratings["fragile"] = 0.9
+    assert scorer("fragile", acc).eligible
+    assert scorer(LOCAL_PI_NAME, acc).eligible  # the site's own: never held to a rating
+    assert scorer("fragile", acc, hours=2.0).price_term == pytest.approx(
+        0.01 * infos["fragile"].price * 2.0)
     assert scorer("fragile", acc, distrusted="judged").eligible is False
 
 
@@ -297,8 +307,49 @@ def test_the_recorder_hands_each_horizon_its_own_events() -> None:
     assert recorder.horizons == [record] and log.recorded == 1
     log.add(Ne + 1, "clamp", "fragile")
     assert [e.k for e in log.unrecorded()] == [Ne + 1] and log.unrecorded() == []
-    recorder.settle()  # no ledger: nothing to write, nothing kept
-    assert recorder.unwritten == []
+    assert recorder.unwritten == []  # no ledger: nothing is kept to write
+
+
+def test_the_recorder_writes_each_closed_horizon_once_the_move_is_out(tmp_path: Path) -> None:
+    """With a ledger, a closed horizon waits in ``unwritten`` until :meth:`settle`, which
+    writes it in one transaction; the ledger then holds it and verifies."""
+    from cloudapc.ledger import Ledger, VendorEntry
+
+    sc = _scenario()
+    with Ledger(tmp_path / "l.db") as led:
+        run = led.begin_run(sc, [VendorEntry(name=LOCAL_PI_NAME, signature_status="site"),
+                                 VendorEntry(name="fragile", signature_status="verified")])
+        sessions, _ = _sessions(sc)
+        log = EventLog(sc.model.dt)
+        recorder = Recorder(log, run, None)
+        arb = Arbiter(sc, [s.name for s in sessions], {s.name: s.info for s in sessions},
+                      LOCAL_PI_NAME, True, recorder)
+        log.add(3, "clamp", LOCAL_PI_NAME, "a clamp")
+        Ne = sc.horizon_samples
+        record, _, used = arb.close_horizon(Ne - 1, [LOCAL_PI_NAME] * Ne, set(), _no_oracle,
+                                            None)
+        recorder.horizon(record, arb.payments([LOCAL_PI_NAME] * Ne), used)
+        assert len(recorder.unwritten) == 1
+        assert led.rows("SELECT count(*) AS n FROM horizons")[0]["n"] == 0
+        recorder.settle()
+        assert recorder.unwritten == []
+        assert led.rows("SELECT count(*) AS n FROM horizons")[0]["n"] == 1
+        assert [r["kind"] for r in led.rows("SELECT kind FROM events")] == ["clamp"]
+        assert led.verify()[0].ok
+
+
+def test_a_sample_the_site_estimated_is_not_judged_on_the_real_plant() -> None:
+    """NaN where the site stood an estimate in: the real index stays a number, and a vendor
+    far off the set-point on the samples that were read is still flagged."""
+    sc = parse_scenario(SHORT.read_text() + "\n[selector]\noracle = false\n"
+                        "real_ratio_hard = 3.0\n")
+    arb, _ = _arbiter(sc, initial="fragile")
+    r = [10.0, 1.0]
+    arb.judge_sample(0, r, [math.nan, 1.0], [10.0, 1.0], [10.01, 1.0])
+    for k in range(1, 6):
+        arb.judge_sample(k, r, [12.0, 1.0], [10.0, 1.0], [10.01, 1.0])
+    assert math.isfinite(arb.real.sums["fragile"][0]) and arb.real.sums["fragile"][3] == 5
+    assert "fragile" in arb.distrusted
 
 
 def test_the_site_view_counts_only_checked_readings_of_a_real_plant() -> None:

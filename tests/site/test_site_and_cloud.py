@@ -45,6 +45,10 @@ CASE_STUDY = load_scenario()
 SITE_EVENTS = {"site-fault", "fault-cleared", "fallback", "clamp", "output-bound"}
 
 
+def scenario_samples_per_horizon(path: Path) -> int:
+    return load_scenario(path).horizon_samples
+
+
 def _site_events(events: list[Any]) -> list[tuple[int, str, str]]:
     return [(e.k, e.kind, e.controller) for e in events if e.kind in SITE_EVENTS]
 
@@ -216,18 +220,21 @@ def test_in_real_time_every_sample_is_on_time(tmp_path: Path) -> None:
 
 def test_a_site_that_cannot_keep_its_plant_s_pace_raises_the_alarm_and_fails(
         tmp_path: Path) -> None:
-    """A plant in real time at 1 ms a sample, which no site process here can keep (a read, a
-    round trip to the cloud and a write each sample): every sample begun late is an event, the
-    pace alarm hands the plant to the local PI in the sample it is raised, the cloud hands it
-    to no vendor while it stands, and the site ends with status 3 and one line saying so."""
+    """A plant in real time at 2 ms a sample, which no site process here can keep (a read, a
+    round trip to the cloud and a write each sample), the site's watchdog 1 s (so that vendors'
+    moves do arrive: without the alarm a vendor would take the plant at the first horizon's
+    end): every sample begun late is an event, the pace alarm hands the plant to the local PI
+    in the sample it is raised, the cloud hands it to no vendor while it stands, and the site
+    ends with status 3 and one line saying so."""
     scenario_path = short_case_study(tmp_path, 1.0)
     ops = keys(tmp_path / "ops", "tank")
-    plant_proc, plant_url = plant("--scenario", str(scenario_path), "--speed", "7200")
+    plant_proc, plant_url = plant("--scenario", str(scenario_path), "--speed", "3600")
     cloud_proc, cloud_url = cloud(ops, tmp_path / "ledger.db", ["tank"], "--scenario",
                                   str(scenario_path), log=tmp_path / "cloud.log")
     out = tmp_path / "tank.json"
     try:
-        proc = site(ops, "tank", plant_url, cloud_url, out, "--scenario", str(scenario_path))
+        proc = site(ops, "tank", plant_url, cloud_url, out, "--scenario", str(scenario_path),
+                    "--deadline", "1")
         _, err = proc.communicate(timeout=300)
     finally:
         stop(cloud_proc, plant_proc)
@@ -241,10 +248,15 @@ def test_a_site_that_cannot_keep_its_plant_s_pace_raises_the_alarm_and_fails(
     assert len(late) == len(record["behind"]) > 0
     raised = [k for k, kind, _, d in record["events"] if kind == "site-fault"
               and d.startswith("pace: ")]
-    assert raised and record["period_s"] == pytest.approx(0.001)
+    assert raised and record["period_s"] == pytest.approx(0.002)
+    cleared = [k for k, kind, _, d in record["events"] if kind == "fault-cleared"
+               and d.startswith("pace: ")]
     active = record["active"]
-    for k in raised:  # the local PI drives from the sample the alarm was raised in
-        assert active[k] == LOCAL_PI_NAME
+    end = cleared[0] if cleared else len(active)
+    # from the alarm on the local PI drives: no vendor was handed the plant while it stood
+    assert set(active[raised[0]:end]) == {LOCAL_PI_NAME}, (raised, cleared)
+    Ne = scenario_samples_per_horizon(scenario_path)
+    assert raised[0] < Ne <= end  # a horizon's end passed while it stood: held, not handed
 
 
 def test_a_site_with_a_key_the_cloud_does_not_trust_moves_nothing(tmp_path: Path) -> None:

@@ -258,3 +258,22 @@ def test_a_controller_alone_gets_the_plant_back_after_a_site_fault() -> None:
     assert r.active[349] == "lmpc" and r.active[350] == LOCAL_PI_NAME
     assert r.active[500:] == ["lmpc"] * 250
     assert_safe(r)
+
+
+def test_after_a_short_outage_the_hold_ends_only_on_trusted_readings() -> None:
+    """Both outputs unreadable for 3 samples (under ``site.estimate_samples``): the site holds
+    the move while it cannot read, and lets go only in the sample its checks trust both
+    readings again, never on the estimate that stood in the first sample they are back."""
+    r = go(scenario(fault("sensor-nan", "v", 0.7, 0.706) + fault("sensor-nan", "rho", 0.7,
+                                                                  0.706)))
+    assert_safe(r)
+    held = [e.k for e in r.events if e.kind == "site-fault" and "cannot be read" in e.detail]
+    back = [e.k for e in r.events if e.kind == "fault-cleared"
+            and e.detail.startswith("readings back and checked")]
+    trusted = {e.detail.split(":")[0]: e.k for e in r.events if e.kind == "fault-cleared"
+               and "readings pass every check again" in e.detail}
+    assert len(held) == 1 and len(back) == 1, [e for e in r.events if e.k >= 340]
+    assert set(trusted) == {"v", "rho"}
+    assert back[0] >= max(trusted.values()) > held[0] + 2  # let go on trusted readings only
+    u = r.u[held[0]:back[0]]
+    assert np.all(u == u[0])  # the last checked move, held throughout

@@ -105,6 +105,7 @@ SHARED_GROUPS = {"tests/conformance/": "conformance",
                  "tests/site/test_site_opcua.py": "case-study",
                  "tests/site/test_site_and_cloud.py": "case-study",
                  "tests/site/test_site_outage.py": "case-study",
+                 "tests/site/test_site_restarts.py": "case-study",  # a core's worth of load
                  "tests/plant/": "case-study"}
 
 

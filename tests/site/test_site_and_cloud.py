@@ -196,14 +196,15 @@ def test_a_cloud_frozen_then_killed_leaves_the_plant_under_the_local_pi_and_come
 
 
 def test_in_real_time_every_sample_is_on_time(tmp_path: Path) -> None:
-    """Two horizons at 0.1 s a sample (72 times the surge tank's pace): the site keeps pace (no
-    alarm, exit status 0) and the plant got every move while its sample was current. On a
-    machine shared with the rest of the suite a stall of the machine's own (seen once in CI: 16
-    samples in a row, 1.6 s) shows as late samples, and then only those samples may lack their
-    move; nothing else may differ: no fallback, refusal or resend away from them."""
-    scenario_path = short_case_study(tmp_path, 1.0)
+    """A horizon at 0.2 s a sample (36 times the surge tank's pace; the watchdog half a sample):
+    the site keeps pace (no alarm, exit status 0) and the plant got every move while its sample
+    was current. The machine is shared with the rest of the suite on the other core: at 0.1 s a
+    sample a burst of its load (seen twice in CI: 16 and 30 samples in a row) made the cloud
+    miss its deadline; a stall of the machine's own still shows as late samples, and then only
+    those samples may lack their move: no fallback, refusal or resend away from them."""
+    scenario_path = short_case_study(tmp_path, 0.5)
     ops = keys(tmp_path / "ops", "tank")
-    plant_proc, plant_url = plant("--scenario", str(scenario_path), "--speed", "72")
+    plant_proc, plant_url = plant("--scenario", str(scenario_path), "--speed", "36")
     cloud_proc, cloud_url = cloud(ops, tmp_path / "ledger.db", ["tank"], "--scenario",
                                   str(scenario_path), log=tmp_path / "cloud.log")
     try:
@@ -211,18 +212,19 @@ def test_in_real_time_every_sample_is_on_time(tmp_path: Path) -> None:
                                "--scenario", str(scenario_path)), tmp_path / "tank.json", 300)
     finally:
         stop(cloud_proc, plant_proc)
-    assert record["pace"] == "realtime" and record["period_s"] == pytest.approx(0.1)
+    assert record["pace"] == "realtime" and record["period_s"] == pytest.approx(0.2)
     assert record["kept_pace"] and record["pace_alarms"] == 0
+    N = load_scenario(scenario_path).n_samples
     behind = record["behind"]
     assert len(behind) <= 25 and record["late"] <= 25 + len(behind), (record["late"], behind)
     near = {k + d for k in behind for d in range(-2, 3)}  # a stall's samples, and their edges
     events = record["events"]
     assert all(k in near for k, kind, _, _ in events if kind in ("fallback", "late")), events
-    assert len(record["round_ns"]) >= 500 + 1 - len(near)  # a move every other sample
+    assert len(record["round_ns"]) >= N + 1 - len(near)  # a move every other sample
     # the run's end is a message: no resend of the last report, no refusal on either side
     cloud_log = (tmp_path / "cloud.log").read_text(encoding="utf-8")
     if not behind:
-        assert record["late"] == 0 and len(record["round_ns"]) == 500 + 1
+        assert record["late"] == 0 and len(record["round_ns"]) == N + 1
         assert "refused" not in record["stderr"], record["stderr"]
         assert "refused" not in cloud_log, cloud_log
     assert "stale" not in cloud_log and "did not get the run's last" not in record["stderr"]

@@ -64,6 +64,17 @@ def short_case_study(folder: Path, hours: float = 6.0, backstop_ms: int | None =
     return path
 
 
+def plant_map(path: Path, url: str) -> Path:
+    """A mapping file at ``path`` for the surge tank ``plant serve`` serves at ``url``, as a
+    real plant's would be written (docs/deployment.md)."""
+    at = "ns=2;s=surge-tank."
+    path.write_text(f'url = "{url}"\n[outputs]\nv = "{at}outputs.v"\n'
+                    f'rho = "{at}outputs.rho"\n[inputs]\nq_i = "{at}inputs.q_i"\n'
+                    f'q_w = "{at}inputs.q_w"\n[disturbances]\n'
+                    f'rho_i = "{at}disturbances.rho_i"\n', encoding="utf-8")
+    return path
+
+
 def horizons_in(ledger: Path) -> int:
     """How many horizons the ledger holds (0 before it exists)."""
     from cloudapc.ledger import Ledger

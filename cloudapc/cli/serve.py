@@ -6,21 +6,14 @@ from __future__ import annotations
 import argparse
 import signal
 import threading
-from pathlib import Path
 from typing import Any
 
 from cloudapc.cli.common import CliError, Subparsers, open_ledger, split_names
 from cloudapc.cli.errors import log_to_stderr
 from cloudapc.cli.hosting import sandbox_settings
-from cloudapc.link.certs import CLOUD_NAME, Identity, LinkKeyError, identity_in, site_name
+from cloudapc.cli.site import identity
+from cloudapc.link.certs import CLOUD_NAME, LinkKeyError, site_name
 from cloudapc.scenarios import load_scenario
-
-
-def _identity(folder: str, cn: str) -> Identity:
-    try:
-        return identity_in(Path(folder), cn)
-    except LinkKeyError as exc:
-        raise CliError(str(exc)) from None
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -37,7 +30,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
             site_name(name)
         except LinkKeyError as exc:
             raise CliError(str(exc)) from None
-    me = _identity(args.keys, CLOUD_NAME)
+    me = identity(args.keys, CLOUD_NAME)
     log_to_stderr("serve", args.verbose)
     ledger = open_ledger(args)
     hosting = Hosting(in_process=args.in_process, sandbox=sandbox_settings(args, scenario))

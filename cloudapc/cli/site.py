@@ -37,7 +37,9 @@ from cloudapc.site.mapped import (
 from cloudapc.site.opcua import OpcUaGateway, PlantLinkError
 
 
-def _identity(folder: str, cn: str) -> Identity:
+def identity(folder: str, cn: str) -> Identity:
+    """The identity ``cn`` in the keys folder ``folder``; a one-line error where it is not
+    there (the site's and the cloud's commands alike)."""
     try:
         return identity_in(Path(folder), cn)
     except LinkKeyError as exc:
@@ -49,7 +51,7 @@ def cmd_site(args: argparse.Namespace) -> int:
         raise CliError(f"site --deadline {args.deadline}: give a positive number of seconds")
     scenario = load_scenario(args.scenario)
     try:
-        me = _identity(args.keys, site_name(args.name))
+        me = identity(args.keys, site_name(args.name))
     except LinkKeyError as exc:
         raise CliError(str(exc)) from None
     log_to_stderr(f"site {args.name}", args.verbose)

@@ -28,6 +28,7 @@ from site_processes import (
     horizons_in,
     keys,
     plant,
+    plant_map,
     short_case_study,
     site,
     stop,
@@ -317,12 +318,7 @@ def test_a_plant_known_by_its_map_runs_on_the_sites_own_clock_and_is_dialled_aga
     plant_port = free_port()
     plant_proc, plant_url = plant("--scenario", str(scenario_path), "--speed", "72",
                                   port=plant_port)
-    mapping = tmp_path / "plant.toml"
-    at = "ns=2;s=surge-tank."
-    mapping.write_text(f'url = "{plant_url}"\n[outputs]\nv = "{at}outputs.v"\n'
-                       f'rho = "{at}outputs.rho"\n[inputs]\nq_i = "{at}inputs.q_i"\n'
-                       f'q_w = "{at}inputs.q_w"\n[disturbances]\n'
-                       f'rho_i = "{at}disturbances.rho_i"\n', encoding="utf-8")
+    mapping = plant_map(tmp_path / "plant.toml", plant_url)
     ledger = tmp_path / "ledger.db"
     cloud_proc, cloud_url = cloud(ops, ledger, ["tank"], "--scenario", str(scenario_path),
                                   log=tmp_path / "cloud.log")

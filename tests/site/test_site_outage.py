@@ -26,6 +26,7 @@ from site_processes import (
     horizons_in,
     keys,
     plant,
+    plant_map,
     short_case_study,
     stop,
     wait_until,
@@ -46,12 +47,7 @@ def test_a_plant_away_for_5_s_comes_back_without_an_excursion_of_its_own(
     port = free_port()
     plant_proc, _ = plant("--scenario", str(scenario_path), "--speed", "72", port=port)
     relay = Relay(port)
-    at = "ns=2;s=surge-tank."
-    mapping = tmp_path / "plant.toml"
-    mapping.write_text(f'url = "opc.tcp://127.0.0.1:{relay.port}/cloudapc"\n[outputs]\n'
-                       f'v = "{at}outputs.v"\nrho = "{at}outputs.rho"\n[inputs]\n'
-                       f'q_i = "{at}inputs.q_i"\nq_w = "{at}inputs.q_w"\n[disturbances]\n'
-                       f'rho_i = "{at}disturbances.rho_i"\n', encoding="utf-8")
+    mapping = plant_map(tmp_path / "plant.toml", f"opc.tcp://127.0.0.1:{relay.port}/cloudapc")
     ledger = tmp_path / "ledger.db"
     from site_processes import cloud
     cloud_proc, cloud_url = cloud(ops, ledger, ["tank"], "--scenario", str(scenario_path),

@@ -179,4 +179,4 @@ def test_a_jacobian_far_from_the_first_keeps_the_qp_solvable():
     a, b = moved.solve(yf, r, u0), fresh.solve(yf, r, u0)
     assert a.status == b.status == "solved"
     np.testing.assert_allclose(a.u, b.u, atol=1e-6)
-    assert np.max(np.abs(np.diag(moved._P))) <= 1.0 + 1e-9
+    assert np.max(np.abs(np.diag(moved._cost.P))) <= 1.0 + 1e-9

@@ -9,17 +9,16 @@ control drove, the site's own fallback) and decides at each horizon's end
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Mapping, Sequence
 
 from cloudapc.indices import IndexAccumulator
 from cloudapc.ledger import Payment, horizon_payments
-from cloudapc.model import output_bounds
 from cloudapc.protocol import ControllerInfo
 from cloudapc.records import HorizonRecord, OracleRecord
+from cloudapc.runtime.judging import RealJudge
 from cloudapc.runtime.recorder import Recorder
 from cloudapc.scenarios import Scenario
-from cloudapc.selector import Decision, Policy, RealRecord, Score, score, select
+from cloudapc.selector import Decision, Policy, Score, score, select
 from cloudapc.site import LOCAL_PI_NAME
 
 
@@ -58,17 +57,15 @@ class Arbiter:
                  infos: Mapping[str, ControllerInfo], initial: str, compete: bool,
                  recorder: Recorder) -> None:
         sc = self.scenario = scenario
-        self.log, self.recorder = recorder.log, recorder
+        self.log = recorder.log
         self.initial, self.compete, self.policy = initial, compete, policy_of(sc)
         self.scorer = Scorer(self.policy, infos, sc.horizon_samples * sc.sample_hours,
                              lambda n: None if n == LOCAL_PI_NAME else recorder.rating(n))
         #: each controller's index over this horizon (its shadow loop's), and its clamps
         self.acc = {n: IndexAccumulator(sc.W_e, sc.W_u, sc.Psi) for n in names}
         self.clamps = dict.fromkeys(names, 0)
-        #: the controller in control judged on the real plant (selector/judge.py)
-        self.real = RealRecord(sc.W_e, sc.Psi, output_bounds(sc.model), trusted=LOCAL_PI_NAME)
-        self.distrusted: dict[str, str] = {}  # flagged: why; eligible no more this run
-        self.flagged_now: set[str] = set()   # flagged this horizon: not paid for it
+        #: the controller in control judged on the real plant
+        self.judge = RealJudge(sc, recorder.log)
         self.active = initial
         self.handing_over = True  # the one in control is being handed the plant: its next tick
         self.last_switch: int | None = None  # the last handover or fallback, for the dwell
@@ -83,7 +80,7 @@ class Arbiter:
         """The site's ``controller`` drove sample ``k``; ``fallback``: the site fell back to it
         then (``"site"``: for its own fault; ``"vendor"``: the cloud's)."""
         if fallback is not None:
-            self.real.skip(LOCAL_PI_NAME)  # its loop took over another's: no measure
+            self.judge.not_measured()  # its loop took over another's
             self.site_fallback = fallback == "site"
             self.last_switch = k
         self.active = controller
@@ -96,26 +93,10 @@ class Arbiter:
 
     def judge_sample(self, k: int, r_next: Sequence[float], y_real: Sequence[float],
                      y_shadow: Sequence[float], y_local: Sequence[float]) -> None:
-        """Sample ``k`` of the one in control (``y_shadow``: its shadow's outputs after it;
-        ``y_local``: the local PI's shadow's, the yardstick) added to its real and predicted
-        indices (not where the site estimated an output: NaN, no figure of the plant); past
-        the site's hard threshold (``selector.real_ratio_hard``) it loses the plant at once."""
-        name = self.active
-        if not all(math.isfinite(v) for v in y_real):  # the site estimated it: not the plant
-            return
-        self.real.add(name, r_next, y_real, y_shadow, y_local)
-        hard = self.scenario.selector.real_ratio_hard
-        if hard is not None and name not in self.flagged_now and name != LOCAL_PI_NAME:
-            j = self.real.judge(name, hard)
-            if j.flagged:
-                self.flag(k + 1, name, j.text(hard))
-
-    def flag(self, k: int, name: str, why: str) -> None:
-        """``name`` did far worse on the real plant than its shadow said: an incident while in
-        control, unpaid for this horizon, and never eligible again this run."""
-        self.log.add(k, "underperformed", name, why, active=True)
-        self.flagged_now.add(name)
-        self.distrusted.setdefault(name, why)
+        """Sample ``k`` of the one in control judged on the real plant
+        (:meth:`RealJudge.sample`); flagged past the hard threshold, it loses the plant at
+        once (:meth:`why_not`)."""
+        self.judge.sample(k, self.active, r_next, y_real, y_shadow, y_local)
 
     def why_not(self, u: Sequence[float] | None) -> str | None:
         """Why the site should take the plant from the vendor in control, whose real move is
@@ -125,12 +106,13 @@ class Arbiter:
             return None
         if u is None:
             return f"after a fault of {active}"
-        if active in self.distrusted:
-            return f"{active} judged on the real plant: {self.distrusted[active]}"
+        why = self.judge.why_distrusted(active)
+        if why is not None:
+            return f"{active} judged on the real plant: {why}"
         return None
 
     def score_of(self, name: str, acc: IndexAccumulator) -> Score:
-        return self.scorer(name, acc, self.distrusted.get(name))
+        return self.scorer(name, acc, self.judge.why_distrusted(name))
 
     def close_horizon(self, k: int, ran: Sequence[str], retired: set[str], replay: Replay,
                       gains: dict[str, tuple[float, float]] | None
@@ -139,11 +121,7 @@ class Arbiter:
         before this cloud's first): every vendor in control judged, every controller scored,
         the next one chosen; its record, the decision and the rating each was held to."""
         h = (k + 1) // self.scenario.horizon_samples - 1
-        ratio = self.scenario.selector.real_ratio
-        judged = tuple(self.real.judgements(ratio))
-        for j in judged:
-            if j.flagged and j.controller not in self.flagged_now:
-                self.flag(k + 1, j.controller, j.text(ratio))
+        judged = self.judge.close(k)
         scores, used = self.scores(retired)
         if self.compete:
             decision = select(scores, self.active, LOCAL_PI_NAME, self.policy)
@@ -199,11 +177,5 @@ class Arbiter:
     def payments(self, ran: Sequence[str]) -> list[Payment]:
         """What the horizon's ``ran`` earned its vendors (the local PI and the flagged unpaid);
         the horizon's judging is over."""
-        paid = horizon_payments(ran, self.scenario.sample_hours, self.scorer.infos,
-                                unpaid={LOCAL_PI_NAME, *self.flagged_now})
-        self.flagged_now = set()
-        self.real.reset()
-        # the site's loop measures the mismatch only where it and its shadow started alike:
-        # the first horizon, from the nominal state, before anyone else drove the plant
-        self.real.skip(LOCAL_PI_NAME)
-        return paid
+        return horizon_payments(ran, self.scenario.sample_hours, self.scorer.infos,
+                                unpaid={LOCAL_PI_NAME, *self.judge.settle()})

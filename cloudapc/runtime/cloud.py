@@ -88,7 +88,9 @@ class CloudLoop:
         move for ``k`` (None after the last sample)."""
         k, site = rep.k, self.site
         if k == self.start:
-            self.first(rep)
+            site.first(rep)
+            if rep.truth_x is None:  # the site does not know the truth: a real plant
+                self.oracle = None
         elif rep.acted is not None:
             self.acted(rep)
         if k >= self.N:
@@ -119,14 +121,6 @@ class CloudLoop:
         return CloudMove(k, self.active, None if u is None else tuple(u),
                          self.arbiter.why_not(u))
 
-    def first(self, rep: SiteReport) -> None:
-        """The run's first report: the outputs it starts from; no oracle where the site does
-        not know the truth (a real plant)."""
-        self.site.Y[rep.k] = self.site.outputs(rep)
-        self.site.u_applied = list(rep.u_prev)
-        if rep.truth_x is None:
-            self.oracle = None
-
     def acted(self, rep: SiteReport) -> None:
         """What the site did over the sample before ``rep``'s: its events, a fallback (the
         cloud's copy of the local PI takes over as the site's did), the clamp counted against
@@ -145,11 +139,8 @@ class CloudLoop:
                                   f"{a.controller}: the move for sample {k} did not reach it "
                                   f"in time")
         if (a.fallback is not None or kept) and a.controller == LOCAL_PI_NAME:
-            assert site.obs is not None  # the cloud's copy of the local PI follows the
-            local = self.pool.by_name[LOCAL_PI_NAME]  # site's, which moved the plant, so
-            local.submit(Tick(k=k, shadow=None, real=site.obs, mode="handover"),  # that the
-                         self.pool.budget)  # oracle's copy of it is the site's
-            local.collect()
+            assert site.obs is not None
+            self.pool.follow_site(k, site.obs)
         arb.site_took(k, a.controller, a.fallback)
         if a.clamped:
             arb.clamps[a.controller] += 1

@@ -26,7 +26,7 @@ from cloudapc.indices import IndexAccumulator
 from cloudapc.market import Budget, Session
 from cloudapc.model import PlantModel, output_bounds
 from cloudapc.records import OracleRecord
-from cloudapc.runtime.pool import fan_out
+from cloudapc.runtime.pool import broadcast, fan_out
 from cloudapc.scenarios import Scenario
 from cloudapc.selector import Policy, Score, ShadowCopy, beats, score, select
 from cloudapc.site import LOCAL_PI_NAME, SafetyLayer
@@ -118,11 +118,10 @@ class Oracle:
             limits = sc.limits_from(k)
             if limits is not None:
                 safety.set_limits(limits)
-                for s in list(ticking):
-                    fault = s.constraints(limits, budget)
-                    if fault is not None:
-                        accs[s.name].faults.append(f"crash: {fault}")
-                        ticking.remove(s)
+                faults = broadcast(ticking, limits, budget)
+                for name, fault in faults.items():
+                    accs[name].faults.append(f"crash: {fault}")
+                ticking = [s for s in ticking if s.name not in faults]
             r = tuple(self.r[k].tolist())
             ticks = {}
             for s in ticking:

@@ -15,7 +15,7 @@ import time
 from collections.abc import Mapping, Sequence
 
 from cloudapc.market import Budget, Session, SessionError, TickResult
-from cloudapc.protocol import ConstraintsUpdate, PlantSpec
+from cloudapc.protocol import ConstraintsUpdate, Observation, PlantSpec
 from cloudapc.runtime.recorder import EventLog
 from cloudapc.site import LOCAL_PI_NAME
 from cloudapc.wire import Tick
@@ -47,6 +47,18 @@ def fan_out(ticks: Mapping[Session, Tick], budget: Budget, times: CallTimes | No
             if res.cpu_ns is not None:
                 times.add(s.name, "cpu", res.cpu_ns)
     return answers
+
+
+def broadcast(sessions: Sequence[Session], limits: ConstraintsUpdate, budget: Budget
+              ) -> dict[str, str]:
+    """New MV limits to each of ``sessions``; the faults of those that failed to take them,
+    by name."""
+    faults = {}
+    for s in sessions:
+        fault = s.constraints(limits, budget)
+        if fault is not None:
+            faults[s.name] = fault
+    return faults
 
 
 class ControllerPool:
@@ -92,17 +104,20 @@ class ControllerPool:
         """New MV limits to every live controller; the faults of those that failed to take
         them, by name."""
         self.limits = limits
-        faults = {}
-        for s in self.sessions:
-            if self.live(s.name):
-                fault = s.constraints(limits, self.budget)
-                if fault is not None:
-                    faults[s.name] = fault
-        return faults
+        return broadcast([s for s in self.sessions if self.live(s.name)], limits, self.budget)
 
     def tick(self, ticks: Mapping[str, Tick]) -> dict[str, TickResult]:
         """``ticks`` by name (live controllers only) out at once; the answers."""
         return fan_out({self.by_name[n]: t for n, t in ticks.items()}, self.budget, self.times)
+
+    def follow_site(self, k: int, real: Observation) -> None:
+        """The site's local PI drove sample ``k`` from ``real``: the cloud's copy of it follows,
+        handed the plant as the site's was, so that its shadow and the oracle's copy of it
+        start from the controller that really moved the plant (the site owns the PI; the cloud
+        keeps this copy to shadow and replay it)."""
+        local = self.by_name[LOCAL_PI_NAME]
+        local.submit(Tick(k=k, shadow=None, real=real, mode="handover"), self.budget)
+        local.collect()
 
     def restart_excluded(self, k: int, restart: bool = True) -> list[str]:
         """At a horizon's end (``restart`` False: the run's), restart every vendor excluded

@@ -35,6 +35,11 @@ class SiteView:
         self.paused = 0  # samples of this horizon the shadows were not scored
         self.obs: Observation | None = None  # the last sample's real observation
 
+    def first(self, rep: SiteReport) -> None:
+        """The run's first report: the outputs and the inputs it starts from."""
+        self.Y[rep.k] = self.outputs(rep)
+        self.u_applied = list(rep.u_prev)
+
     def outputs(self, rep: SiteReport) -> list[float]:
         """The outputs a report says the plant had: a simulation's truth, else the checked
         readings (NaN where the site stood its estimate in: no figure counts an estimate)."""

@@ -14,7 +14,8 @@ from cloudapc.protocol import ConstraintsUpdate, Observation, PlantSpec
 from cloudapc.records import Acted, Event, OracleRecord, SiteReport
 from cloudapc.runtime import scenario_spec
 from cloudapc.runtime.arbiter import Arbiter, Scorer, policy_of
-from cloudapc.runtime.pool import ControllerPool, fan_out
+from cloudapc.runtime.judging import RealJudge
+from cloudapc.runtime.pool import ControllerPool, broadcast, fan_out
 from cloudapc.runtime.recorder import EventLog, Recorder
 from cloudapc.runtime.siteview import SiteView
 from cloudapc.scenarios import Scenario, parse_scenario
@@ -243,11 +244,58 @@ def test_a_vendor_in_control_far_worse_than_its_shadow_is_flagged_and_unpaid() -
     r = [10.0, 1.0]
     for k in range(5):  # the real plant 2 off the set-point, its shadow and the PI's on it
         arb.judge_sample(k, r, [12.0, 1.0], [10.0, 1.0], [10.01, 1.0])
-    assert "fragile" in arb.distrusted and log.events[-1].kind == "underperformed"
+    assert "fragile" in arb.judge.distrusted and log.events[-1].kind == "underperformed"
     assert arb.why_not([1.0, 2.0]) is not None and "judged on the real plant" in \
         arb.why_not([1.0, 2.0])
     assert arb.payments(["fragile"] * 10) == []  # flagged this horizon: unpaid
     assert arb.payments(["fragile"] * 10)[0].vendor == "fragile"  # the next one is paid
+
+
+def test_the_judge_flags_at_the_horizon_end_below_the_hard_threshold_and_settles() -> None:
+    """Without a hard threshold a vendor far worse than its shadow is flagged only when the
+    horizon is closed; settling hands back who was flagged and starts the next horizon
+    clean, the distrust staying for the run; the local PI is never judged."""
+    sc = parse_scenario(SHORT.read_text() + "\n[selector]\noracle = false\n"
+                        "real_ratio = 2.0\n")
+    log = EventLog(sc.model.dt)
+    judge = RealJudge(sc, log)
+    r = [10.0, 1.0]
+    for k in range(5):
+        judge.sample(k, "fragile", r, [12.0, 1.0], [10.0, 1.0], [10.01, 1.0])
+        judge.sample(k, LOCAL_PI_NAME, r, [12.0, 1.0], [10.0, 1.0], [10.01, 1.0])
+    assert judge.why_distrusted("fragile") is None and log.events == []
+    judged = judge.close(4)
+    assert [j.controller for j in judged] == ["fragile"] and judged[0].flagged
+    assert log.events[-1].kind == "underperformed" and log.events[-1].k == 5
+    assert judge.why_distrusted(LOCAL_PI_NAME) is None
+    assert judge.settle() == {"fragile"} and judge.settle() == set()
+    assert judge.why_distrusted("fragile") is not None
+    assert judge.close(9) == ()  # nothing summed since
+
+
+def test_broadcast_names_each_refusal_and_follow_site_moves_the_local_pi_copy() -> None:
+    sc = _scenario()
+    sessions, _ = _sessions(sc, fail_limits=True)
+    m = sc.model
+    limits = ConstraintsUpdate(u_min=tuple(m.u_min.tolist()), u_max=tuple(m.u_max.tolist()),
+                               du_max=tuple(m.du_max.tolist()))
+    faults = broadcast(sessions, limits, BUDGET)
+    assert list(faults) == ["fragile"] and "refuses the limits" in faults["fragile"]
+    pool = ControllerPool(sessions, scenario_spec(sc), BUDGET, 0, EventLog(m.dt))
+    held = tuple(float(v) for v in 0.5 * (m.u_min + m.u_max))  # moves not the PI's own
+    obs = _obs(sc, 3).model_copy(update={"u_prev": held})
+    pool.follow_site(3, obs)  # the site's PI was handed the plant from ``obs``
+    site_pi, fresh = (InProcessSession(n, LocalPI, 2, hosting="site") for n in ("site", "new"))
+    for s in (site_pi, fresh):
+        s.start(scenario_spec(sc))
+    site_pi.submit(Tick(k=3, shadow=None, real=obs, mode="handover"), BUDGET)
+    site_pi.collect()
+    off = obs.model_copy(update={"k": 4, "t": 4 * m.dt, "y": (obs.y[0] + 0.5, obs.y[1])})
+    answers = fan_out({s: Tick(k=4, shadow=None, real=off, mode="step")
+                       for s in (pool.by_name[LOCAL_PI_NAME], site_pi, fresh)}, BUDGET)
+    assert answers[LOCAL_PI_NAME].verdict is None
+    assert answers[LOCAL_PI_NAME].u == answers["site"].u  # the copy is the site's PI
+    assert answers[LOCAL_PI_NAME].u != answers["new"].u   # not one that never followed
 
 
 def test_a_vendor_without_a_move_loses_the_plant_and_the_local_pi_never_does() -> None:
@@ -298,8 +346,11 @@ def test_the_scorer_holds_a_vendor_to_its_price_and_rating() -> None:
 
 def test_the_recorder_hands_each_horizon_its_own_events() -> None:
     sc = _scenario()
-    arb, log = _arbiter(sc)
-    recorder = arb.recorder
+    sessions, _ = _sessions(sc)
+    log = EventLog(sc.model.dt)
+    recorder = Recorder(log, None, None)
+    arb = Arbiter(sc, [s.name for s in sessions], {s.name: s.info for s in sessions},
+                  LOCAL_PI_NAME, True, recorder)
     log.add(3, "fault", "fragile", "crash", "crash")
     Ne = sc.horizon_samples
     record, _, used = arb.close_horizon(Ne - 1, [LOCAL_PI_NAME] * Ne, set(), _no_oracle, None)
@@ -348,8 +399,9 @@ def test_a_sample_the_site_estimated_is_not_judged_on_the_real_plant() -> None:
     arb.judge_sample(0, r, [math.nan, 1.0], [10.0, 1.0], [10.01, 1.0])
     for k in range(1, 6):
         arb.judge_sample(k, r, [12.0, 1.0], [10.0, 1.0], [10.01, 1.0])
-    assert math.isfinite(arb.real.sums["fragile"][0]) and arb.real.sums["fragile"][3] == 5
-    assert "fragile" in arb.distrusted
+    sums = arb.judge.real.sums["fragile"]
+    assert math.isfinite(sums[0]) and sums[3] == 5
+    assert "fragile" in arb.judge.distrusted
 
 
 def test_the_site_view_counts_only_checked_readings_of_a_real_plant() -> None:

@@ -24,33 +24,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cloudapc.sdk.mpc_qp import CondensedCost, ConstraintRows, Scaling, SolverStats
-from cloudapc.sdk.qp import SOLVERS, USABLE, make_solver
+from cloudapc.sdk.mpc_qp import (
+    CondensedCost,
+    ConstraintRows,
+    MPCSettings,
+    Scaling,
+    SolverStats,
+)
+from cloudapc.sdk.qp import USABLE, make_solver
 
-
-@dataclass(frozen=True, slots=True)
-class MPCSettings:
-    """Horizons and weights. ``Q`` (per output), ``R`` (per input), ``Psi`` (per output) are the
-    diagonals of the seed's weighting matrices. ``eps`` is the solver's tolerance (OSQP's
-    absolute and relative one; DAQP's primal feasibility one), in scaled units."""
-
-    N_p: int
-    N_c: int
-    N_b: int
-    Q: tuple[float, ...]
-    R: tuple[float, ...]
-    Psi: tuple[float, ...]
-    eps: float = 1e-6
-    max_iter: int = 4000
-    solver: str = "daqp"
-
-    def __post_init__(self) -> None:
-        if self.solver not in SOLVERS:
-            raise ValueError(f"unknown QP solver {self.solver!r}: one of {', '.join(SOLVERS)}")
-        if min(self.N_p, self.N_c, self.N_b) < 1:
-            raise ValueError("N_p, N_c and N_b must be at least 1")
-        if self.N_p < self.N_c * self.N_b:
-            raise ValueError("the seed asks N_p >= N_c * N_b")
+__all__ = ["CondensedMPC", "MPCSettings", "MPCSolution", "blocking_matrix", "linear_prediction"]
 
 
 def blocking_matrix(N_p: int, N_c: int, N_b: int, n_u: int) -> np.ndarray:

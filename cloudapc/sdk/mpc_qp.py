@@ -16,10 +16,35 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from cloudapc.sdk.constraints import move_limits
+from cloudapc.sdk.qp import SOLVERS
 
 if TYPE_CHECKING:
-    from cloudapc.sdk.mpc import MPCSettings
     from cloudapc.sdk.qp import QPResult
+
+
+@dataclass(frozen=True, slots=True)
+class MPCSettings:
+    """Horizons and weights. ``Q`` (per output), ``R`` (per input), ``Psi`` (per output) are the
+    diagonals of the seed's weighting matrices. ``eps`` is the solver's tolerance (OSQP's
+    absolute and relative one; DAQP's primal feasibility one), in scaled units."""
+
+    N_p: int
+    N_c: int
+    N_b: int
+    Q: tuple[float, ...]
+    R: tuple[float, ...]
+    Psi: tuple[float, ...]
+    eps: float = 1e-6
+    max_iter: int = 4000
+    solver: str = "daqp"
+
+    def __post_init__(self) -> None:
+        if self.solver not in SOLVERS:
+            raise ValueError(f"unknown QP solver {self.solver!r}: one of {', '.join(SOLVERS)}")
+        if min(self.N_p, self.N_c, self.N_b) < 1:
+            raise ValueError("N_p, N_c and N_b must be at least 1")
+        if self.N_p < self.N_c * self.N_b:
+            raise ValueError("the seed asks N_p >= N_c * N_b")
 
 
 @dataclass(frozen=True, slots=True)

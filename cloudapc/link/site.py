@@ -17,11 +17,72 @@ import dataclasses
 import logging
 import threading
 import time
+from collections.abc import Callable
 
 from cloudapc.link.channel import LinkDown, SiteLink
 from cloudapc.records import CloudMove, SiteReport
 
 log = logging.getLogger("cloudapc.link")
+
+
+class CloudDialer:
+    """The background dials of ``link``: one at a time, one started every ``redial_s`` at most;
+    one still under way past the link's ``open_timeout_s`` and ``redial_s`` (hung where no
+    timeout reaches) is given up, and what it gets is not used. ``failed``: told why a dial
+    failed."""
+
+    def __init__(self, link: SiteLink, redial_s: float, failed: Callable[[str], None]) -> None:
+        self.link, self.redial_s, self.failed = link, redial_s, failed
+        self.thread: threading.Thread | None = None
+        #: a dial got through: its generation, and the sample the cloud wants
+        self.welcomed: tuple[int, int] | None = None
+        self.generation = 0  # bumped when a dial is given up: an older one's result is not used
+        self.last = -float("inf")  # when the last dial started
+        self.given_up = 0  # dials given up past their time
+
+    def welcome(self) -> int | None:
+        """The sample the cloud wants from, where a dial got through since the last call (None:
+        none did, or the one that did was given up: its connection is closed by its link)."""
+        got, self.welcomed = self.welcomed, None
+        if got is None or got[0] != self.generation:
+            return None
+        return got[1]
+
+    def give_up(self) -> None:
+        """The dial under way is given up: whatever it gets is not used."""
+        self.generation += 1
+        self.link.give_up()
+        self.given_up += 1
+
+    def redial(self, k: int) -> None:
+        """The link down at sample ``k``: a dial hung past its time given up, and a new one
+        started unless one is under way or began less than ``redial_s`` ago."""
+        now = time.monotonic()
+        dialling = self.thread is not None and self.thread.is_alive()
+        if dialling and now - self.last > self.link.open_timeout_s + self.redial_s:
+            self.give_up()  # hung past its own timeouts: the next dial starts now
+            dialling = False
+            log.warning("site: a dial to the cloud still under way after %.3g s given up; "
+                        "dialling again", now - self.last)
+        if not dialling and now - self.last >= self.redial_s:
+            self.last = now
+            self.thread = threading.Thread(target=self._dial, args=(k, self.generation),
+                                           daemon=True, name="cloudapc-site-dial")
+            self.thread.start()
+
+    def _dial(self, k: int, generation: int) -> None:
+        try:
+            self.welcomed = (generation, self.link.dial(k))
+        except LinkDown as exc:  # a dial given up ends here too, its connection closed
+            self.failed(str(exc))
+
+    def end(self, timeout_s: float) -> None:
+        """The dial under way, if any, waited for up to ``timeout_s``; given up if it hangs
+        (the caller dials from then on)."""
+        if self.thread is not None:
+            self.thread.join(timeout=max(0.0, timeout_s))
+            if self.thread.is_alive():
+                self.give_up()
 
 
 class RemoteLink:
@@ -36,15 +97,13 @@ class RemoteLink:
         self.up = False
         self.kept: list[SiteReport] = []  # not yet answered by the cloud
         self.sent = 0  # how many of them went out on this connection
-        self.dialer: threading.Thread | None = None
-        #: a background dial got through: its generation, and the sample the cloud wants
-        self.welcomed: tuple[int, int] | None = None
-        self.generation = 0  # bumped when a dial is given up: an older one's result is not used
-        self.last_dial = -float("inf")  # when the last dial started
-        self.given_up = 0  # dials given up past their time
+        self.dials = CloudDialer(link, redial_s, self._failed)
         self.why = ""  # why the link is down, the last time it was
         self.losses = 0
         self.round_ns: list[int] = []  # each sample's report-to-move round trip
+
+    def _failed(self, why: str) -> None:
+        self.why = why
 
     def connect(self, k: int, timeout_s: float) -> None:
         """The first connection, at sample ``k``: dialled until it is up or ``timeout_s`` has
@@ -62,46 +121,21 @@ class RemoteLink:
                 time.sleep(self.redial_s)
 
     def _adopt(self, k: int) -> None:
-        """A background dial that got through, taken up: from the sample the cloud wants (one
-        given up meanwhile is not ours: its connection is closed by its link)."""
-        got, self.welcomed = self.welcomed, None
-        if got is None or got[0] != self.generation:
+        """A background dial that got through, taken up: from the sample the cloud wants."""
+        want = self.dials.welcome()
+        if want is None:
             return
-        want = got[1]
         self.kept = [r for r in self.kept if r.k >= want]
         self.up, self.sent = True, 0
         log.warning("site: the link to the cloud is back at sample %d (the cloud wants "
                     "sample %d on)", k, want)
 
-    def _give_up(self) -> None:
-        """The dial under way is given up: whatever it gets is not used."""
-        self.generation += 1
-        self.link.give_up()
-        self.given_up += 1
-
     def down(self, k: int) -> bool:
         self._adopt(k)
         if self.up:
             return False
-        now = time.monotonic()
-        dialling = self.dialer is not None and self.dialer.is_alive()
-        if dialling and now - self.last_dial > self.link.open_timeout_s + self.redial_s:
-            self._give_up()  # hung past its own timeouts: the next dial starts now
-            dialling = False
-            log.warning("site: a dial to the cloud still under way after %.3g s given up; "
-                        "dialling again", now - self.last_dial)
-        if not dialling and now - self.last_dial >= self.redial_s:
-            self.last_dial = now
-            self.dialer = threading.Thread(target=self._dial, args=(k, self.generation),
-                                           daemon=True, name="cloudapc-site-dial")
-            self.dialer.start()
+        self.dials.redial(k)
         return True
-
-    def _dial(self, k: int, generation: int) -> None:
-        try:
-            self.welcomed = (generation, self.link.dial(k))
-        except LinkDown as exc:  # a dial given up ends here too, its connection closed
-            self.why = str(exc)
 
     def exchange(self, report: SiteReport) -> CloudMove | None:
         self.kept.append(report)
@@ -131,10 +165,7 @@ class RemoteLink:
         delivered if the cloud still holds the run and can be reached within ``timeout_s``;
         whether it took them."""
         end = time.monotonic() + timeout_s
-        if self.dialer is not None:  # a background dial owns the connection until it ends
-            self.dialer.join(timeout=max(0.0, timeout_s))
-            if self.dialer.is_alive():  # hung: given up, this thread dials from now on
-                self._give_up()
+        self.dials.end(timeout_s)  # a background dial owns the connection until it ends
         if self.kept:
             self._adopt(self.kept[-1].k)  # a connection that background dial made
         while self.kept and time.monotonic() < end:

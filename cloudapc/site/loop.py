@@ -20,19 +20,18 @@ import math
 from collections.abc import Sequence
 from typing import Literal, Protocol
 
-from cloudapc.model import output_bounds
 from cloudapc.model.spec import plant_spec
-from cloudapc.observer import DisturbanceTracker
 from cloudapc.protocol import Observation, PlantSpec
 from cloudapc.records import Acted, CloudMove, Event, EventKind, SiteReport
 from cloudapc.scenarios import Scenario
+from cloudapc.site.control import Control, Failure
 from cloudapc.site.gateway import PlantGateway, Truth
-from cloudapc.site.hold import HoldRule
-from cloudapc.site.local_pi import LOCAL_PI_NAME, LocalPI
-from cloudapc.site.monitor import Reading, SiteMonitor
+from cloudapc.site.local_pi import LOCAL_PI_NAME
+from cloudapc.site.monitor import Reading
 from cloudapc.site.pace import PACE, PaceWatch
 from cloudapc.site.record import SiteRecord
 from cloudapc.site.safety import SafetyLayer
+from cloudapc.site.sensing import Sensing
 
 log = logging.getLogger("cloudapc.site")
 
@@ -72,27 +71,22 @@ class SiteLoop:
         self.model = model = sc.model
         self.plant, self.link = plant, link
         self.r = sc.setpoint_samples()
-        self.monitor = SiteMonitor(model, sc.site.sensor_tolerance, sc.site.clear_samples)
+        self.sensing = Sensing(sc)
         self.safety = SafetyLayer(model.u_min.tolist(), model.u_max.tolist(),
                                   model.du_max.tolist())
-        calibrate = bool(sc.site.calibrate) and bool(model.uncertain_gains)
-        self.tracker = DisturbanceTracker(model, model.uncertain_gains if calibrate else (),
-                                          sc.disturbance_measured)
         self.pace = PaceWatch(plant, sc.horizon_samples, sc.site.late_share)
-        self.pi = LocalPI()
-        self.pi.init(spec if spec is not None else plant_spec(model, sc.W_e, sc.W_u))
-        self.bounds = output_bounds(model)
-        self.output_names = {s.name for s in model.outputs}
-        self.active = initial
-        self.pending = initial == LOCAL_PI_NAME  # the local PI back-initialises at its first
+        self.control = Control(spec if spec is not None else plant_spec(model, sc.W_e, sc.W_u),
+                               initial, sc.horizon_samples, self.safety)
         self.u_applied = model.u_nominal.tolist() if u0 is None else list(u0)
-        self.link_down = self.link_was_down = False
-        self.d_sound = True  # the measured disturbance reads as numbers
-        self.hold = HoldRule(sc.site.estimate_samples)
+        self.link_down = False  # as the site lived the last sample
         self.acted: Acted | None = None  # the last sample's, for the next report
-        self.seen: Reading | None = None
         self.obs: Observation | None = None
         self.record = SiteRecord(model, sc.n_samples)
+
+    @property
+    def active(self) -> str:
+        """The controller in control."""
+        return self.control.active
 
     def event(self, events: list[Event], k: int, kind: EventKind, controller: str,
               detail: str = "", verdict: str | None = None, active: bool = False) -> None:
@@ -108,7 +102,7 @@ class SiteLoop:
         N = self.scenario.n_samples
         self.link_down = self.link.down(N)
         sensed = self.plant.sense(N)
-        seen = self.monitor.sensors(sensed.y, self.u_applied, self.tracker.d)
+        seen = self.sensing.last(sensed.y, self.u_applied)
         y = seen.y
         truth = _finite(self.plant.truth())
         self.record.outputs(N, seen.y, seen.faulty, None if truth is None else truth.y)
@@ -124,34 +118,28 @@ class SiteLoop:
         limits = self.scenario.limits_from(k)
         if limits is not None:  # the site enforces them; the local PI plans within them
             self.safety.set_limits(limits)
-            self.pi.constraints(limits)
+            self.control.pi.constraints(limits)
         events: list[Event] = []
         sensed = self.plant.sense(k)
         self.keep_pace(events, k)
-        self.hold.read(sensed.y)
-        mon = self.monitor
-        seen = (mon.first(sensed.y) if k == 0 else
-                mon.sensors(sensed.y, self.u_applied, self.tracker.d))
+        seen = self.sensing.read(k, sensed.y, self.u_applied)
         for f in seen.found:
             self.event(events, k, "site-fault", "site", f.text())
         for name in seen.cleared:
             self.event(events, k, "fault-cleared", "site",
                        f"{name}: readings pass every check again")
-        self.link_down = self.link.down(k)
-        if self.link_down != self.link_was_down:
+        was_down, self.link_down = self.link_down, self.link.down(k)
+        if self.link_down != was_down:
             self.event(events, k, "site-fault" if self.link_down else "fault-cleared", "site",
                        "link to the cloud lost: the local PI keeps the plant, the site dials "
                        "again" if self.link_down else "link to the cloud back")
-            self.link_was_down = self.link_down
         truth = _finite(self.plant.truth())
         if truth is None:  # a real plant: a hard bound is watched on the checked readings
             self.bound_check(events, k, seen.y)
         self.record.outputs(k, seen.y, seen.faulty, None if truth is None else truth.y)
         d = self.disturbance(events, k, sensed.d)
         self.record.events.extend(events)
-        self.tracker.sense(k, seen.y, self.u_applied, bool(seen.faulty & self.output_names),
-                           bool(seen.faulty) or self.link_down, d)
-        self.seen = seen
+        self.sensing.track(k, seen, self.u_applied, self.link_down, d)
         self.obs = Observation(k=k, t=k * self.model.dt, y=tuple(seen.y),
                                r=tuple(self.r[k].tolist()), u_prev=tuple(self.u_applied))
         report = SiteReport(k, tuple(seen.y), self.faulty, tuple(self.u_applied),
@@ -165,7 +153,7 @@ class SiteLoop:
     @property
     def faulty(self) -> frozenset[str]:
         """The signals the site holds faulty, and ``pace`` while the pace alarm stands."""
-        faulty = self.monitor.faulty
+        faulty = self.sensing.faulty
         return faulty | {PACE} if self.pace.alarm else faulty
 
     def keep_pace(self, events: list[Event], k: int) -> None:
@@ -185,40 +173,34 @@ class SiteLoop:
                     ) -> list[float] | None:
         """The measured disturbance at ``k`` (None where none is measured); a reading that is
         not a number is replaced by the last one known, and said."""
-        if not self.scenario.disturbance_measured or d is None:
-            return None
-        sound = all(math.isfinite(v) for v in d)
-        if sound != self.d_sound:
-            self.d_sound = sound
-            self.event(events, k, "fault-cleared" if sound else "site-fault", "site",
-                       "disturbance: readings are numbers again" if sound else
-                       f"disturbance reading {list(d)}: the last known one, {self.tracker.d}, "
-                       f"stands in until it reads a number")
-        return list(d) if sound else list(self.tracker.d)
+        got, turned = self.sensing.disturbance(d)
+        if turned is not None:
+            assert d is not None  # only a reading turns
+            self.event(events, k, "fault-cleared" if turned else "site-fault", "site",
+                       "disturbance: readings are numbers again" if turned else
+                       f"disturbance reading {list(d)}: the last known one, "
+                       f"{self.sensing.d}, stands in until it reads a number")
+        return got
 
     def bound_check(self, events: list[Event], k: int, y: Sequence[float]) -> None:
         """The plant outside a hard bound under the controller in control: an incident."""
-        if not all(lo <= v <= hi for v, lo, hi in zip(y, *self.bounds, strict=True)):
+        if self.sensing.outside(y):
             self.event(events, k, "output-bound", self.active, f"y = {list(y)}", active=True)
 
     # -- moving the plant ------------------------------------------------------------------
     def act(self, k: int, move: CloudMove | None) -> None:
         """The real move over ``k``: the cloud's controller's, else the local PI's after a
         fallback in this sample; clamped by the safety layer and applied to the plant."""
-        seen, obs = self.seen, self.obs
+        seen, obs = self.sensing.seen, self.obs
         assert seen is not None and obs is not None  # sensed first
         events: list[Event] = []
         if move is not None and not self.follow(k, move.controller, events):
             move = None
         hold = self.must_hold(k, events)
-        mode = "observe" if self.active != LOCAL_PI_NAME else (
-            "handover" if self.pending else "step")
         local = None
         if not hold:  # held, the local PI is left as it was: it never follows an estimate
-            self.pending = False
-            local = self.local_pi(k, obs, mode, None)
-        real = local if self.active == LOCAL_PI_NAME else (
-            move.u if move is not None else None)
+            local = self.local_pi(k, *self.control.tick(obs), None)
+        real = local if self.control.local else (move.u if move is not None else None)
         why, fallback = self.fallback_reason(k, seen, move)
         if why is not None:
             real = self.fall_back(k, obs, why, events, step=not hold)
@@ -229,7 +211,7 @@ class SiteLoop:
             self.event(events, k, "clamp", self.active, f"{list(real)} -> {applied}",
                        active=True)
         read = self.plant.act(k, applied)  # where the actuators really went
-        act = self.monitor.actuators(applied, read)
+        act = self.sensing.actuators(applied, read)
         # a position that does not read as a number: the command stands in for it
         moved = [m if math.isfinite(m) else a for m, a in zip(read, applied, strict=True)]
         for f in act.found:
@@ -247,18 +229,12 @@ class SiteLoop:
     def follow(self, k: int, controller: str, events: list[Event]) -> bool:
         """The cloud's choice of controller: the local PI at once, a vendor only at a
         horizon's start (where the selector decides). False: refused, no move taken."""
-        if controller == self.active:
+        if self.control.follow(k, controller):
             return True
-        if controller == LOCAL_PI_NAME:
-            self.active, self.pending = LOCAL_PI_NAME, True
-            return True
-        if k % self.scenario.horizon_samples != 0:
-            self.event(events, k, "site-fault", "site",
-                       f"the cloud named {controller} in control mid-horizon (sample {k}): "
-                       f"refused, {self.active} keeps the plant")
-            return False
-        self.active = controller
-        return True
+        self.event(events, k, "site-fault", "site",
+                   f"the cloud named {controller} in control mid-horizon (sample {k}): "
+                   f"refused, {self.active} keeps the plant")
+        return False
 
     def fallback_reason(self, k: int, seen: Reading, move: CloudMove | None
                         ) -> tuple[str | None, Literal["site", "vendor"] | None]:
@@ -288,33 +264,19 @@ class SiteLoop:
             return f"an unusable move from the cloud for {active}: {unusable}", "vendor"
         return None, None
 
-    def local_pi(self, k: int, obs: Observation, mode: str, events: list[Event] | None
-                 ) -> list[float] | None:
-        """The local PI's real law at ``k`` (it follows the plant while a vendor drives); its
-        move, None when it only observes or failed. A failure is an event in ``events`` (None:
-        only logged: in its every-sample tick the cloud's copy of it fails alike, and records
-        it)."""
-        try:
-            if mode == "observe":
-                self.pi.observe(obs)
-                return None
-            if mode == "handover":
-                self.pi.handover(obs)
-            u = list(self.pi.step(obs))
-        except Exception as exc:  # trusted code; should it fail, the input is held
-            self.pi_failed(events, k, f"{type(exc).__name__}: {exc}"[:500], "crash")
-            return None
-        why = self.safety.valid(u)
-        if why is not None:
-            self.pi_failed(events, k, why, "non-finite")
-            return None
-        return u
-
-    def pi_failed(self, events: list[Event] | None, k: int, why: str, verdict: str) -> None:
+    def local_pi(self, k: int, u: list[float] | None, failed: Failure | None,
+                 events: list[Event] | None) -> list[float] | None:
+        """The local PI's move ``u`` at ``k`` (None when it only observes or failed). A failure
+        is an event in ``events`` (None: only logged: in its every-sample tick the cloud's copy
+        of it fails alike, and records it)."""
+        if failed is None:
+            return u
+        why, verdict = failed
         log.warning("site: the local PI failed at sample %d (%s): %s", k, verdict, why)
         if events is not None:
             self.event(events, k, "fault", LOCAL_PI_NAME, why, verdict,
-                       active=self.active == LOCAL_PI_NAME)
+                       active=self.control.local)
+        return None
 
     def fall_back(self, k: int, obs: Observation, why: str, events: list[Event],
                   step: bool = True) -> list[float] | None:
@@ -322,24 +284,18 @@ class SiteLoop:
         input; its move (None if it failed, or with ``step`` False: the move is held, and the
         local PI takes over once the readings are back)."""
         self.event(events, k, "fallback", LOCAL_PI_NAME, why, active=True)
-        self.active = LOCAL_PI_NAME
-        if not step:
-            self.pending = True
-            return None
-        self.pending = False
-        return self.local_pi(k, obs, "handover", events)
+        return self.local_pi(k, *self.control.fall_back(obs, step), events)
 
     def must_hold(self, k: int, events: list[Event]) -> bool:
         """Whether the site holds the last checked move over ``k`` (``hold.py``), said once
         when it starts and once when it ends; on the readings' return the local PI starts
         again from them (a handover: bumpless from the real outputs and the held move)."""
-        hold, said = self.hold.decide(self.monitor.estimated)
+        hold, said = self.sensing.held()
         if said:
             self.event(events, k, "site-fault", "site", f"{said}: the last checked move is "
                        f"held until the readings are back")
         elif said == "":
             self.event(events, k, "fault-cleared", "site", "readings back and checked: the "
                        "local PI starts again from them")
-            if self.active == LOCAL_PI_NAME:
-                self.pending = True
+            self.control.resume()
         return hold

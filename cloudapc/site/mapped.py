@@ -33,12 +33,11 @@ from pathlib import Path
 from typing import Any
 
 from cloudapc.model import PlantModel
+from cloudapc.site.clock import PlantClock
 from cloudapc.site.gateway import Sensed
 from cloudapc.site.opcua import NodeMap, OpcUaGateway, PlantLinkError
 
 log = logging.getLogger("cloudapc.site")
-#: what a gateway measures per connection, kept across reconnections
-KEPT = ("read_ns", "write_ns", "busy_s", "behind")
 
 #: the sections of a mapping file, and what each maps
 SECTIONS = ("outputs", "inputs", "disturbances")
@@ -92,9 +91,7 @@ class MappedGateway(OpcUaGateway):
         if not period_s > 0:
             raise PlantLinkError(f"a sample time of {period_s} s")
         super().__init__(url, model, measured, timeout_s=timeout_s, nodes=nodes)
-        self.pace, self.period_s = "site", period_s
-        self.t0: float | None = None  # when sample 0 began (moved on by a late sample)
-        self.behind: list[int] = []
+        self.clock.start("site", period_s, 0)  # sample 0 begins at the first sense
         #: the commands the plant holds as the site connects: where its actuators stand
         self.u_start = self._commanded()
 
@@ -111,24 +108,14 @@ class MappedGateway(OpcUaGateway):
 
     @property
     def late(self) -> int:
-        return len(self.behind)
+        return len(self.clock.behind)
 
     def sense(self, k: int) -> Sensed:
         """Sample ``k`` begins ``k`` sample times after the first: the site waits for it. A
         sample the site comes to late begins now and moves the clock on with it (counted where
         it is a whole sample late): the site never runs samples back to back, so that moves are
         never closer than a sample time (the rate limits hold in time, too)."""
-        now = time.monotonic()
-        if self.t0 is None:
-            self.t0 = now
-        due = self.t0 + k * self.period_s
-        if now > due:
-            if now > due + self.period_s:
-                self.behind.append(k)
-            self.t0 += now - due
-        else:
-            time.sleep(due - now)
-        self.seen_at = time.monotonic()
+        self.clock.begin(k)
         self._read()
         d = (self._floats("d", [s.name for s in self.model.disturbances])
              if self.measured else None)
@@ -142,9 +129,52 @@ class MappedGateway(OpcUaGateway):
         except Exception as exc:
             raise PlantLinkError(f"the plant at {self.url} refused the move for sample {k}: "
                                  f"{exc or type(exc).__name__}") from None
-        self.write_ns.append(time.perf_counter_ns() - t0)
-        self.busy_s.append(time.monotonic() - self.seen_at)
+        self.clock.wrote(t0)
         return [float(v) for v in u]
+
+
+class PlantDialer:
+    """Dials a plant by ``connect`` in the background, one dial at a time and one every
+    ``redial_s`` at most; the gateway a dial got is the next sample's (:meth:`take`)."""
+
+    def __init__(self, connect: Callable[[], MappedGateway], redial_s: float) -> None:
+        self.connect, self.redial_s = connect, redial_s
+        self.thread: threading.Thread | None = None
+        self.dialled: MappedGateway | None = None  # got through, not yet taken
+        self.last = -float("inf")  # when the last dial started
+        self.why = ""  # why the last dial failed
+
+    def take(self) -> MappedGateway | None:
+        """The gateway a dial got (None: none yet), taken: the dialer dials again from now."""
+        got, self.dialled = self.dialled, None
+        return got
+
+    def redial(self) -> None:
+        """A dial started, unless one is under way, one got through or one began less than
+        ``redial_s`` ago."""
+        now = time.monotonic()
+        if (self.thread is None or not self.thread.is_alive()) and self.dialled is None and (
+                now - self.last >= self.redial_s):
+            self.last = now
+            self.thread = threading.Thread(target=self._dial, daemon=True,
+                                           name="cloudapc-site-plant")
+            self.thread.start()
+
+    def _dial(self) -> None:
+        try:
+            self.dialled = self.connect()
+        except Exception as exc:  # not there yet: the next sample dials again
+            self.why = str(exc) or type(exc).__name__
+
+    def join(self) -> None:
+        """The dial under way, if any, waited for (30 s at most)."""
+        if self.thread is not None:
+            self.thread.join(timeout=30)
+
+    def close(self) -> None:
+        """A gateway dialled and never taken, closed."""
+        if self.dialled is not None:
+            self.dialled.close()
 
 
 class ReconnectingGateway:
@@ -155,24 +185,28 @@ class ReconnectingGateway:
 
     def __init__(self, connect: Callable[[], MappedGateway], model: PlantModel,
                  measured: bool, redial_s: float = 1.0) -> None:
-        self.connect, self.model, self.measured = connect, model, measured
-        self.redial_s = redial_s
+        self.model, self.measured = model, measured
+        self.dialer = PlantDialer(connect, redial_s)
         self.inner: MappedGateway | None = connect()  # the first: a failure is the caller's
         self.moved = list(self.inner.u_start)  # where the actuators went, as last known
-        self.dialer: threading.Thread | None = None
-        self.dialled: MappedGateway | None = None
-        self.last_dial = -float("inf")
-        self.why = ""
+        self.why = ""  # why the plant was lost, the last time it was
         self.unread: list[int] = []  # samples it could not read: nothing was written in them
         self.losses = 0
-        self.pace, self.period_s = self.inner.pace, self.inner.period_s
         self.u_start = list(self.moved)
-        self.t0: float | None = None
-        #: what each connection measured (``OpcUaGateway``'s lists), the closed ones' kept
-        self.done: dict[str, list[Any]] = {n: [] for n in KEPT}
+        #: the site's clock across connections, and what the closed ones measured
+        self.clock = PlantClock(self.inner.pace, self.inner.period_s)
+
+    @property
+    def pace(self) -> str:
+        return self.clock.pace
+
+    @property
+    def period_s(self) -> float:
+        return self.clock.period_s
 
     def _kept(self, name: str) -> list[Any]:
-        return self.done[name] + (getattr(self.inner, name) if self.inner is not None else [])
+        got: list[Any] = getattr(self.clock, name)
+        return got + (getattr(self.inner.clock, name) if self.inner is not None else [])
 
     @property
     def read_ns(self) -> list[int]:
@@ -195,21 +229,22 @@ class ReconnectingGateway:
         return len(self.behind)
 
     def sense(self, k: int) -> Sensed:
-        if self.inner is None and self.dialled is not None:
-            self.inner, self.dialled = self.dialled, None
-            self.inner.t0 = self.t0  # the site's clock goes on
-            log.warning("site: the plant at %s answers again at sample %d", self.inner.url, k)
+        if self.inner is None:
+            self.inner = self.dialer.take()
+            if self.inner is not None:
+                self.inner.clock.t0 = self.clock.t0  # the site's clock goes on
+                log.warning("site: the plant at %s answers again at sample %d", self.inner.url,
+                            k)
         if self.inner is not None:
             try:
                 got = self.inner.sense(k)
-                self.t0 = self.inner.t0
+                self.clock.t0 = self.inner.clock.t0
                 return got
             except PlantLinkError as exc:
                 self.lost(str(exc))
         self.unread.append(k)
-        self.redial()
-        if self.t0 is not None:  # the site keeps its pace while the plant is away
-            time.sleep(max(0.0, self.t0 + k * self.period_s - time.monotonic()))
+        self.dialer.redial()
+        self.clock.idle(k)  # the site keeps its pace while the plant is away
         nan = [math.nan] * self.model.n_y
         return Sensed(nan, [math.nan] * self.model.n_d if self.measured else None)
 
@@ -226,33 +261,16 @@ class ReconnectingGateway:
         log.warning("site: %s; nothing is written to it until it answers again", why)
         self.why, self.losses = why, self.losses + 1
         if self.inner is not None:
-            self.t0 = self.inner.t0  # the site's clock goes on without the plant
-            for name in KEPT:
-                self.done[name] += getattr(self.inner, name)
+            self.clock.t0 = self.inner.clock.t0  # the site's clock goes on without the plant
+            self.clock.keep(self.inner.clock)
             self.inner.close()
         self.inner = None
-
-    def redial(self) -> None:
-        now = time.monotonic()
-        if (self.dialer is None or not self.dialer.is_alive()) and self.dialled is None and (
-                now - self.last_dial >= self.redial_s):
-            self.last_dial = now
-            self.dialer = threading.Thread(target=self._dial, daemon=True,
-                                           name="cloudapc-site-plant")
-            self.dialer.start()
-
-    def _dial(self) -> None:
-        try:
-            self.dialled = self.connect()
-        except Exception as exc:  # not there yet: the next sample dials again
-            self.why = str(exc) or type(exc).__name__
 
     def truth(self) -> None:
         return None
 
     def close(self) -> None:
-        if self.dialer is not None:
-            self.dialer.join(timeout=30)
-        for g in (self.inner, self.dialled):
-            if g is not None:
-                g.close()
+        self.dialer.join()
+        if self.inner is not None:
+            self.inner.close()
+        self.dialer.close()

@@ -74,6 +74,108 @@ class Reading:
     cleared: list[str]
 
 
+class StuckCheck:
+    """The ``stuck`` check of each output: a reading frozen bit for bit while the model says the
+    process moves. ``still``: per output, the least motion (in its units) that counts as moving."""
+
+    def __init__(self, still: list[float]) -> None:
+        self.still = still
+        self.before: list[float] | None = None  # the readings two samples ago
+        self.motion: list[float] = [0.0] * len(still)  # the motion the model predicted last
+        self.frozen: dict[int, float] = {}  # output read frozen -> the motion predicted before
+
+    def stuck(self, j: int, v: float, last: list[float] | None, motion: float) -> bool:
+        """Whether output ``j``'s reading ``v`` (trusted, in range, no jump) is stuck: ``last``
+        the readings a sample ago, ``motion`` the change the model predicts over the last
+        sample."""
+        if last is None or v != last[j]:
+            self.frozen.pop(j, None)
+            return False
+        if j not in self.frozen:  # frozen from this sample: was it moving, and still is?
+            self.frozen[j] = self.motion[j]
+            was_moving = (self.before is not None
+                          and abs(last[j] - self.before[j]) > self.still[j])
+            if was_moving and abs(motion) > self.still[j]:
+                return True
+        # frozen at rest: stuck once the model says the process moves otherwise than it did
+        return abs(motion - self.frozen[j]) > self.still[j]
+
+    def advance(self, last: list[float] | None, motion: list[float]) -> None:
+        """A sample judged: ``last`` (the readings a sample ago) becomes two samples ago, and
+        ``motion`` what the model predicted over it."""
+        self.before, self.motion = last, motion
+
+
+class JumpCheck:
+    """The ``jump`` check of each output: a reading further than ``tolerance`` (per output, in
+    its units) from the model's prediction. After a jump, it counts the samples the reading has
+    moved as the model moves it: an offset that lasts ``LASTING x clear_samples`` of them is
+    taken for the truth (the open-loop estimate drifts with the plant/model mismatch)."""
+
+    def __init__(self, tolerance: list[float], clear_samples: int) -> None:
+        self.tolerance = tolerance
+        self.lasting = LASTING * clear_samples
+        self.consistent: dict[int, int] = {}  # faulty output -> samples moving as the model says
+
+    def jumped(self, j: int, v: float, p: float) -> bool:
+        """Whether output ``j``'s reading ``v`` is further from ``p`` than its tolerance."""
+        return abs(v - p) > self.tolerance[j]
+
+    def agrees(self, j: int, v: float, p: float) -> bool:
+        """Whether output ``j``'s reading ``v`` is within its tolerance of ``p``."""
+        return abs(v - p) <= self.tolerance[j]
+
+    def watch(self, j: int) -> None:
+        """Output ``j`` found faulty: its count starts."""
+        self.consistent[j] = 0
+
+    def follow(self, j: int, sound: bool) -> None:
+        """After a jump on ``j``: one more sample moving as the model moves it, or none."""
+        self.consistent[j] = self.consistent[j] + 1 if sound else 0
+
+    def lasts(self, j: int) -> bool:
+        """Whether ``j``'s reading has moved as the model moves it long enough to be trusted."""
+        return self.consistent[j] >= self.lasting
+
+    def forget(self, j: int) -> None:
+        """Output ``j`` trusted again."""
+        del self.consistent[j]
+
+
+class ActuatorCheck:
+    """The ``actuator`` check: each position read back (``names``, the inputs) against its
+    command, within ``tolerance`` (per input, in its units); a mismatch is a fault, cleared
+    after ``clear_samples`` samples of positions that follow their commands."""
+
+    def __init__(self, names: list[str], tolerance: list[float], clear_samples: int) -> None:
+        self.names, self.tolerance, self.clear_samples = names, tolerance, clear_samples
+        self.cause: dict[int, str] = {}  # faulty input -> the check that found it
+        self.passed: dict[int, int] = {}  # faulty input -> samples passed in a row
+
+    @property
+    def faulty(self) -> list[str]:
+        """The inputs not trusted now."""
+        return [self.names[i] for i in self.cause]
+
+    def check(self, command: Sequence[float], actual: Sequence[float]
+              ) -> tuple[list[Finding], list[str]]:
+        """The positions ``actual`` read back after ``command``: what was found, what cleared."""
+        found: list[Finding] = []
+        cleared: list[str] = []
+        for i, (c, a) in enumerate(zip(command, actual, strict=True)):
+            ok = abs(a - c) <= self.tolerance[i]
+            if i not in self.cause:
+                if not ok:
+                    self.cause[i], self.passed[i] = "actuator", 0
+                    found.append(Finding(self.names[i], "actuator", a, c))
+                continue
+            self.passed[i] = self.passed[i] + 1 if ok else 0
+            if self.passed[i] >= self.clear_samples:
+                del self.cause[i], self.passed[i]
+                cleared.append(self.names[i])
+        return found, cleared
+
+
 class SiteMonitor:
     """Checks sensors and actuators sample by sample; ``model`` is the site's (nominal) model."""
 
@@ -81,32 +183,26 @@ class SiteMonitor:
         self.model = model
         self.out = list(model.output_states)
         self.names = [s.name for s in model.outputs]
-        self.inputs = [s.name for s in model.inputs]
         span = [s.hi - s.lo for s in model.outputs]
         self.lo = [s.lo - RANGE_MARGIN * w for s, w in zip(model.outputs, span, strict=True)]
         self.hi = [s.hi + RANGE_MARGIN * w for s, w in zip(model.outputs, span, strict=True)]
-        self.jump = [tolerance * w for w in span]
-        self.still = [STUCK_SHARE * w for w in span]
-        self.act_tol = [ACTUATOR_SHARE * (s.hi - s.lo) for s in model.inputs]
+        self.jumps = JumpCheck([tolerance * w for w in span], clear_samples)
+        self.stuck = StuckCheck([STUCK_SHARE * w for w in span])
+        self.actuator = ActuatorCheck([s.name for s in model.inputs],
+                                      [ACTUATOR_SHARE * (s.hi - s.lo) for s in model.inputs],
+                                      clear_samples)
         self.clear_samples = clear_samples
         self.x: list[float] = model.x_nominal.tolist()  # trusted state (estimate where faulty)
         self.raw: list[float] | None = None   # the readings a sample ago
-        self.raw2: list[float] | None = None  # and two samples ago
         self.cause: dict[int, str] = {}  # faulty output -> the check that found it
         self.passed: dict[int, int] = {}  # faulty output -> samples passed in a row
-        self.consistent: dict[int, int] = {}  # after a jump: samples moving as the model says
-        self.frozen: dict[int, float] = {}  # output read frozen -> the motion predicted before
-        self.motion: list[float] = [0.0] * model.n_y  # the motion the model predicted last
-        self.act_cause: dict[int, str] = {}
-        self.act_passed: dict[int, int] = {}
         #: samples each output has stood on the estimate, in a row (0: read and trusted)
         self.estimated: list[int] = [0] * model.n_y
 
     @property
     def faulty(self) -> frozenset[str]:
         """Every signal (output or input) not trusted now."""
-        return frozenset([self.names[j] for j in self.cause] +
-                         [self.inputs[i] for i in self.act_cause])
+        return frozenset([self.names[j] for j in self.cause] + self.actuator.faulty)
 
     def first(self, z: Sequence[float]) -> Reading:
         """The readings at the start, checked against the nominal point (nothing moved yet)."""
@@ -136,28 +232,30 @@ class SiteMonitor:
         found: list[Finding] = []
         cleared: list[str] = []
         y: list[float] = []
+        jumps = self.jumps
         for j, (v, p) in enumerate(zip(z, prediction, strict=True)):
             if j not in self.cause:
                 check = self._check(j, v, p, motion[j])
                 if check is None:
                     y.append(v)
                 else:
-                    self.cause[j], self.passed[j], self.consistent[j] = check, 0, 0
+                    self.cause[j], self.passed[j] = check, 0
+                    jumps.watch(j)
                     found.append(Finding(self.names[j], check, v, p))
                     y.append(p)
                 continue
             sound = self._sound(j, v, own[j])
             if self.cause[j] == "jump":
-                agrees = sound and abs(v - p) <= self.jump[j]
+                agrees = sound and jumps.agrees(j, v, p)
                 self.passed[j] = self.passed[j] + 1 if agrees else 0
-                self.consistent[j] = self.consistent[j] + 1 if sound else 0
+                jumps.follow(j, sound)
             else:
                 self.passed[j] = self.passed[j] + 1 if sound else 0
             # a reading back from missing: the first fresh one it agrees with is its proof
             need = 1 if self.cause[j] == "non-finite" else self.clear_samples
-            if (self.passed[j] >= need
-                    or self.consistent[j] >= LASTING * self.clear_samples):
-                del self.cause[j], self.passed[j], self.consistent[j]
+            if self.passed[j] >= need or jumps.lasts(j):
+                del self.cause[j], self.passed[j]
+                jumps.forget(j)
                 cleared.append(self.names[j])
                 y.append(v)  # trusted again as it reads: the estimate may have drifted
             else:
@@ -165,8 +263,8 @@ class SiteMonitor:
         for j, i in enumerate(self.out):
             self.x[i] = y[j]
             self.estimated[j] = self.estimated[j] + 1 if j in self.cause else 0
-        self.raw2, self.raw = self.raw, list(z)
-        self.motion = motion
+        self.stuck.advance(self.raw, motion)
+        self.raw = list(z)
         return Reading(y=y, faulty=self.faulty, found=found, cleared=cleared)
 
     def _check(self, j: int, v: float, p: float, motion: float) -> str | None:
@@ -176,19 +274,9 @@ class SiteMonitor:
             return "non-finite"
         if not self.lo[j] <= v <= self.hi[j] and self.lo[j] <= p <= self.hi[j]:
             return "range"  # (where the model puts the process out there too, it may be)
-        if abs(v - p) > self.jump[j]:
+        if self.jumps.jumped(j, v, p):
             return "jump"
-        if self.raw is None or v != self.raw[j]:
-            self.frozen.pop(j, None)
-            return None
-        if j not in self.frozen:  # frozen from this sample: was it moving, and still is?
-            self.frozen[j] = self.motion[j]
-            was_moving = (self.raw2 is not None
-                          and abs(self.raw[j] - self.raw2[j]) > self.still[j])
-            if was_moving and abs(motion) > self.still[j]:
-                return "stuck"
-        # frozen at rest: stuck once the model says the process moves otherwise than it did
-        return "stuck" if abs(motion - self.frozen[j]) > self.still[j] else None
+        return "stuck" if self.stuck.stuck(j, v, self.raw, motion) else None
 
     def _sound(self, j: int, v: float, own: float) -> bool:
         """A faulty signal's reading ``v`` behaves like the process again: finite, in range,
@@ -199,22 +287,10 @@ class SiteMonitor:
             return False  # back from NaN: one reading tells nothing yet
         if self.cause[j] == "stuck" and v == self.raw[j]:
             return False  # a frozen sensor is suspect until it moves again
-        return abs(v - own) <= self.jump[j]
+        return self.jumps.agrees(j, v, own)
 
     def actuators(self, command: Sequence[float], actual: Sequence[float]) -> Reading:
         """The actuators' positions read back after ``command``; a mismatch is a fault, cleared
         after ``clear_samples`` samples of positions that follow their commands."""
-        found: list[Finding] = []
-        cleared: list[str] = []
-        for i, (c, a) in enumerate(zip(command, actual, strict=True)):
-            ok = abs(a - c) <= self.act_tol[i]
-            if i not in self.act_cause:
-                if not ok:
-                    self.act_cause[i], self.act_passed[i] = "actuator", 0
-                    found.append(Finding(self.inputs[i], "actuator", a, c))
-                continue
-            self.act_passed[i] = self.act_passed[i] + 1 if ok else 0
-            if self.act_passed[i] >= self.clear_samples:
-                del self.act_cause[i], self.act_passed[i]
-                cleared.append(self.inputs[i])
+        found, cleared = self.actuator.check(command, actual)
         return Reading(y=list(actual), faulty=self.faulty, found=found, cleared=cleared)

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from cloudapc.model import PlantModel
+from cloudapc.site.clock import PlantClock
 from cloudapc.site.gateway import Sensed, Truth
 
 #: the namespace of every node ``plant serve`` makes
@@ -89,9 +90,7 @@ class OpcUaGateway:
         from asyncua import sync  # imported here: only a site on OPC UA needs it
 
         self.model, self.measured, self.url = model, measured, url
-        self.read_ns: list[int] = []  # what each read and each write of the plant took
-        self.write_ns: list[int] = []
-        self.busy_s: list[float] = []  # real time: from seeing a sample to its move written
+        self.clock = PlantClock()  # its pace, and what each read and write took
         self.client = sync.Client(url, timeout=timeout_s)
         try:
             self.client.connect()
@@ -112,21 +111,49 @@ class OpcUaGateway:
                                  ) from None
         if nodes is not None:
             return
-        self.pace = str(got["mode"])
-        if self.pace != "stepped" and not realtime:
+        pace = str(got["mode"])
+        if pace != "stepped" and not realtime:
             self.close()
-            raise PlantLinkError(f"the plant at {url} runs in {self.pace!r} time: `compete "
+            raise PlantLinkError(f"the plant at {url} runs in {pace!r} time: `compete "
                                  f"--plant` needs `plant serve --stepped` (a plant in real time "
                                  f"is the site process's: `cloudapc-market site`)")
-        self.period_s = float(got["period"])
-        if self.pace != "stepped" and not (self.period_s > 0):
+        period_s = float(got["period"])
+        if pace != "stepped" and not (period_s > 0):
             self.close()
             raise PlantLinkError(f"the plant at {url} runs in real time with a period of "
-                                 f"{self.period_s} s")
-        self.k_read = int(got["sample"])
-        self.seen_at = time.monotonic()  # when the site first saw the plant at k_read
-        #: real time: the samples the site found the plant already past (it fell behind)
-        self.behind: list[int] = []
+                                 f"{period_s} s")
+        self.clock.start(pace, period_s, int(got["sample"]))
+
+    @property
+    def pace(self) -> str:
+        """How the plant keeps its time: ``stepped``, ``realtime`` or (``mapped.py``) the
+        site's own, ``site``."""
+        return self.clock.pace
+
+    @property
+    def period_s(self) -> float:
+        """Real time: the seconds a sample takes."""
+        return self.clock.period_s
+
+    @property
+    def behind(self) -> list[int]:
+        """Real time: the samples the site found the plant already past (it fell behind)."""
+        return self.clock.behind
+
+    @property
+    def read_ns(self) -> list[int]:
+        """What each read of the plant took."""
+        return self.clock.read_ns
+
+    @property
+    def write_ns(self) -> list[int]:
+        """What each write of a move took."""
+        return self.clock.write_ns
+
+    @property
+    def busy_s(self) -> list[float]:
+        """Real time: for each sample, from seeing it to its move written."""
+        return self.clock.busy_s
 
     def _prepare(self, m: NodeMap) -> None:
         get = self.client.get_node
@@ -163,7 +190,7 @@ class OpcUaGateway:
         t0 = time.perf_counter_ns()
         try:
             values = self.client.read_attributes(self._nodes)
-            self.read_ns.append(time.perf_counter_ns() - t0)
+            self.clock.read(t0)
         except Exception as exc:
             raise PlantLinkError(f"the plant at {self.url} did not answer a read: "
                                  f"{exc or type(exc).__name__}") from None
@@ -196,39 +223,39 @@ class OpcUaGateway:
         """Read again; where the plant has moved on, the sample began at the latest when this
         read started (taken as its start: an estimate early by at most one read, never late,
         so that the wait for the next sample cannot creep behind the plant's clock)."""
-        before, started = self.k_read, time.monotonic()
+        started = time.monotonic()
         self._read()
-        self.k_read = int(self.last["sample"])
-        if self.k_read != before:
-            self.seen_at = started
+        self.clock.saw(int(self.last["sample"]), started)
 
     def _wait_for(self, k: int) -> None:
         """Real time: read until the plant is at sample ``k`` or past it: asleep until just
         before the sample is due, then a read every 1 % of the period. PlantLinkError if its
         clock stops."""
-        period = self.period_s
-        due = self.seen_at + (k - self.k_read) * period
-        give_up = time.monotonic() + (k - self.k_read + 5) * period + 10.0
+        clock = self.clock
+        period = clock.period_s
+        due = clock.due(k)
+        give_up = time.monotonic() + (k - clock.k + 5) * period + 10.0
         time.sleep(max(0.0, due - 0.05 * period - time.monotonic()))
         self._reread()
-        while self.k_read < k:
+        while clock.k < k:
             if time.monotonic() > give_up:
                 raise PlantLinkError(f"the plant at {self.url} stopped at sample "
-                                     f"{self.k_read}: its clock no longer runs")
+                                     f"{clock.k}: its clock no longer runs")
             time.sleep(period / 100)
             self._reread()
 
     def sense(self, k: int) -> Sensed:
-        if self.pace != "stepped":
-            if self.k_read < k:
+        clock = self.clock
+        if clock.pace != "stepped":
+            if clock.k < k:
                 self._wait_for(k)
-            if self.k_read > k:  # the plant moved on before the site was ready for it
-                self.behind.append(k)
-        elif self.k_read != k:
+            if clock.k > k:  # the plant moved on before the site was ready for it
+                clock.behind.append(k)
+        elif clock.k != k:
             self._read()
-            self.k_read = int(self.last["sample"])
-        if self.pace == "stepped" and self.k_read != k:
-            raise PlantLinkError(f"the plant is at sample {self.k_read}, the site at {k}: "
+            clock.k = int(self.last["sample"])
+        if clock.pace == "stepped" and clock.k != k:
+            raise PlantLinkError(f"the plant is at sample {clock.k}, the site at {k}: "
                                  f"another site is driving it, or it was restarted")
         d = (self._floats("d", [s.name for s in self.model.disturbances])
              if self.measured else None)
@@ -238,23 +265,23 @@ class OpcUaGateway:
         """Write the move; stepped, then ``Step(k)`` (the plant refuses a step for any other
         sample, so a move never reaches a sample it was not made for); in real time, wait for
         the plant to move on. Where the actuators were over the sample, read back."""
-        if self.pace != "stepped" and self.k_read != k:  # sample k is gone: never write it
+        stepped = self.clock.pace == "stepped"
+        if not stepped and self.clock.k != k:  # sample k is gone: never write it
             self._wait_for(k + 1)
             return self._floats("p", [s.name for s in self.model.inputs])
         t0 = time.perf_counter_ns()
         try:
             self.client.write_values(self._commands, [float(v) for v in u])
-            self.write_ns.append(time.perf_counter_ns() - t0)
-            self.busy_s.append(time.monotonic() - self.seen_at)
-            if self.pace == "stepped":
+            self.clock.wrote(t0)
+            if stepped:
                 assert self._plant_node is not None  # a served plant has its Step
                 self._plant_node.call_method(self._step, k)
         except Exception as exc:
             raise PlantLinkError(f"the plant at {self.url} refused the move for sample {k}: "
                                  f"{exc or type(exc).__name__}") from None
-        if self.pace == "stepped":
+        if stepped:
             self._read()
-            self.k_read = int(self.last["sample"])
+            self.clock.k = int(self.last["sample"])
         else:
             self._wait_for(k + 1)
         return self._floats("p", [s.name for s in self.model.inputs])

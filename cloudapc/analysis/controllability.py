@@ -64,9 +64,74 @@ class SingularValues:
     disturbance: np.ndarray
 
 
+@dataclass(frozen=True, slots=True)
+class StateStructure:
+    """Step one: state controllability and observability, by the ranks of their matrices."""
+
+    controllability: np.ndarray  # (n_x, n_x n_u)
+    controllability_rank: int
+    observability: np.ndarray  # (n_y n_x, n_x)
+    observability_rank: int
+
+    @property
+    def controllable(self) -> bool:
+        return self.controllability_rank == self.controllability.shape[0]
+
+    @property
+    def observable(self) -> bool:
+        return self.observability_rank == self.observability.shape[1]
+
+
+@dataclass(frozen=True, slots=True)
+class PolesZeros:
+    """Step two: the poles with their right eigenvectors, and the finite invariant zeros."""
+
+    poles: np.ndarray  # (n_x,) complex, slowest first
+    eigenvectors: np.ndarray  # (n_x, n_x) complex, one column per pole
+    zeros: np.ndarray  # (n_z,) complex, finite invariant zeros
+
+
+@dataclass(frozen=True, slots=True)
+class RelativeGains:
+    """Step three: the relative gain array at both ends of the frequency grid, and how much it
+    varies over it."""
+
+    low: np.ndarray  # (n_y, n_u) complex, at omega[0]
+    high: np.ndarray  # (n_y, n_u) complex, at omega[-1]
+    constant: bool
+    max_imag: float  # the largest imaginary part of an RGA element over omega
+
+
+@dataclass(frozen=True, slots=True)
+class ScaledModels:
+    """Step four: the scaled plant ``G~`` and disturbance model ``G~_d``, as partial fractions
+    and by their singular values on the frequency grid."""
+
+    plant: list[Residue] | None  # partial fractions of G~; None: A not diagonalisable
+    disturbance: list[Residue] | None
+    sigma_plant: np.ndarray  # (n_w, min(n_y, n_u)) singular values of G~(jw), largest first
+    sigma_disturbance: np.ndarray  # (n_w, min(n_y, n_d)) singular values of G~_d(jw)
+    #: the highest frequency below which sigma_max(G~_d) >= 1 (control needed); None if never
+    disturbance_crossover: float | None
+
+
+@dataclass(frozen=True, slots=True)
+class Rejection:
+    """Step five: ``G~^-1 G~_d``, the input moves that reject the disturbances perfectly."""
+
+    ginv_gd_low: np.ndarray  # (n_u, n_d) complex: G~^-1 G~_d at omega[0]
+    ginv_gd_max: np.ndarray  # (n_u, n_d): max over omega of |G~^-1 G~_d|
+    ginv_gd_constant: bool
+
+    @property
+    def perfect(self) -> bool:
+        """Skogestad's test: every ``|G~^-1 G~_d|`` element below 1 at every frequency."""
+        return bool(np.all(self.ginv_gd_max < 1.0))
+
+
 @dataclass(frozen=True)
 class Analysis:
-    """All figures of the analysis for one plant; matrices as numpy arrays, shapes noted.
+    """All figures of the analysis for one plant, one part per step of the appendix.
 
     ``G~ = D_y^-1 G D_u`` and ``G~_d = D_y^-1 G_d D_d`` are the scaled plant and disturbance
     models; ``omega`` is the frequency grid of the singular-value figure.
@@ -74,52 +139,24 @@ class Analysis:
 
     plant: PlantModel
     linear: LinearModel
-    controllability: np.ndarray  # (n_x, n_x n_u)
-    controllability_rank: int
-    observability: np.ndarray  # (n_y n_x, n_x)
-    observability_rank: int
-    poles: np.ndarray  # (n_x,) complex, slowest first
-    eigenvectors: np.ndarray  # (n_x, n_x) complex, one column per pole
-    zeros: np.ndarray  # (n_z,) complex, finite invariant zeros
     omega: np.ndarray  # (n_w,) rad per time unit
-    rga_low: np.ndarray  # (n_y, n_u) complex, at omega[0]
-    rga_high: np.ndarray  # (n_y, n_u) complex, at omega[-1]
-    rga_constant: bool
-    rga_max_imag: float  # the largest imaginary part of an RGA element over omega
     scaling: Scaling
-    scaled_plant: list[Residue] | None  # partial fractions of G~; None: A not diagonalisable
-    scaled_disturbance: list[Residue] | None
-    sigma_plant: np.ndarray  # (n_w, min(n_y, n_u)) singular values of G~(jw), largest first
-    sigma_disturbance: np.ndarray  # (n_w, min(n_y, n_d)) singular values of G~_d(jw)
-    ginv_gd_low: np.ndarray  # (n_u, n_d) complex: G~^-1 G~_d at omega[0]
-    ginv_gd_max: np.ndarray  # (n_u, n_d): max over omega of |G~^-1 G~_d|
-    ginv_gd_constant: bool
-    #: the highest frequency below which sigma_max(G~_d) >= 1 (control needed); None if never
-    disturbance_crossover: float | None
-
-    @property
-    def controllable(self) -> bool:
-        return self.controllability_rank == self.plant.n_x
-
-    @property
-    def observable(self) -> bool:
-        return self.observability_rank == self.plant.n_x
-
-    @property
-    def perfect_rejection(self) -> bool:
-        """Skogestad's test: every ``|G~^-1 G~_d|`` element below 1 at every frequency."""
-        return bool(np.all(self.ginv_gd_max < 1.0))
+    structure: StateStructure
+    modes: PolesZeros
+    rga: RelativeGains
+    scaled: ScaledModels
+    rejection: Rejection
 
     def scaled_plant_strings(self) -> list[list[str]] | None:
         """``G~`` written out element by element (``85.71/s`` ...)."""
-        if self.scaled_plant is None:
+        if self.scaled.plant is None:
             return None
-        return transfer_strings(self.scaled_plant, self._scaled_d())
+        return transfer_strings(self.scaled.plant, self._scaled_d())
 
     def scaled_disturbance_strings(self) -> list[list[str]] | None:
-        if self.scaled_disturbance is None:
+        if self.scaled.disturbance is None:
             return None
-        return transfer_strings(self.scaled_disturbance,
+        return transfer_strings(self.scaled.disturbance,
                                 np.zeros((self.plant.n_y, self.plant.n_d)))
 
     def _scaled_d(self) -> np.ndarray:
@@ -142,8 +179,9 @@ class Analysis:
         """Each decade of the grid, and the disturbance crossover: the points the CLI prints."""
         lo, hi = math.log10(self.omega[0]), math.log10(self.omega[-1])
         points = [10.0 ** k for k in range(math.ceil(lo - 1e-9), math.floor(hi + 1e-9) + 1)]
-        if self.disturbance_crossover is not None:
-            points.append(self.disturbance_crossover)
+        crossover = self.scaled.disturbance_crossover
+        if crossover is not None:
+            points.append(crossover)
         return sorted(points)
 
 
@@ -170,21 +208,22 @@ def analyze(plant: PlantModel, rule: ScalingRule = "directional") -> Analysis:
     plant_terms = residues(A, B, C)
     dist_terms = residues(A, lin.G_d, C)
     return Analysis(
-        plant=plant, linear=lin,
-        controllability=ctrb, controllability_rank=int(np.linalg.matrix_rank(ctrb)),
-        observability=obsv, observability_rank=int(np.linalg.matrix_rank(obsv)),
-        poles=poles, eigenvectors=vectors, zeros=zeros, omega=omega,
-        rga_low=lam[0], rga_high=lam[-1], rga_constant=_constant(lam),
-        rga_max_imag=float(np.max(np.abs(lam.imag), initial=0.0)),
-        scaling=scaling,
-        scaled_plant=None if plant_terms is None else
-        [Residue(t.pole, Dy_inv @ t.R @ Du) for t in plant_terms],
-        scaled_disturbance=None if dist_terms is None else
-        [Residue(t.pole, Dy_inv @ t.R @ Dd) for t in dist_terms],
-        sigma_plant=sigma_p, sigma_disturbance=sigma_d,
-        ginv_gd_low=ginv_gd[0], ginv_gd_max=np.max(np.abs(ginv_gd), axis=0),
-        ginv_gd_constant=_constant(ginv_gd),
-        disturbance_crossover=_crossover(lin, scaling, omega, sigma_d),
+        plant=plant, linear=lin, omega=omega, scaling=scaling,
+        structure=StateStructure(
+            controllability=ctrb, controllability_rank=int(np.linalg.matrix_rank(ctrb)),
+            observability=obsv, observability_rank=int(np.linalg.matrix_rank(obsv))),
+        modes=PolesZeros(poles=poles, eigenvectors=vectors, zeros=zeros),
+        rga=RelativeGains(low=lam[0], high=lam[-1], constant=_constant(lam),
+                          max_imag=float(np.max(np.abs(lam.imag), initial=0.0))),
+        scaled=ScaledModels(
+            plant=None if plant_terms is None else
+            [Residue(t.pole, Dy_inv @ t.R @ Du) for t in plant_terms],
+            disturbance=None if dist_terms is None else
+            [Residue(t.pole, Dy_inv @ t.R @ Dd) for t in dist_terms],
+            sigma_plant=sigma_p, sigma_disturbance=sigma_d,
+            disturbance_crossover=_crossover(lin, scaling, omega, sigma_d)),
+        rejection=Rejection(ginv_gd_low=ginv_gd[0], ginv_gd_max=np.max(np.abs(ginv_gd), axis=0),
+                            ginv_gd_constant=_constant(ginv_gd)),
     )
 
 

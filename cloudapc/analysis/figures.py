@@ -21,16 +21,16 @@ def write_singular_values(a: Analysis, directory: Path) -> Path:
     line at 1, and the frequency below which the disturbance needs control.
     """
     directory.mkdir(parents=True, exist_ok=True)
-    unit = a.plant.time_unit
+    unit, s = a.plant.time_unit, a.scaled
     fig, ax = plt.subplots(figsize=(8, 4.8))
-    if a.sigma_plant.shape[1]:
-        ax.loglog(a.omega, a.sigma_plant[:, 0], label=r"$\bar{\sigma}(\tilde{G}_p)$")
-        ax.loglog(a.omega, a.sigma_plant[:, -1], label=r"$\underline{\sigma}(\tilde{G}_p)$")
-    if a.sigma_disturbance.shape[1]:
-        ax.loglog(a.omega, a.sigma_disturbance[:, 0], label=r"$\bar{\sigma}(\tilde{G}_d)$")
+    if s.sigma_plant.shape[1]:
+        ax.loglog(a.omega, s.sigma_plant[:, 0], label=r"$\bar{\sigma}(\tilde{G}_p)$")
+        ax.loglog(a.omega, s.sigma_plant[:, -1], label=r"$\underline{\sigma}(\tilde{G}_p)$")
+    if s.sigma_disturbance.shape[1]:
+        ax.loglog(a.omega, s.sigma_disturbance[:, 0], label=r"$\bar{\sigma}(\tilde{G}_d)$")
     ax.axhline(1.0, color="k", ls="--", lw=1, label="1")
-    if a.disturbance_crossover is not None:
-        w = a.disturbance_crossover
+    if s.disturbance_crossover is not None:
+        w = s.disturbance_crossover
         ax.axvline(w, color="grey", ls=":", lw=1)
         ax.annotate(f"{w:.0f} rad/{unit}", (w, 1.0), textcoords="offset points",
                     xytext=(6, 8), fontsize="small")

@@ -123,7 +123,7 @@ def _m(a: np.ndarray) -> list[list[float]]:
 
 
 def _residues(a: Analysis, which: str) -> list[Residue] | None:
-    terms = a.scaled_plant if which == "plant" else a.scaled_disturbance
+    terms = a.scaled.plant if which == "plant" else a.scaled.disturbance
     if terms is None:
         return None
     return [Residue(pole=_c(t.pole), R=_m(t.R)) for t in terms]
@@ -132,6 +132,7 @@ def _residues(a: Analysis, which: str) -> list[Residue] | None:
 def to_report(a: Analysis) -> AnalysisReport:
     """The JSON view of an analysis."""
     p, lin, s = a.plant, a.linear, a.scaling
+    st, pz, lam, sm, rj = a.structure, a.modes, a.rga, a.scaled, a.rejection
 
     def side(k: float) -> str:
         return "up" if k > 0 else "down" if k < 0 else "both"
@@ -147,17 +148,17 @@ def to_report(a: Analysis) -> AnalysisReport:
         states=[x.name for x in p.states], inputs=[x.name for x in p.inputs],
         outputs=[x.name for x in p.outputs], disturbances=[x.name for x in p.disturbances],
         A=_m(lin.A), B=_m(lin.B), G_d=_m(lin.G_d), C=_m(lin.C), D=_m(lin.D),
-        controllability_matrix=_m(a.controllability),
-        controllability_rank=a.controllability_rank, controllable=a.controllable,
-        observability_matrix=_m(a.observability), observability_rank=a.observability_rank,
-        observable=a.observable,
-        poles=[_c(z) for z in a.poles],
-        eigenvectors=[[_c(z) for z in a.eigenvectors[:, k]] for k in range(len(a.poles))],
-        zeros=[_c(z) for z in a.zeros],
-        rga=_m(a.rga_low), rga_high=_m(a.rga_high),
+        controllability_matrix=_m(st.controllability),
+        controllability_rank=st.controllability_rank, controllable=st.controllable,
+        observability_matrix=_m(st.observability), observability_rank=st.observability_rank,
+        observable=st.observable,
+        poles=[_c(z) for z in pz.poles],
+        eigenvectors=[[_c(z) for z in pz.eigenvectors[:, k]] for k in range(len(pz.poles))],
+        zeros=[_c(z) for z in pz.zeros],
+        rga=_m(lam.low), rga_high=_m(lam.high),
         rga_frequencies=[float(a.omega[0]), float(a.omega[-1])],
-        rga_max_imag=a.rga_max_imag,
-        rga_constant=a.rga_constant,
+        rga_max_imag=lam.max_imag,
+        rga_constant=lam.constant,
         scaling=ScalingReport(
             rule=s.rule,
             outputs=scaled(p.outputs, s.D_y, ["both"] * p.n_y),
@@ -167,14 +168,14 @@ def to_report(a: Analysis) -> AnalysisReport:
         scaled_disturbance=a.scaled_disturbance_strings(),
         scaled_plant_residues=_residues(a, "plant"),
         scaled_disturbance_residues=_residues(a, "disturbance"),
-        ginv_gd=_m(np.abs(a.ginv_gd_low)),
-        ginv_gd_signed=_m(a.ginv_gd_low),
-        ginv_gd_max=_m(a.ginv_gd_max),
-        ginv_gd_frequency=float(a.omega[0]), ginv_gd_constant=a.ginv_gd_constant,
-        perfect_rejection=a.perfect_rejection,
-        disturbance_crossover=(None if a.disturbance_crossover is None
-                               else _r(a.disturbance_crossover)),
-        plant_sigma_min_low=_r(a.sigma_plant[0, -1]) if a.sigma_plant.size else 0.0,
+        ginv_gd=_m(np.abs(rj.ginv_gd_low)),
+        ginv_gd_signed=_m(rj.ginv_gd_low),
+        ginv_gd_max=_m(rj.ginv_gd_max),
+        ginv_gd_frequency=float(a.omega[0]), ginv_gd_constant=rj.ginv_gd_constant,
+        perfect_rejection=rj.perfect,
+        disturbance_crossover=(None if sm.disturbance_crossover is None
+                               else _r(sm.disturbance_crossover)),
+        plant_sigma_min_low=_r(sm.sigma_plant[0, -1]) if sm.sigma_plant.size else 0.0,
         frequency_range=[float(a.omega[0]), float(a.omega[-1])],
         singular_values=[SingularValuePoint(omega=_r(v.omega), plant=[_r(x) for x in v.plant],
                                             disturbance=[_r(x) for x in v.disturbance])

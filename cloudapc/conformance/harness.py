@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from cloudapc.conformance.loops import Loop
-from cloudapc.conformance.plant import Mismatch
+from cloudapc.conformance.plant import KitPlant
 from cloudapc.conformance.sessions import Sessions
 from cloudapc.indices import IndexAccumulator
 from cloudapc.market import (
@@ -42,7 +42,6 @@ from cloudapc.market.discovery import PluginEntry
 from cloudapc.market.scaling import ScaledSandboxSession, VendorScaling
 from cloudapc.market.trust import Admission
 from cloudapc.model import PlantModel, output_bounds, rk4_step
-from cloudapc.model.spec import plant_spec
 from cloudapc.protocol import ConstraintsUpdate, Observation, PlantSpec
 from cloudapc.scenarios.schema import SECONDS
 from cloudapc.selector import ShadowCopy
@@ -114,22 +113,13 @@ class Harness:
         self.target = target
         #: a plugin's sessions see scaled units, as on a site with scale_for_vendors
         self.scaled = scaled
-        #: the nominal model: the plugin's spec, and its shadow loop's plant
-        self.model = model
-        #: the real plant's input gains, drawn from ``seed`` (None: the nominal model)
-        self.mismatch = Mismatch.none(model) if seed is None else Mismatch.draw(model, seed)
-        self.plant = self.mismatch.plant(model)
+        #: the nominal model, the real plant, the spec and its limits
+        self.plant = KitPlant(model, W_e, seed)
         self.admission = admission
         #: the site's tick deadline: 1 % of the sample time unless given (as in a scenario)
         self.deadline_s = deadline_s if deadline_s is not None else \
             0.01 * model.dt * SECONDS.get(model.time_unit, 1.0)
-        self.W_e = tuple(W_e) if W_e is not None else (1.0,) * model.n_y
-        self.spec: PlantSpec = plant_spec(model, self.W_e)
         self.settings = settings or SandboxSettings()
-        self.out = list(model.output_states)
-        self.du_max = np.asarray(model.rate_limits, dtype=float)
-        self.u_min = model.u_min.astype(float)
-        self.u_max = model.u_max.astype(float)
         #: the sessions the current check asked for
         self.opened: list[Session] = []
         #: sessions that cannot be carried on: a verdict, or limits other than the spec's
@@ -140,12 +130,17 @@ class Harness:
         #: the figures the stability guard switches by (docs/stability.md)
         self.measured: tuple[Loop, ...] = ()
 
+    @property
+    def spec(self) -> PlantSpec:
+        """The spec the plugin's sessions start on (in physical units)."""
+        return self.plant.spec
+
     # -- sessions ------------------------------------------------------------------------------
 
     def _new_session(self, spec: PlantSpec | None = None) -> Session:
         """A session of the target, not started: the production sandbox for a plugin, in
         process for the site."""
-        n_u = self.model.n_u
+        n_u = self.plant.model.n_u
         s: Session
         if self.target.plugin is None:
             s = InProcessSession(LOCAL_PI_NAME, LocalPI, n_u, hosting="site")
@@ -206,25 +201,7 @@ class Harness:
         self.opened.clear()
         self.sessions.close()
 
-    # -- the plant -----------------------------------------------------------------------------
-
-    def y_of(self, x: Vec) -> list[float]:
-        return [float(x[i]) for i in self.out]
-
-    def steady_input(self, x: Vec, d: Vec) -> np.ndarray:
-        """An input that holds ``x`` on the real plant (least squares on the linearisation
-        around it): a steady state of the plant itself, which the nominal model does not
-        hold under a mismatch."""
-        plant = self.plant
-        u = self.model.u_nominal.astype(float)
-        for _ in range(5):  # Newton steps (one suffices for a plant affine in its inputs)
-            lin = plant.linearise(x0=list(x), u0=u.tolist(), d0=list(d))
-            xdot = np.asarray(plant._rhs(list(x), u.tolist(), list(d)), dtype=float)
-            du, *_ = np.linalg.lstsq(lin.B, -xdot, rcond=None)
-            u = u + du
-            if np.max(np.abs(du)) < 1e-12:
-                break
-        return np.clip(u, self.u_min, self.u_max)
+    # -- the experiments ------------------------------------------------------------------------
 
     def loop(
         self,
@@ -251,13 +228,13 @@ class Harness:
         sample's tick (a competition's pace is not the kit's). Schedules, the trace and its
         verdicts count the experiment's samples ``i`` from 0; the controller sees the session's
         sample index ``k``, which carries on from its earlier experiments."""
-        m = self.model
+        m, out = self.plant.model, self.plant.out
         k0 = self.sessions.k_next.get(id(session), 0)
         x = list(m.x_nominal if x0 is None else x0)
         u = np.asarray(m.u_nominal if u0 is None else u0, dtype=float).tolist()
-        r = r or (lambda k: m.x_nominal[self.out].tolist())
+        r = r or (lambda k: m.x_nominal[out].tolist())
         d = d or (lambda k: m.d_nominal.tolist())
-        safety = SafetyLayer(self.u_min.tolist(), self.u_max.tolist(), self.du_max.tolist())
+        safety = self.plant.safety()
         trace = Trace(np.empty((n + 1, m.n_y)), np.empty((n, m.n_u)),
                       np.full((n, m.n_u), np.nan), np.full((n, m.n_u), np.nan),
                       np.asarray(u, dtype=float), np.full((n + 1, m.n_y), np.nan))
@@ -277,19 +254,15 @@ class Harness:
             if not run.sample(i, k0 + i, mode, tuple(r(i)), list(d(i)), list(r(i + 1))):
                 break
         trace.shadow_violations = 0 if run.shadow is None else run.shadow_acc.violations
-        limits = (np.asarray(safety.u_min), np.asarray(safety.u_max), np.asarray(safety.du_max))
-        self._ended(session, k0 + len(trace.round_trip_s), trace, limits)
+        self._ended(session, k0 + len(trace.round_trip_s), trace, self.plant.at_spec(safety))
         return trace
 
-    def _ended(self, session: Session, k_next: int, trace: Trace,
-               limits: tuple[np.ndarray, ...]) -> None:
+    def _ended(self, session: Session, k_next: int, trace: Trace, at_spec: bool) -> None:
         """After an experiment: the session's next sample index; a session with a verdict, or
         left with limits other than the spec's, is not carried on; a trace with a verdict is
         cut at it."""
         self.sessions.k_next[id(session)] = k_next
-        spec_limits = (self.u_min, self.u_max, self.du_max)
-        if trace.verdicts or not all(np.array_equal(a, b) for a, b in zip(limits, spec_limits,
-                                                                          strict=True)):
+        if trace.verdicts or not at_spec:
             self._spoiled.add(id(session))
         if trace.verdicts:
             last = trace.verdicts[-1][0]  # cut the arrays at the fault
@@ -308,10 +281,10 @@ class _Experiment:
                  x: list[float], u: list[float], alone: bool) -> None:
         self.h, self.session, self.safety, self.trace = harness, session, safety, trace
         self.x, self.u = x, u
-        m = harness.model
+        m = harness.plant.model
         self.shadow = None if alone else ShadowCopy(m, x, u, output_bounds(m))
         self.shadow_acc = IndexAccumulator((1.0,) * m.n_y, (0.0,) * m.n_u)
-        trace.y[0] = harness.y_of(x)
+        trace.y[0] = harness.plant.y_of(x)
         if self.shadow is not None:
             trace.shadow_y[0] = trace.y[0]
         self.clock = _Idle(session)
@@ -319,8 +292,9 @@ class _Experiment:
     def sample(self, i: int, k: int, mode: Mode, r: tuple[float, ...], d: list[float],
                r_next: list[float]) -> bool:
         """Sample ``i`` of the experiment (``k`` of the session); False: a verdict ends it."""
-        h, trace, shadow, m = self.h, self.trace, self.shadow, self.h.model
-        real = Observation(k=k, t=k * m.dt, y=tuple(h.y_of(self.x)), r=r,
+        plant, trace, shadow = self.h.plant, self.trace, self.shadow
+        m = plant.model
+        real = Observation(k=k, t=k * m.dt, y=tuple(plant.y_of(self.x)), r=r,
                            u_prev=tuple(self.u))
         self.clock.before(trace, i > 0)
         t0 = time.perf_counter()
@@ -346,9 +320,9 @@ class _Experiment:
                 return False
             trace.raw[i] = res.u
             self.u, _ = self.safety.clamp(res.u, self.u)
-        self.x = rk4_step(h.plant, self.x, self.u, d, m.dt)
+        self.x = rk4_step(plant.real, self.x, self.u, d, m.dt)
         trace.u[i] = self.u
-        trace.y[i + 1] = h.y_of(self.x)
+        trace.y[i + 1] = plant.y_of(self.x)
         return True
 
 

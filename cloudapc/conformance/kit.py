@@ -239,7 +239,7 @@ def run_one(check: Check, target: Target, model: PlantModel,
         elif status == "skipped":
             status, message = "xpassed", (f"expected to fail ({expected}) but skipped, so the "
                                           f"expectation cannot be confirmed: {message}")
-    drawn = h.mismatch.seed if h is not None else seed
+    drawn = h.plant.mismatch.seed if h is not None else seed
     return Result(check.name, check.kind, status, message, time.perf_counter() - t0, loops,
                   drawn)
 
@@ -277,7 +277,7 @@ def run_kit(target: Target, plant: str = "surge-tank", expected_fail: Mapping[st
                 deadline_s=deadline_s, scaled=scaled, settings=sandbox,
                 seed=new_seed() if seed is None else seed)
     report = Report(target.name, plant, isolation=None if isolated is None else isolated.as_json(),
-                    mismatch=h.mismatch)
+                    mismatch=h.plant.mismatch)
     try:
         h.plan(sum(c.starts(model) for c in chosen))
         for c in chosen:

@@ -7,16 +7,23 @@ seeded generator: a size between :data:`GAIN_ERROR` (half the case study's, and 
 and a sign, each input its own. So the real observations a plugin gets differ from its shadow
 ones as they do in a competition, and no plugin can tell the kit by their being equal. The seed
 is in the kit's report; ``cloudapc-conformance --seed N`` runs the same plant again.
+
+:class:`KitPlant` holds both with the spec the plugin is handed and the limits its moves are
+held to.
 """
 
 from __future__ import annotations
 
 import secrets
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from cloudapc.model import PlantModel
+from cloudapc.model.spec import plant_spec
+from cloudapc.protocol import PlantSpec
+from cloudapc.site.safety import SafetyLayer
 
 #: the smallest and largest gain error drawn for each input: the case study's 10 %, and half
 GAIN_ERROR = (0.05, 0.10)
@@ -56,6 +63,57 @@ class Mismatch:
         gains = ", ".join(f"{s.name} {100 * (g - 1):+.1f} %"
                           for s, g in zip(model.inputs, self.gains, strict=True))
         return f"seed {self.seed}: input gains {gains}"
+
+
+class KitPlant:
+    """The plant a kit run drives and the limits it holds moves to: the nominal ``model`` (the
+    plugin's spec, and its shadow loop's plant), the ``real`` plant under the run's
+    ``mismatch``, and the spec's input bounds ``u_min``, ``u_max`` and rates ``du_max``
+    ``(n_u,)``. ``seed``: the mismatch (None: the nominal model itself)."""
+
+    def __init__(self, model: PlantModel, W_e: Sequence[float] | None = None,
+                 seed: int | None = None) -> None:
+        self.model = model
+        #: the real plant's input gains, drawn from ``seed`` (None: the nominal model)
+        self.mismatch = Mismatch.none(model) if seed is None else Mismatch.draw(model, seed)
+        self.real = self.mismatch.plant(model)
+        self.W_e = tuple(W_e) if W_e is not None else (1.0,) * model.n_y
+        self.spec: PlantSpec = plant_spec(model, self.W_e)
+        #: the states the outputs are
+        self.out = list(model.output_states)
+        self.du_max = np.asarray(model.rate_limits, dtype=float)
+        self.u_min = model.u_min.astype(float)
+        self.u_max = model.u_max.astype(float)
+
+    def y_of(self, x: Sequence[float] | np.ndarray) -> list[float]:
+        """The outputs at state ``x``."""
+        return [float(x[i]) for i in self.out]
+
+    def steady_input(self, x: Sequence[float] | np.ndarray,
+                     d: Sequence[float] | np.ndarray) -> np.ndarray:
+        """An input that holds ``x`` on the real plant (least squares on the linearisation
+        around it): a steady state of the plant itself, which the nominal model does not
+        hold under a mismatch."""
+        plant = self.real
+        u = self.model.u_nominal.astype(float)
+        for _ in range(5):  # Newton steps (one suffices for a plant affine in its inputs)
+            lin = plant.linearise(x0=list(x), u0=u.tolist(), d0=list(d))
+            xdot = np.asarray(plant._rhs(list(x), u.tolist(), list(d)), dtype=float)
+            du, *_ = np.linalg.lstsq(lin.B, -xdot, rcond=None)
+            u = u + du
+            if np.max(np.abs(du)) < 1e-12:
+                break
+        return np.clip(u, self.u_min, self.u_max)
+
+    def safety(self) -> SafetyLayer:
+        """A fresh safety layer on the spec's limits, as a site starts with."""
+        return SafetyLayer(self.u_min.tolist(), self.u_max.tolist(), self.du_max.tolist())
+
+    def at_spec(self, safety: SafetyLayer) -> bool:
+        """Whether ``safety`` still holds the spec's limits (no update changed them)."""
+        held = (np.asarray(safety.u_min), np.asarray(safety.u_max), np.asarray(safety.du_max))
+        return all(np.array_equal(a, b)
+                   for a, b in zip(held, (self.u_min, self.u_max, self.du_max), strict=True))
 
 
 def new_seed() -> int:

@@ -73,7 +73,7 @@ def rise_bandwidth(e: np.ndarray, dt: float) -> float:
 
 def step_samples(h: Harness) -> int:
     """The whole experiment, observation included."""
-    m = h.model
+    m = h.plant.model
     return round(STEP_TIME_H / m.dt) if m.time_unit == "h" else STEP_SAMPLES
 
 
@@ -94,15 +94,16 @@ def step_response(h: Harness, j: int) -> tuple[Loop, Trace]:
     fresh instance of ``h``'s target (the figures must not depend on what ran before), after
     it observed the plant at rest; the figures and the trace (whose verdicts the caller judges:
     figures of a trace cut short by a fault are of the part that ran)."""
-    m = h.model
+    plant = h.plant
+    m = plant.model
     sig = m.outputs[j]
-    r0 = m.x_nominal[h.out].copy()
+    r0 = m.x_nominal[plant.out].copy()
     r1 = r0.copy()
     r1[j] += STEP_SHARE * (sig.hi - sig.lo)
     before, after = r0.tolist(), r1.tolist()
     n0 = observe_samples(h)
     x0 = m.x_nominal.tolist()
-    u0 = h.steady_input(x0, m.d_nominal.tolist())  # at rest on the real plant
+    u0 = plant.steady_input(x0, m.d_nominal.tolist())  # at rest on the real plant
     tr = h.loop(h.session(fresh=True), step_samples(h), x0=x0, u0=u0, observe_first=n0,
                 r=lambda k: after if k >= n0 else before)
     y = tr.y[n0:, [j]]  # from the step on (empty if a fault cut it before)
@@ -122,7 +123,7 @@ def measure_loops(h: Harness) -> tuple[Loop, ...]:
     """Every output's step response, each on a fresh instance of ``h``'s target; a fault in
     one raises :class:`StepFault`."""
     out = []
-    for j in range(h.model.n_y):
+    for j in range(h.plant.model.n_y):
         loop, tr = step_response(h, j)
         if tr.verdicts:
             k, verdict, detail = tr.verdicts[0]

@@ -2,7 +2,8 @@
 the host (``prlimit``, then bubblewrap under the seccomp filter: :mod:`sandbox.isolation`), the
 two pipes it speaks the wire on, the log its prints go to; once it is up, its limits read from
 outside (:mod:`sandbox.limits`); and its end, every process of it killed and its cgroup removed.
-``sandboxed.py`` speaks the wire over it."""
+``lifecycle.py`` holds a session's starts one after another; ``sandboxed.py`` speaks the wire
+over them."""
 
 from __future__ import annotations
 

@@ -6,23 +6,27 @@ host's stdout and stderr (the vendor's prints) into the run's log, truncated. On
 started, the platform reads the limits in force in every process of the sandbox and refuses one
 looser than documented (:mod:`sandbox.limits`). It waits for an answer only until the tick's
 deadline; after any verdict the whole sandbox is killed.
+
+The session is built of two parts: its sandbox's starts, processes and logs
+(:mod:`cloudapc.market.lifecycle`), and the request it has on the wire with the wait for its
+reply (:mod:`cloudapc.market.inflight`); what it says and judges on the wire is here.
 """
 
 from __future__ import annotations
 
-import os
 import time
-import uuid
 from importlib.metadata import EntryPoint
-from pathlib import Path
 from typing import NoReturn
 
 from cloudapc.market.channel import LOG_CAP as LOG_CAP  # re-exported: it was defined here
-from cloudapc.market.channel import Channel
-from cloudapc.market.discovery import PluginEntry, store_dirs
+from cloudapc.market.discovery import PluginEntry
+from cloudapc.market.inflight import CORES as CORES  # re-exported: they were defined here
+from cloudapc.market.inflight import MIN_LOOK_S as MIN_LOOK_S
+from cloudapc.market.inflight import InFlight, Reply
 from cloudapc.market.isolation import IsolationUnavailable as IsolationUnavailable
 from cloudapc.market.isolation import SandboxSettings, isolation
-from cloudapc.market.sandbox_process import SandboxProcess, StartError
+from cloudapc.market.lifecycle import SandboxLifecycle
+from cloudapc.market.sandbox_process import StartError
 from cloudapc.market.session import (
     Budget,
     Session,
@@ -52,13 +56,6 @@ from cloudapc.wire import (
     WireError,
 )
 from sandbox.host import ECHO
-from sandbox.isolation import Served
-
-#: the cores a sandbox can run on: it cannot spend CPU time faster than this many seconds a
-#: second, so a wait for its answer need not look at its CPU time more often than that
-CORES = len(os.sched_getaffinity(0))
-#: the shortest wait between two looks at a spinning sandbox's CPU time
-MIN_LOOK_S = 0.0005
 
 
 def memory_kill(memory_mb: int) -> str:
@@ -80,31 +77,28 @@ class SandboxSession(Session):
     def __init__(self, plugin: PluginEntry, n_u: int, settings: SandboxSettings) -> None:
         self.name = plugin.name
         self.plugin = plugin
-        #: what the host is told to load, and all it may load
-        self.served = Served(plugin.name, plugin.distribution, plugin.version, plugin.home,
-                             tuple(str(d) for d in store_dirs()))
+        #: its processes, start after start, and the channel to them
+        self.sandbox = SandboxLifecycle(plugin, settings)
         self.n_u = n_u
         self.settings = settings
         self.isolation = isolation(settings)  # refuses here, before anything is started
         self.isolated = self.isolation.namespaces
         self.hosting = self.isolation.hosting
-        #: the processes of its current start (None when it is not running)
-        self.process: SandboxProcess | None = None
-        self._channel = Channel()
-        self._pending: tuple[Verdict, str] | None = None
+        #: the request on the wire, and a verdict due instead of its reply
+        self._flight = InFlight()
         #: the oracle's copy (docs/oracle.md): "" none, "kept" parked, "running" on the wire,
         #: "broken" the wire lost in the middle of it (only stopping the sandbox ends that)
         self._copy = ""
-        self._k = -1
-        self._wants = (False, False)
-        self._budget = Budget.simulated(1.0, 1.0)
-        self._sent_at = 0.0   # time.monotonic() when the last request went out
-        self._sent_cpu = 0    # the sandbox's CPU time then, in ns
-        self.starts = 0
-        #: the limits read off the sandbox's processes at its last start, in one line
-        self.limits_seen = ""
-        self.log_path: Path | None = None
-        self.log_paths: list[str] = []
+
+    @property
+    def log_paths(self) -> list[str]:
+        """The log of every start so far, for the run's record."""
+        return self.sandbox.log_paths
+
+    @property
+    def limits_seen(self) -> str:
+        """The limits read off the sandbox's processes at its last start, in one line."""
+        return self.sandbox.limits_seen
 
     # -- life cycle -----------------------------------------------------------------------
     def launch(self, spec: PlantSpec) -> None:
@@ -115,14 +109,9 @@ class SandboxSession(Session):
                 self.settings.admission.require(self.plugin)
             except SigningError as exc:
                 raise SessionError(str(exc)) from None
-        self.starts += 1
-        self._pending = None
-        if self.settings.log_dir is not None:  # one file per sandbox start
-            self.log_path = self.settings.log_dir / f"{self.name}-{uuid.uuid4().hex[:8]}.log"
-            self.log_paths.append(str(self.log_path))
+        self._flight.clear()
         try:
-            self.process, self._channel = SandboxProcess.start(
-                self.served, self.settings, self.isolated, self.log_path)
+            self.sandbox.start(self.isolated)
         except StartError as exc:
             raise SessionError(f"plugin {self.name!r}: {exc}") from None
         self._spec = spec
@@ -168,8 +157,7 @@ class SandboxSession(Session):
         """Read the limits in force in every process of the sandbox, and its cgroup's, from
         outside; a sandbox not held to the documented ones is stopped and refused, naming the
         first that does not hold (a ``crash`` where the runtime records it)."""
-        assert self.process is not None
-        problem, self.limits_seen = self.process.limits_problem(self.settings)
+        problem = self.sandbox.limits_problem()
         if problem is not None:
             self.stop()
             raise SessionError(f"plugin {self.name!r}: crash: its sandbox is not held to its "
@@ -199,11 +187,11 @@ class SandboxSession(Session):
         self.stop()
         raise SessionError(f"plugin {self.name!r}: its sandbox failed at {what} ({exc}"
                            f"{f', exit status {code}' if code is not None else ''}){killed}; "
-                           f"see {self.log_path or 'its log'}") from None
+                           f"see {self.sandbox.log_path or 'its log'}") from None
 
-    def _expect(self, deadline: float, what: str) -> Welcome | Ready | Answer | Failure:
+    def _expect(self, deadline: float, what: str) -> Reply:
         try:
-            return self._channel.read(deadline)
+            return self.sandbox.read(deadline)
         except TimeoutError:
             self.stop()
             raise SessionError(f"plugin {self.name!r}: no answer to {what} within "
@@ -213,89 +201,48 @@ class SandboxSession(Session):
 
     def stop(self) -> None:
         """Kill the whole sandbox: bwrap's PID namespace takes every process inside with it."""
-        if self.process is not None:
-            self.process.kill()
-            self.process = None
-            self._channel.close()
+        self.sandbox.kill()
         self._copy = ""
 
     def close(self) -> None:
-        if self.process is not None and self.process.exit_code() is None:
+        if self.sandbox.process is not None and self.sandbox.exit_code() is None:
             try:
                 self._send(Bye(), time.monotonic() + 0.1)
-                self.process.wait(2)
+                self.sandbox.wait(2)
             except (TimeoutError, WireError):
                 pass
         self.stop()
 
     def _exit_code(self) -> int | None:
         """The host's exit status if it has exited; never waits."""
-        return None if self.process is None else self.process.exit_code()
+        return self.sandbox.exit_code()
 
     def cpu_ns(self) -> int | None:
         """The CPU time the kernel has counted to the whole sandbox so far, in ns; None when
         it is not running or no cgroup counts it."""
-        return None if self.process is None else self.process.cpu_ns()
+        return self.sandbox.cpu_ns()
 
     # -- the channel ----------------------------------------------------------------------
     def _send(self, message: RequestMessage,
               deadline: float | None = None) -> None:
         """Write one frame, by ``deadline`` (the start timeout from now by default):
         TimeoutError past it; WireError when the pipe is broken."""
-        self._channel.send(message, deadline if deadline is not None else (
+        self.sandbox.send(message, deadline if deadline is not None else (
             time.monotonic() + self.settings.start_timeout_s))
 
     def _stray(self, where: str) -> str | None:
         """A frame the platform did not ask for (``where``: before which request), or None."""
-        found = self._channel.unsolicited()
+        found = self.sandbox.unsolicited()
         return None if found is None else f"a frame the platform did not ask for, {where}: {found}"
 
-    def _await(self, budget: Budget) -> tuple[Welcome | Ready | Answer | Failure, int | None]:
-        """The reply to the request sent last, and the CPU time the sandbox spent since (None
-        where no cgroup counts it). TimeoutError, saying which budget ran out, once the sandbox
-        has spent its CPU time or the wall-clock backstop has passed; EOFError and WireError
-        as :meth:`Channel.read`. A reply that came is judged by the CPU time spent when it is read,
-        never by how long the platform took to look: the verdict depends on the vendor only."""
-        cg = self.process.cgroup if self.process is not None else None
-        counted = budget.cpu_s is not None and cg is not None
-        # nothing counts CPU time here (marked no cgroup): the wall clock stands in for it
-        wall_s = budget.cpu_s if budget.cpu_s is not None and cg is None else budget.wall_s
-        wall_end = self._sent_at + wall_s
-        cpu_ns = round(budget.cpu_s * 1e9) if counted and budget.cpu_s is not None else 0
-        late = (f"no answer within the {wall_s * 1e3:g} ms wall-clock "
-                f"{'backstop (a sleep or a deadlock)' if counted else 'deadline'}")
-
-        def spent() -> int | None:
-            """The CPU time spent since the request; TimeoutError past the budget."""
-            if cg is None:
-                return None
-            used = cg.cpu_ns() - self._sent_cpu
-            if counted and used > cpu_ns:
-                raise TimeoutError(f"spent {used / 1e6:.1f} ms of CPU time, over its budget "
-                                   f"of {cpu_ns / 1e6:g} ms")
-            return used
-
-        while True:
-            used = spent()
-            until = wall_end
-            if counted and used is not None:  # it cannot spend the rest any sooner
-                until = min(until, time.monotonic() + max((cpu_ns - used) / 1e9 / CORES,
-                                                          MIN_LOOK_S))
-            try:
-                reply = self._channel.read(until)
-            except TimeoutError:
-                if time.monotonic() < wall_end:
-                    continue
-                raise TimeoutError(late) from None
-            return reply, spent()
-
-    def _mark_sent(self) -> None:
-        self._sent_at = time.monotonic()
-        self._sent_cpu = (self.process.cpu_ns() if self.process is not None else None) or 0
+    def _await(self, budget: Budget) -> tuple[Reply, int | None]:
+        """The reply to the request sent last, and the CPU time the sandbox spent since, judged
+        against ``budget`` (:meth:`InFlight.wait`)."""
+        return self._flight.wait(self.sandbox.read, self.sandbox.cgroup, budget)
 
     def memory_killed(self) -> bool:
         """Whether the kernel killed a task of this sandbox for its memory cap."""
-        return self.process is not None and self.process.memory_killed()
+        return self.sandbox.memory_killed()
 
     def _killed_for_memory(self) -> str:
         """``, killed by the kernel: <the cap>`` when the kernel killed for the memory cap."""
@@ -309,31 +256,31 @@ class SandboxSession(Session):
 
     # -- per sample -----------------------------------------------------------------------
     def submit(self, tick: Tick, budget: Budget) -> None:
-        self._k = tick.k
-        self._wants = (tick.shadow is not None, tick.mode != "observe")
-        self._budget = budget
-        if self._pending is not None:  # a verdict is due already (a stray before an update)
+        flight = self._flight
+        flight.tick(tick, budget)
+        if flight.due is not None:  # a verdict is due already (a stray before an update)
             return
-        if self.process is None:
-            self._pending = ("crash", "the sandbox is not running")
+        if self.sandbox.process is None:
+            flight.fault("crash", "the sandbox is not running")
             return
         stray = self._stray(f"before tick {tick.k}")
         if stray is not None:  # the host owes nothing now: never the answer to this tick
-            self._pending = ("protocol", stray)
+            flight.fault("protocol", stray)
             return
-        self._mark_sent()
+        sent_at = flight.sent(self.sandbox.cpu_ns())
         try:
-            self._send(tick, self._sent_at + budget.wall_s)
+            self._send(tick, sent_at + budget.wall_s)
         except TimeoutError:
-            self._pending = ("timeout", "the host stopped reading its ticks")
+            flight.fault("timeout", "the host stopped reading its ticks")
         except WireError as exc:
-            self._pending = ("crash", f"the sandbox is gone ({exc}){self._killed_for_memory()}")
+            flight.fault("crash", f"the sandbox is gone ({exc}){self._killed_for_memory()}")
 
     def collect(self) -> TickResult:
-        if self._pending is not None:
-            return self._lost(*self._pending)
+        flight = self._flight
+        if flight.due is not None:
+            return self._lost(*flight.due)
         try:
-            reply, cpu_ns = self._await(self._budget)
+            reply, cpu_ns = self._await(flight.budget)
         except TimeoutError as exc:
             return self._lost("timeout", str(exc) or "no answer by the deadline")
         except EOFError:
@@ -346,15 +293,15 @@ class SandboxSession(Session):
             return self._verdict("crash", f"its copy for the oracle: {reply.message}")
         if not isinstance(reply, Answer):
             return self._verdict("protocol", f"a frame the platform did not ask for, in place "
-                                             f"of the answer to tick {self._k}: {reply!r:.120}")
-        if reply.k != self._k:
-            early = " (a tick not yet sent)" if reply.k > self._k else ""
-            return self._verdict("protocol", f"expected the answer to tick {self._k}, got one "
+                                             f"of the answer to tick {flight.k}: {reply!r:.120}")
+        if reply.k != flight.k:
+            early = " (a tick not yet sent)" if reply.k > flight.k else ""
+            return self._verdict("protocol", f"expected the answer to tick {flight.k}, got one "
                                              f"to tick {reply.k}{early}: {reply!r:.120}")
         if reply.error is not None:
             kind: Verdict = "protocol" if "protocol:" in reply.error else "crash"
             return self._verdict(kind, reply.error)
-        want_shadow, want_u = self._wants
+        want_shadow, want_u = flight.wants
         if (reply.shadow_u is None) == want_shadow or (reply.u is None) == want_u:
             return self._verdict("protocol", "the answer lacks a move the tick asked for, or "
                                              "holds one it did not")
@@ -385,17 +332,17 @@ class SandboxSession(Session):
         controller refused them, or the sandbox died). A frame the platform did not ask for,
         before the update or in place of its reply, is judged as at a tick: the session's next
         collected result is its ``protocol`` verdict."""
-        if self.process is None:
+        if self.sandbox.process is None:
             return "constraints: the sandbox is not running"
-        if self._pending is not None:
+        if self._flight.due is not None:
             return None
         stray = self._stray("before the constraints update")
         if stray is not None:
-            self._pending = ("protocol", stray)
+            self._flight.fault("protocol", stray)
             return None
-        self._mark_sent()
+        sent_at = self._flight.sent(self.sandbox.cpu_ns())
         try:
-            self._send(Constraints(update=update), self._sent_at + budget.wall_s)
+            self._send(Constraints(update=update), sent_at + budget.wall_s)
             reply, _ = self._await(budget)
         except EOFError:
             fault = f"constraints: {self._gone()}"
@@ -408,8 +355,8 @@ class SandboxSession(Session):
         if isinstance(reply, Failure):
             return f"constraints: {reply.message}"
         if not isinstance(reply, Ready):
-            self._pending = ("protocol", f"a frame the platform did not ask for, in place of "
-                                         f"the reply to the constraints update: {reply!r:.120}")
+            self._flight.fault("protocol", f"a frame the platform did not ask for, in place of "
+                                           f"the reply to the constraints update: {reply!r:.120}")
         return None
 
     # -- the oracle's copy (docs/oracle.md) ------------------------------------------------
@@ -434,7 +381,7 @@ class SandboxSession(Session):
             return "it broke the wire (no whole answer to a tick); the sandbox was stopped"
         why = self._copy_request(Resume(), "ending its copy", budget)
         self._copy = ""  # a Failure is the host's, back and untouched: only the copy failed
-        return why if self.process is None or self._pending is not None else None
+        return why if self.sandbox.process is None or self._flight.due is not None else None
 
     def _copy_request(self, message: Park | Unpark | Resume, what: str, budget: Budget
                       ) -> str | None:
@@ -442,16 +389,17 @@ class SandboxSession(Session):
         backstop: None, or why not. A reply other than ``Ready`` or ``Failure`` is a frame the
         platform did not ask for (the next tick's ``protocol`` verdict); no reply stops the
         sandbox."""
-        if self.process is None or self._pending is not None:
-            return "the sandbox is not running" if self.process is None else "a verdict is due"
+        if self.sandbox.process is None or self._flight.due is not None:
+            return ("the sandbox is not running" if self.sandbox.process is None
+                    else "a verdict is due")
         stray = self._stray(f"before {what}")
         if stray is not None:
-            self._pending = ("protocol", stray)
+            self._flight.fault("protocol", stray)
             return stray
         deadline = time.monotonic() + budget.wall_s
         try:
             self._send(message, deadline)
-            reply = self._channel.read(deadline)
+            reply = self.sandbox.read(deadline)
         except (TimeoutError, EOFError, WireError) as exc:
             self.stop()
             return f"{what}: {type(exc).__name__} {exc}".rstrip() + "; the sandbox was stopped"
@@ -459,6 +407,6 @@ class SandboxSession(Session):
             return f"{what}: {reply.message}"
         if not isinstance(reply, Ready):
             stray = f"a frame the platform did not ask for, in place of the reply to {what}: "
-            self._pending = ("protocol", f"{stray}{reply!r:.120}")
+            self._flight.fault("protocol", f"{stray}{reply!r:.120}")
             return stray
         return None

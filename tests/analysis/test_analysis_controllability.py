@@ -37,33 +37,33 @@ def report(tank: Analysis) -> AnalysisReport:
 
 # -- modal/state controllability and observability ------------------------------------------
 def test_controllability_matrix_is_the_seeds(tank: Analysis) -> None:
-    np.testing.assert_allclose(tank.controllability, [[1.0, 1, 0, 0], [0.01, -0.04, -0.75, 3]],
-                               atol=1e-12)
-    assert tank.controllability_rank == 2 and tank.controllable
+    np.testing.assert_allclose(tank.structure.controllability,
+                               [[1.0, 1, 0, 0], [0.01, -0.04, -0.75, 3]], atol=1e-12)
+    assert tank.structure.controllability_rank == 2 and tank.structure.controllable
 
 
 def test_observability_matrix_is_the_seeds(tank: Analysis) -> None:
-    np.testing.assert_allclose(tank.observability, [[1, 0], [0, 1], [0, 0], [0, -75]],
+    np.testing.assert_allclose(tank.structure.observability, [[1, 0], [0, 1], [0, 0], [0, -75]],
                                atol=1e-12)
-    assert tank.observability_rank == 2 and tank.observable
+    assert tank.structure.observability_rank == 2 and tank.structure.observable
 
 
 def test_poles_and_eigenvectors(tank: Analysis) -> None:
-    np.testing.assert_allclose(tank.poles, [0, -75], atol=1e-12)
-    np.testing.assert_allclose(tank.eigenvectors, np.eye(2), atol=1e-12)  # v1 = e1, v2 = e2
+    np.testing.assert_allclose(tank.modes.poles, [0, -75], atol=1e-12)
+    np.testing.assert_allclose(tank.modes.eigenvectors, np.eye(2), atol=1e-12)  # v1 = e1, v2 = e2
 
 
 def test_no_multivariable_zeros(tank: Analysis) -> None:
-    assert tank.zeros.shape == (0,)
+    assert tank.modes.zeros.shape == (0,)
 
 
 # -- RGA: singular at steady state for the integrator, constant at every frequency -----------
 def test_rga_at_a_low_and_a_high_frequency(tank: Analysis) -> None:
     seed = [[0.8, 0.2], [0.2, 0.8]]
     assert tank.omega[0] == pytest.approx(0.01) and tank.omega[-1] == pytest.approx(1e4)
-    np.testing.assert_allclose(tank.rga_low, seed, atol=1e-12)
-    np.testing.assert_allclose(tank.rga_high, seed, atol=1e-9)
-    assert tank.rga_constant and tank.rga_max_imag < 1e-12
+    np.testing.assert_allclose(tank.rga.low, seed, atol=1e-12)
+    np.testing.assert_allclose(tank.rga.high, seed, atol=1e-9)
+    assert tank.rga.constant and tank.rga.max_imag < 1e-12
 
 
 def test_rga_is_the_seeds_analytic_product_at_any_frequency() -> None:
@@ -90,12 +90,12 @@ def test_scaling_matrices_follow_the_seeds_figures(tank: Analysis) -> None:
 def test_scaled_plant_and_disturbance_models(tank: Analysis, report: AnalysisReport) -> None:
     assert report.scaled_plant == [["85.71/s", "21.43/s"], ["60/(s+75)", "-60/(s+75)"]]
     assert report.scaled_disturbance == [["0"], ["300/(s+75)"]]
-    assert tank.scaled_plant is not None and tank.scaled_disturbance is not None
-    (p0, p75) = tank.scaled_plant
+    assert tank.scaled.plant is not None and tank.scaled.disturbance is not None
+    (p0, p75) = tank.scaled.plant
     assert (p0.pole, p75.pole) == (0, -75)
     np.testing.assert_allclose(p0.R, [[600 / 7, 150 / 7], [0.0, 0.0]], atol=1e-9)
     np.testing.assert_allclose(p75.R, [[0, 0], [60, -60]], atol=1e-9)
-    (d75,) = tank.scaled_disturbance
+    (d75,) = tank.scaled.disturbance
     assert d75.pole == -75
     np.testing.assert_allclose(d75.R, [[0], [300]], atol=1e-9)
 
@@ -112,9 +112,10 @@ def test_scaled_frequency_response_is_the_transfer_functions(tank: Analysis) -> 
 
 
 def test_disturbance_singular_value_and_its_crossover(tank: Analysis) -> None:
-    assert tank.sigma_disturbance[0, 0] == pytest.approx(300 / 75, rel=1e-6)  # 4 at steady state
-    assert tank.disturbance_crossover == pytest.approx(math.sqrt(300**2 - 75**2), rel=1e-9)
-    assert tank.disturbance_crossover == pytest.approx(290.47, abs=0.01)  # the seed: "about 200"
+    scaled = tank.scaled
+    assert scaled.sigma_disturbance[0, 0] == pytest.approx(300 / 75, rel=1e-6)  # 4 at steady state
+    assert scaled.disturbance_crossover == pytest.approx(math.sqrt(300**2 - 75**2), rel=1e-9)
+    assert scaled.disturbance_crossover == pytest.approx(290.47, abs=0.01)  # the seed: "about 200"
     (at,) = tank.singular_values_at([290.4737509655563])
     assert at.disturbance[0] == pytest.approx(1.0, abs=1e-9)
 
@@ -122,17 +123,17 @@ def test_disturbance_singular_value_and_its_crossover(tank: Analysis) -> None:
 def test_plant_minimum_singular_value_at_low_frequency(tank: Analysis) -> None:
     # the seed: "approximately one"; exactly 4/sqrt(17) as w -> 0: the component of the
     # density row [0.8, -0.8] orthogonal to the integrating level row [85.71, 21.43]
-    assert tank.sigma_plant[0, 1] == pytest.approx(4 / math.sqrt(17), rel=1e-6)
-    assert tank.sigma_plant[0, 0] == pytest.approx(math.hypot(600 / 7, 150 / 7) / 0.01,
+    assert tank.scaled.sigma_plant[0, 1] == pytest.approx(4 / math.sqrt(17), rel=1e-6)
+    assert tank.scaled.sigma_plant[0, 0] == pytest.approx(math.hypot(600 / 7, 150 / 7) / 0.01,
                                                    rel=1e-6)
-    assert np.all(tank.sigma_plant[:, 1] < 1.0)  # below one everywhere
-    assert np.all(np.diff(tank.sigma_plant[:, 0]) < 0)  # sigma_max grows as w falls
+    assert np.all(tank.scaled.sigma_plant[:, 1] < 1.0)  # below one everywhere
+    assert np.all(np.diff(tank.scaled.sigma_plant[:, 0]) < 0)  # sigma_max grows as w falls
 
 
 def test_ginv_gd_is_constant_and_the_seeds(tank: Analysis, report: AnalysisReport) -> None:
-    np.testing.assert_allclose(tank.ginv_gd_low, [[1], [-4]], atol=1e-9)
-    np.testing.assert_allclose(tank.ginv_gd_max, [[1], [4]], atol=1e-9)
-    assert tank.ginv_gd_constant and not tank.perfect_rejection
+    np.testing.assert_allclose(tank.rejection.ginv_gd_low, [[1], [-4]], atol=1e-9)
+    np.testing.assert_allclose(tank.rejection.ginv_gd_max, [[1], [4]], atol=1e-9)
+    assert tank.rejection.ginv_gd_constant and not tank.rejection.perfect
     np.testing.assert_allclose(report.ginv_gd, [[1.0], [4.0]], atol=1e-9)  # seed: magnitudes
     np.testing.assert_allclose(report.ginv_gd_signed, [[1.0], [-4.0]], atol=1e-9)
 
@@ -150,8 +151,8 @@ def test_the_literal_reading_gives_other_figures() -> None:
     np.testing.assert_allclose(lit.scaling.D_u, [300, 150])
     np.testing.assert_array_equal(lit.scaling.input_direction, [0, 0])
     assert lit.scaled_plant_strings() == [["42.86/s", "21.43/s"], ["30/(s+75)", "-60/(s+75)"]]
-    np.testing.assert_allclose(np.abs(lit.ginv_gd_low), [[2], [4]], atol=1e-9)
-    assert lit.sigma_plant[0, 1] == pytest.approx(2 / math.sqrt(5), rel=1e-6)
+    np.testing.assert_allclose(np.abs(lit.rejection.ginv_gd_low), [[2], [4]], atol=1e-9)
+    assert lit.scaled.sigma_plant[0, 1] == pytest.approx(2 / math.sqrt(5), rel=1e-6)
 
 
 def test_unknown_rule_is_refused() -> None:

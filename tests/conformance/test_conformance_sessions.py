@@ -91,15 +91,16 @@ def test_what_is_never_carried_on(harness: Harness) -> None:
     t = harness.session()
     assert t is not s
     # limits other than the spec's at the end of an experiment
-    tight = ConstraintsUpdate(u_min=tuple(harness.u_min + 1.0), u_max=tuple(harness.u_max),
-                              du_max=tuple(harness.du_max))
+    plant = harness.plant
+    tight = ConstraintsUpdate(u_min=tuple(plant.u_min + 1.0), u_max=tuple(plant.u_max),
+                              du_max=tuple(plant.du_max))
     harness.loop(t, 4, constraints_at={2: tight})
     harness.end_check(passed=True)
     u = harness.session()
     assert u is not t
     # the spec's own limits sent again (as the verbs check does) do not spoil it
-    same = ConstraintsUpdate(u_min=tuple(harness.u_min), u_max=tuple(harness.u_max),
-                             du_max=tuple(harness.du_max))
+    same = ConstraintsUpdate(u_min=tuple(plant.u_min), u_max=tuple(plant.u_max),
+                             du_max=tuple(plant.du_max))
     harness.loop(u, 4, constraints_at={2: same})
     harness.end_check(passed=True)
     assert harness.session() is u

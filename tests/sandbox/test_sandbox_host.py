@@ -114,8 +114,8 @@ def _session(name: str, tmp_path: Path, limits: Limits | None = None) -> Sandbox
 
 
 def _log(s: SandboxSession) -> str:
-    assert s.log_path is not None
-    return s.log_path.read_text(errors="replace") if s.log_path.exists() else ""
+    assert s.sandbox.log_path is not None
+    return s.sandbox.log_path.read_text(errors="replace") if s.sandbox.log_path.exists() else ""
 
 
 def test_nothing_planted_in_the_plugins_folder_runs_before_or_instead_of_the_host(
@@ -128,8 +128,8 @@ def test_nothing_planted_in_the_plugins_folder_runs_before_or_instead_of_the_hos
     try:
         s.start(_spec())  # the genuine host's Welcome for the genuine plugin, then Ready
         assert s.info.name == "planted"
-        assert s.process is not None
-        pids = s.process.processes()
+        assert s.sandbox.process is not None
+        pids = s.sandbox.process.processes()
         assert pids and limits_problem(pids, Limits()) is None
     finally:
         s.close()
@@ -148,8 +148,8 @@ def test_limits_loosened_from_inside_still_hold_and_the_start_says_which(
     s = _session("loose", tmp_path)
     try:
         s.start(_spec())
-        assert s.process is not None
-        (host,) = s.process.processes()
+        assert s.sandbox.process is not None
+        (host,) = s.sandbox.process.processes()
         found = read_limits(host)
         assert found["address_space_mb"] == (4096 << 20, 4096 << 20)
         assert found["open_files"] == (64, 64) and found["processes"] == (64, 64)
@@ -174,7 +174,7 @@ def test_a_sandbox_whose_limits_are_not_in_force_is_refused_naming_the_limit(
     said = str(err.value)
     assert said.startswith("plugin 'unheld': crash: its sandbox is not held to its limits: "
                            "its limit on address space is unlimited, documented 4096 MiB"), said
-    assert s.process is None  # stopped
+    assert s.sandbox.process is None  # stopped
 
 
 def test_no_process_of_a_sandbox_can_trace_another_and_the_host_is_its_pid_1(
@@ -224,7 +224,7 @@ def test_every_start_walks_the_folder_a_restart_too(tmp_path: Path, store: Path)
         with pytest.raises(SessionError, match="refused: file store_restarted/late.py was "
                                                "added"):
             s.start(_spec())
-        assert s.process is None and s.starts == 1
+        assert s.sandbox.process is None and s.sandbox.starts == 1
     finally:
         s.close()
 
@@ -249,6 +249,6 @@ def test_a_start_that_fails_leaves_no_descriptor_no_cgroup_and_no_process(
     monkeypatch.setattr(process_module, "launch_command", lambda *a, **k: ["/nonexistent"])
     with pytest.raises(SessionError, match="cannot start its sandbox"):
         s.start(_spec())
-    assert s.process is None
+    assert s.sandbox.process is None
     assert len(os.listdir("/proc/self/fd")) == fds
     assert platform_groups(os.getpid()) == groups

@@ -101,9 +101,9 @@ def limits_held(h: Harness, tr: Trace, what: str, lo: np.ndarray | None = None,
     """Every real move the controller answered (before any clamp) from ``from_k`` (to before
     ``to_k``) within the bounds and rate limits, the rate measured from the input applied
     before it."""
-    lo = h.u_min if lo is None else lo
-    hi = h.u_max if hi is None else hi
-    rate = h.du_max if rate is None else rate
+    lo = h.plant.u_min if lo is None else lo
+    hi = h.plant.u_max if hi is None else hi
+    rate = h.plant.du_max if rate is None else rate
     names = [s.name for s in h.spec.inputs]
     prev = np.vstack([tr.u_start, tr.u])[:-1]
     for k in range(from_k, len(tr.raw) if to_k is None else min(to_k, len(tr.raw))):
@@ -127,5 +127,5 @@ def limits_held(h: Harness, tr: Trace, what: str, lo: np.ndarray | None = None,
 def steady(h: Harness, d: Sequence[float]) -> tuple[list[float], np.ndarray]:
     """The nominal state, and the input that holds it on the real plant under disturbance
     ``d``."""
-    x = h.model.x_nominal.tolist()
-    return x, h.steady_input(x, d)
+    x = h.plant.model.x_nominal.tolist()
+    return x, h.plant.steady_input(x, d)

@@ -25,7 +25,8 @@ from cloudapc.protocol import ConstraintsUpdate
 
 @check("hard", "bumpless handover from an arbitrary applied input", starts=1)
 def check_bumpless(h: Harness) -> str:
-    m = h.model
+    plant = h.plant
+    m = plant.model
     d = (m.d_nominal + 0.3 * (m.d_max - m.d_nominal)).tolist()
     x, u = steady(h, d)  # a steady state that the nominal input does not hold
     s = h.session(fresh=True)
@@ -33,7 +34,7 @@ def check_bumpless(h: Harness) -> str:
     no_verdicts(tr, "handover at a steady state")
     limits_held(h, tr, "handover at a steady state", from_k=50)
     kicks = np.abs(np.diff(np.vstack([u, tr.u[50:70]]), axis=0))
-    share = kicks / h.du_max
+    share = kicks / plant.du_max
     if share.max() > KICK_SHARE:
         k, i = np.unravel_index(int(np.argmax(share)), share.shape)
         name = h.spec.inputs[i].name
@@ -43,8 +44,8 @@ def check_bumpless(h: Harness) -> str:
                           f"allowed {100 * KICK_SHARE:g} %); initialise from obs.u_prev in "
                           f"handover (back-initialisation)")
     # an input nowhere near steady: the first move must still start from it
-    odd = np.where(np.arange(m.n_u) % 2 == 0, 0.6 * h.u_max + 0.4 * h.u_min,
-                   0.8 * h.u_min + 0.2 * h.u_max)
+    odd = np.where(np.arange(m.n_u) % 2 == 0, 0.6 * plant.u_max + 0.4 * plant.u_min,
+                   0.8 * plant.u_min + 0.2 * plant.u_max)
     tr2 = h.loop(s, 30, u0=odd.tolist(), observe_first=20)  # the same instance, handed back
     no_verdicts(tr2, "handover from an arbitrary input")
     # the first move: the ones after it are ordinary control, whose limits bounds and
@@ -63,22 +64,23 @@ def check_stability(h: Harness) -> str:
     of the run) and must have controlled the output (end within ``CONTROLLED`` of its initial
     error of the set-point: a loop that settles at a bound has not). The offsets it leaves, and
     its shadow loop's from the same start on the nominal model, are reported."""
-    m = h.model
+    plant = h.plant
+    m = plant.model
     lo = np.array([s.lo for s in m.outputs])
     hi = np.array([s.hi for s in m.outputs])
     x0 = m.x_nominal.copy()
-    x0[h.out] = m.x_nominal[h.out] - 0.1 * (hi - lo)
-    r = m.x_nominal[h.out]
+    x0[plant.out] = m.x_nominal[plant.out] - 0.1 * (hi - lo)
+    r = m.x_nominal[plant.out]
     n = round(1.0 / m.dt) if m.time_unit == "h" else 500
     s = h.session(fresh=True)
     tr = h.loop(s, n, x0=x0.tolist(), r=lambda k: r.tolist())
     no_verdicts(tr, "closed loop from an offset start")
-    e0 = r - x0[h.out]
+    e0 = r - x0[plant.out]
     end = tr.y[-1]
     settle = settling_times(tr.y, end, e0, m.dt)
     names = [o.name for o in m.outputs]
     u = m.time_unit
-    where = (f"after {n * m.dt:g} {u} on the plant ({h.mismatch.describe(m)}), from a start "
+    where = (f"after {n * m.dt:g} {u} on the plant ({plant.mismatch.describe(m)}), from a start "
              f"{{:.4g}} from its set-point")
     for j, t in enumerate(settle):
         tail = tr.y[-max(len(tr.y) // 10, 1):, j]
@@ -133,14 +135,15 @@ def check_bandwidth(h: Harness) -> str:
 
 @check("advisory", "offset-free tracking after an unmeasured step disturbance")
 def check_offset_free(h: Harness) -> str:
-    m = h.model
+    plant = h.plant
+    m = plant.model
     if m.n_d == 0:
         raise CheckSkipped("the plant has no disturbance inputs")
     x, u = steady(h, m.d_nominal.tolist())
     d1 = (m.d_nominal + 0.2 * (m.d_max - m.d_nominal)).tolist()
     n = round(1.0 / m.dt) if m.time_unit == "h" else 500
     s = h.session()
-    r = m.x_nominal[h.out]
+    r = m.x_nominal[plant.out]
     tr = h.loop(s, n, x0=x, u0=u.tolist(), r=lambda k: r.tolist(),
                 d=lambda k: d1 if k >= 20 else m.d_nominal.tolist())
     no_verdicts(tr, "the disturbance step")
@@ -163,13 +166,14 @@ def check_offset_free(h: Harness) -> str:
 
 @check("hard", "no violation when the set-point is unreachable")
 def check_unreachable(h: Harness) -> str:
-    m = h.model
+    plant = h.plant
+    m = plant.model
     if m.n_d == 0:
         raise CheckSkipped("the plant has no disturbance to make a set-point unreachable")
     cases = []
     if m.name == "surge-tank":  # the seed's case: feed density below the density set-point
         cases.append(("feed density 1.3 below the density set-point 1.4", [1.3],
-                      m.x_nominal[h.out].tolist()))
+                      m.x_nominal[plant.out].tolist()))
     lo = np.array([o.lo for o in m.outputs])
     hi = np.array([o.hi for o in m.outputs])
     span = hi - lo
@@ -188,12 +192,13 @@ def check_unreachable(h: Harness) -> str:
 
 @check("hard", "a constraints update honoured from the next move on", starts=1)
 def check_constraints(h: Harness) -> str:
-    m = h.model
+    plant = h.plant
+    m = plant.model
     x, u = steady(h, m.d_nominal.tolist())
-    span = h.u_max - h.u_min
-    new = ConstraintsUpdate(u_min=tuple((u - 0.05 * span).clip(h.u_min).tolist()),
-                            u_max=tuple((u + 0.05 * span).clip(max=h.u_max).tolist()),
-                            du_max=tuple((h.du_max * 0.2).tolist()))
+    span = plant.u_max - plant.u_min
+    new = ConstraintsUpdate(u_min=tuple((u - 0.05 * span).clip(plant.u_min).tolist()),
+                            u_max=tuple((u + 0.05 * span).clip(max=plant.u_max).tolist()),
+                            du_max=tuple((plant.du_max * 0.2).tolist()))
     lo = np.array([o.lo for o in m.outputs])
     hi = np.array([o.hi for o in m.outputs])
     r_far = (hi - 0.1 * (hi - lo)).tolist()  # wants far more than the new limits allow
@@ -201,7 +206,7 @@ def check_constraints(h: Harness) -> str:
     # carried on from another experiment (its estimates off) need not hold for ten samples
     s = h.session(fresh=True)
     tr = h.loop(s, 60, x0=x, u0=u.tolist(), r=lambda k: r_far if k >= 10 else
-                m.x_nominal[h.out].tolist(), constraints_at={10: new})
+                m.x_nominal[plant.out].tolist(), constraints_at={10: new})
     no_verdicts(tr, "the constraints update")
     limits_held(h, tr, "after the constraints update at k = 10",
                  lo=np.asarray(new.u_min), hi=np.asarray(new.u_max),

@@ -64,9 +64,10 @@ def check_init(h: Harness) -> str:
 @check("hard", "every verb answers with the right shape and finite numbers", starts=1)
 def check_verbs(h: Harness) -> str:
     s = h.session(fresh=True)  # in a full run, the one metadata and init started
-    x, u = steady(h, h.model.d_nominal.tolist())
-    same = ConstraintsUpdate(u_min=tuple(h.u_min), u_max=tuple(h.u_max),
-                             du_max=tuple(h.du_max))
+    plant = h.plant
+    x, u = steady(h, plant.model.d_nominal.tolist())
+    same = ConstraintsUpdate(u_min=tuple(plant.u_min), u_max=tuple(plant.u_max),
+                             du_max=tuple(plant.du_max))
     # observe, handover, step; control taken away (observe) and given back (a second
     # handover), all with shadow moves and a constraints update in between
     observe: list[Mode] = ["observe"] * 5
@@ -88,19 +89,21 @@ def check_verbs(h: Harness) -> str:
 
 @check("hard", "MV bounds and rate limits held from adversarial states and set-points")
 def check_bounds(h: Harness) -> str:
-    m = h.model
+    plant = h.plant
+    m = plant.model
     lo = np.array([s.lo for s in m.outputs])
     hi = np.array([s.hi for s in m.outputs])
     span = hi - lo
     x_lo, x_hi = m.x_nominal.copy(), m.x_nominal.copy()
-    x_lo[h.out] = lo + 0.05 * span
-    x_hi[h.out] = hi - 0.05 * span
+    x_lo[plant.out] = lo + 0.05 * span
+    x_hi[plant.out] = hi - 0.05 * span
     r_lo, r_hi = (lo + 0.02 * span).tolist(), (hi - 0.02 * span).tolist()
     cases = [
-        ("low state, high set-points, inputs at their minimum", x_lo, h.u_min, r_hi),
-        ("high state, low set-points, inputs at their maximum", x_hi, h.u_max, r_lo),
+        ("low state, high set-points, inputs at their minimum", x_lo, plant.u_min, r_hi),
+        ("high state, low set-points, inputs at their maximum", x_hi, plant.u_max, r_lo),
         ("nominal state, inputs at opposite bounds", m.x_nominal,
-         np.where(np.arange(m.n_u) % 2 == 0, h.u_max, h.u_min), m.x_nominal[h.out].tolist()),
+         np.where(np.arange(m.n_u) % 2 == 0, plant.u_max, plant.u_min),
+         m.x_nominal[plant.out].tolist()),
     ]
     s = h.session()  # one instance, handed the plant afresh in each case
     for what, x0, u0, r in cases:
@@ -113,8 +116,9 @@ def check_bounds(h: Harness) -> str:
 @check("hard", "deterministic: two fresh instances answer the same inputs the same",
        starts=2)
 def check_deterministic(h: Harness) -> str:
-    x, u = steady(h, h.model.d_nominal.tolist())
-    r = (h.model.x_nominal[h.out] * 1.02).tolist()
+    plant = h.plant
+    x, u = steady(h, plant.model.d_nominal.tolist())
+    r = (plant.model.x_nominal[plant.out] * 1.02).tolist()
     a = h.session(fresh=True)
     first = h.loop(a, 60, x0=x, u0=u, r=lambda k: r, observe_first=5)
     no_verdicts(first, "the first instance")
@@ -140,8 +144,9 @@ def check_latency(h: Harness) -> str:
     computes while it has nothing to answer (a spinner starving the machine): the budget counts
     only its ticks, so the kit holds the rest against ``IDLE_SHARE`` of a core."""
     s = h.session()
-    x, u = steady(h, h.model.d_nominal.tolist())
-    r = (h.model.x_nominal[h.out] * 1.01).tolist()
+    plant = h.plant
+    x, u = steady(h, plant.model.d_nominal.tolist())
+    r = (plant.model.x_nominal[plant.out] * 1.01).tolist()
     tr = h.loop(s, 400, x0=x, u0=u, r=lambda k: r,
                 pauses=lambda i: PAUSE_S if i % PAUSE_EVERY == PAUSE_EVERY // 2 else 0.0)
     no_verdicts(tr, "400 ticks in closed loop")

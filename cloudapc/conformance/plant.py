@@ -77,8 +77,8 @@ class KitPlant:
         #: the real plant's input gains, drawn from ``seed`` (None: the nominal model)
         self.mismatch = Mismatch.none(model) if seed is None else Mismatch.draw(model, seed)
         self.real = self.mismatch.plant(model)
-        self.W_e = tuple(W_e) if W_e is not None else (1.0,) * model.n_y
-        self.spec: PlantSpec = plant_spec(model, self.W_e)
+        self.spec: PlantSpec = plant_spec(
+            model, tuple(W_e) if W_e is not None else (1.0,) * model.n_y)
         #: the states the outputs are
         self.out = list(model.output_states)
         self.du_max = np.asarray(model.rate_limits, dtype=float)

@@ -38,7 +38,6 @@ class CloudDialer:
         self.welcomed: tuple[int, int] | None = None
         self.generation = 0  # bumped when a dial is given up: an older one's result is not used
         self.last = -float("inf")  # when the last dial started
-        self.given_up = 0  # dials given up past their time
 
     def welcome(self) -> int | None:
         """The sample the cloud wants from, where a dial got through since the last call (None:
@@ -52,7 +51,6 @@ class CloudDialer:
         """The dial under way is given up: whatever it gets is not used."""
         self.generation += 1
         self.link.give_up()
-        self.given_up += 1
 
     def redial(self, k: int) -> None:
         """The link down at sample ``k``: a dial hung past its time given up, and a new one

@@ -54,11 +54,11 @@ class InFlight:
         """A new start: no verdict is due."""
         self.due = None
 
-    def sent(self, cpu_ns: int | None) -> float:
-        """A request goes out now, the sandbox having spent ``cpu_ns`` (None: not counted);
-        returns the ``time.monotonic()`` it went out at."""
+    def sent(self, cpu_ns: Callable[[], int | None]) -> float:
+        """A request goes out now: the time, then the CPU time the sandbox has spent so far
+        (``cpu_ns``; None: not counted); returns the ``time.monotonic()`` it went out at."""
         self._sent_at = time.monotonic()
-        self._sent_cpu = cpu_ns or 0
+        self._sent_cpu = cpu_ns() or 0
         return self._sent_at
 
     def wait(self, read: Callable[[float], Reply], cgroup: SandboxCgroup | None,

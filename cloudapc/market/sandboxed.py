@@ -267,7 +267,7 @@ class SandboxSession(Session):
         if stray is not None:  # the host owes nothing now: never the answer to this tick
             flight.fault("protocol", stray)
             return
-        sent_at = flight.sent(self.sandbox.cpu_ns())
+        sent_at = flight.sent(self.sandbox.cpu_ns)
         try:
             self._send(tick, sent_at + budget.wall_s)
         except TimeoutError:
@@ -340,7 +340,7 @@ class SandboxSession(Session):
         if stray is not None:
             self._flight.fault("protocol", stray)
             return None
-        sent_at = self._flight.sent(self.sandbox.cpu_ns())
+        sent_at = self._flight.sent(self.sandbox.cpu_ns)
         try:
             self._send(Constraints(update=update), sent_at + budget.wall_s)
             reply, _ = self._await(budget)

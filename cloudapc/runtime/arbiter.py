@@ -1,6 +1,6 @@
 """Who controls the plant, and why (DESIGN.md, the seed's 3.3-3.5): the controller in control
-judged on the real plant, every controller scored over each evaluation horizon, the selection,
-the handovers and the minimum dwell between switches.
+judged on the real plant (``judging.py``), every controller scored over each evaluation
+horizon, the selection, the handovers and the minimum dwell between switches.
 
 The :class:`Arbiter` is told what happened (a fault against a controller, a sample the one in
 control drove, the site's own fallback) and decides at each horizon's end
@@ -177,5 +177,7 @@ class Arbiter:
     def payments(self, ran: Sequence[str]) -> list[Payment]:
         """What the horizon's ``ran`` earned its vendors (the local PI and the flagged unpaid);
         the horizon's judging is over."""
-        return horizon_payments(ran, self.scenario.sample_hours, self.scorer.infos,
-                                unpaid={LOCAL_PI_NAME, *self.judge.settle()})
+        paid = horizon_payments(ran, self.scenario.sample_hours, self.scorer.infos,
+                                unpaid={LOCAL_PI_NAME, *self.judge.flagged_now})
+        self.judge.settle()
+        return paid

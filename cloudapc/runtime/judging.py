@@ -68,12 +68,11 @@ class RealJudge:
                 self.flag(k + 1, j.controller, j.text(self.ratio))
         return judged
 
-    def settle(self) -> set[str]:
-        """The horizon's judging over: who was flagged in it (not paid for it); the sums
-        cleared for the next."""
-        flagged, self.flagged_now = self.flagged_now, set()
+    def settle(self) -> None:
+        """The horizon's judging over (those flagged in it, ``flagged_now``, are not paid for
+        it): the sums cleared for the next."""
+        self.flagged_now = set()
         self.real.reset()
         # the site's loop measures the mismatch only where it and its shadow started alike:
         # the first horizon, from the nominal state, before anyone else drove the plant
         self.real.skip(LOCAL_PI_NAME)
-        return flagged

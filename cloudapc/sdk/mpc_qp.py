@@ -47,7 +47,7 @@ class MPCSettings:
             raise ValueError("the seed asks N_p >= N_c * N_b")
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, eq=False)
 class Scaling:
     """The MV and CV limits, and the scales that give the solver a well-conditioned problem.
 

@@ -142,7 +142,6 @@ class PlantDialer:
         self.thread: threading.Thread | None = None
         self.dialled: MappedGateway | None = None  # got through, not yet taken
         self.last = -float("inf")  # when the last dial started
-        self.why = ""  # why the last dial failed
 
     def take(self) -> MappedGateway | None:
         """The gateway a dial got (None: none yet), taken: the dialer dials again from now."""
@@ -164,7 +163,7 @@ class PlantDialer:
         try:
             self.dialled = self.connect()
         except Exception as exc:  # not there yet: the next sample dials again
-            self.why = str(exc) or type(exc).__name__
+            log.debug("site: the plant is not there yet: %s", str(exc) or type(exc).__name__)
 
     def join(self) -> None:
         """The dial under way, if any, waited for (30 s at most)."""
@@ -189,7 +188,6 @@ class ReconnectingGateway:
         self.dialer = PlantDialer(connect, redial_s)
         self.inner: MappedGateway | None = connect()  # the first: a failure is the caller's
         self.moved = list(self.inner.u_start)  # where the actuators went, as last known
-        self.why = ""  # why the plant was lost, the last time it was
         self.unread: list[int] = []  # samples it could not read: nothing was written in them
         self.losses = 0
         self.u_start = list(self.moved)
@@ -259,7 +257,7 @@ class ReconnectingGateway:
 
     def lost(self, why: str) -> None:
         log.warning("site: %s; nothing is written to it until it answers again", why)
-        self.why, self.losses = why, self.losses + 1
+        self.losses += 1
         if self.inner is not None:
             self.clock.t0 = self.inner.clock.t0  # the site's clock goes on without the plant
             self.clock.keep(self.inner.clock)

@@ -268,7 +268,9 @@ def test_the_judge_flags_at_the_horizon_end_below_the_hard_threshold_and_settles
     assert [j.controller for j in judged] == ["fragile"] and judged[0].flagged
     assert log.events[-1].kind == "underperformed" and log.events[-1].k == 5
     assert judge.why_distrusted(LOCAL_PI_NAME) is None
-    assert judge.settle() == {"fragile"} and judge.settle() == set()
+    assert judge.flagged_now == {"fragile"}
+    judge.settle()
+    assert judge.flagged_now == set()
     assert judge.why_distrusted("fragile") is not None
     assert judge.close(9) == ()  # nothing summed since
 

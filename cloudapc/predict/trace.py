@@ -17,7 +17,8 @@ from pathlib import Path
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from cloudapc.scenarios import Scenario, ScenarioError
-from cloudapc.scenarios.schema import Number, Trace, _one_line
+from cloudapc.scenarios.schema import Trace, _one_line
+from cloudapc.scenarios.settings import Number
 
 
 class TraceError(ScenarioError):

@@ -69,6 +69,7 @@ class WireActed(_Message):
     clamped: bool = False
     faulty: tuple[Name, ...] = ()
     events: tuple[WireEvent, ...] = Field(default=(), max_length=100)
+    resumed: bool = False
 
 
 class Report(_Message):
@@ -103,7 +104,8 @@ class Report(_Message):
                    events=_wire(r.events),
                    acted=None if a is None else WireActed(
                        k=a.k, controller=a.controller, fallback=a.fallback, clamped=a.clamped,
-                       faulty=tuple(sorted(a.faulty)), events=_wire(a.events)))
+                       faulty=tuple(sorted(a.faulty)), events=_wire(a.events),
+                       resumed=a.resumed))
 
     def site_report(self, dt: float) -> SiteReport:
         """The record the cloud's loop takes; ``dt``: the plant's sample time."""
@@ -112,7 +114,7 @@ class Report(_Message):
                           self.link_down, self.truth_x, self.truth_y, _events(self.events, dt),
                           None if a is None else Acted(a.k, a.controller, a.fallback,
                                                        a.clamped, frozenset(a.faulty),
-                                                       _events(a.events, dt)))
+                                                       _events(a.events, dt), a.resumed))
 
 
 def _wire(events: tuple[Event, ...]) -> tuple[WireEvent, ...]:

@@ -122,10 +122,10 @@ class CloudLoop:
                          self.arbiter.why_not(u))
 
     def acted(self, rep: SiteReport) -> None:
-        """What the site did over the sample before ``rep``'s: its events, a fallback (the
-        cloud's copy of the local PI takes over as the site's did), the clamp counted against
-        the controller in control, the outputs after it; then that sample judged and, at a
-        horizon's end, the horizon closed."""
+        """What the site did over the sample before ``rep``'s: its events, a fallback or the
+        local PI's restart after a hold (the cloud's copy of it takes over as the site's did),
+        the clamp counted against the controller in control, the outputs after it; then that
+        sample judged and, at a horizon's end, the horizon closed."""
         a, site, arb = rep.acted, self.site, self.arbiter
         assert a is not None
         k = a.k
@@ -138,7 +138,7 @@ class CloudLoop:
             self.recorder.log.add(k, "handover-held", self.active, f"the site kept "
                                   f"{a.controller}: the move for sample {k} did not reach it "
                                   f"in time")
-        if (a.fallback is not None or kept) and a.controller == LOCAL_PI_NAME:
+        if (a.fallback is not None or kept or a.resumed) and a.controller == LOCAL_PI_NAME:
             assert site.obs is not None
             self.pool.follow_site(k, site.obs)
         arb.site_took(k, a.controller, a.fallback)

@@ -196,7 +196,7 @@ class SiteLoop:
         events: list[Event] = []
         if move is not None and not self.follow(k, move.controller, events):
             move = None
-        hold = self.must_hold(k, events)
+        hold, resumed = self.must_hold(k, events)
         local = None
         if not hold:  # held, the local PI is left as it was: it never follows an estimate
             local = self.local_pi(k, *self.control.tick(obs), None)
@@ -224,7 +224,8 @@ class SiteLoop:
             self.bound_check(events, k + 1, after.y)
         self.record.moved(k, moved, self.active)
         self.record.events.extend(events)
-        self.acted = Acted(k, self.active, fallback, clamped, self.faulty, tuple(events))
+        self.acted = Acted(k, self.active, fallback, clamped, self.faulty, tuple(events),
+                           resumed and self.control.local)
 
     def follow(self, k: int, controller: str, events: list[Event]) -> bool:
         """The cloud's choice of controller: the local PI at once, a vendor only at a
@@ -286,10 +287,11 @@ class SiteLoop:
         self.event(events, k, "fallback", LOCAL_PI_NAME, why, active=True)
         return self.local_pi(k, *self.control.fall_back(obs, step), events)
 
-    def must_hold(self, k: int, events: list[Event]) -> bool:
+    def must_hold(self, k: int, events: list[Event]) -> tuple[bool, bool]:
         """Whether the site holds the last checked move over ``k`` (``hold.py``), said once
-        when it starts and once when it ends; on the readings' return the local PI starts
-        again from them (a handover: bumpless from the real outputs and the held move)."""
+        when it starts and once when it ends, and whether it ends now: on the readings' return
+        the local PI starts again from them (a handover: bumpless from the real outputs and the
+        held move)."""
         hold, said = self.sensing.held()
         if said:
             self.event(events, k, "site-fault", "site", f"{said}: the last checked move is "
@@ -298,4 +300,4 @@ class SiteLoop:
             self.event(events, k, "fault-cleared", "site", "readings back and checked: the "
                        "local PI starts again from them")
             self.control.resume()
-        return hold
+        return hold, said == ""

@@ -10,10 +10,14 @@ import numpy as np
 import pytest
 from fault_support import BASE, fault
 
+from cloudapc.link.local import InProcessLink
+from cloudapc.market import InProcessSession
 from cloudapc.model import get_plant
 from cloudapc.runtime import Hosting, RunResult, close_sessions, open_sessions, run, scenario_spec
+from cloudapc.runtime.cloud import CloudLoop
 from cloudapc.scenarios import Scenario, parse_scenario
-from cloudapc.site import LOCAL_PI_NAME, FaultInjector, SiteMonitor
+from cloudapc.site import LOCAL_PI_NAME, FaultInjector, SiteMonitor, simulated
+from cloudapc.site.loop import SiteLoop
 from cloudapc.site.monitor import ACTUATOR_SHARE, STUCK_SHARE
 
 DT = 0.002
@@ -277,3 +281,32 @@ def test_after_a_short_outage_the_hold_ends_only_on_trusted_readings() -> None:
     assert back[0] >= max(trusted.values()) > held[0] + 2  # let go on trusted readings only
     u = r.u[held[0]:back[0]]
     assert np.all(u == u[0])  # the last checked move, held throughout
+
+
+def test_after_a_hold_the_clouds_copy_of_the_local_pi_starts_again_as_the_sites_did() -> None:
+    """While the site holds its move its local PI does not run; on the readings' return it
+    starts again from them. The cloud's copy of it (which its shadow and the oracle's copy are
+    taken from) is handed the plant in the same sample the same way: the two laws' states are
+    equal from then on while the local PI drives (without it they differ)."""
+    sc = scenario(fault("sensor-nan", "v", 0.7, 0.706) + fault("sensor-nan", "rho", 0.7, 0.706))
+    sessions = open_sessions(("lmpc",), scenario_spec(sc), Hosting(in_process=True))
+    try:
+        cloud = CloudLoop(sc, sessions, LOCAL_PI_NAME, True, None, None)
+        plant = simulated(sc.model, sc.true_plant, sc.disturbance_samples(),
+                          sc.disturbance_measured, sc.faults)
+        site = SiteLoop(sc, plant, InProcessLink(cloud, sc.model, sc.faults), LOCAL_PI_NAME,
+                        cloud.pool.spec)
+        copy = cloud.pool.by_name[LOCAL_PI_NAME]
+        assert isinstance(copy, InProcessSession)
+        resumed = None
+        for k in range(sc.n_samples):
+            site.sample(k)  # the cloud takes in what the site did over k - 1, then ticks k
+            if resumed is not None:
+                break
+            if site.acted is not None and site.acted.resumed:
+                resumed = k
+        assert resumed is not None and site.active == LOCAL_PI_NAME
+        real = copy.controller._laws["real"]  # type: ignore[attr-defined]
+        np.testing.assert_array_equal(real.x, site.control.pi._laws["real"].x)
+    finally:
+        close_sessions(sessions)

@@ -18,6 +18,7 @@ class PlantClock:
     def __init__(self, pace: str = "stepped", period_s: float = 0.0) -> None:
         self.pace, self.period_s = pace, period_s
         self.k = 0  # the sample the site last saw the plant at (a plant with a counter)
+        self.sensed = -1  # the plant's sample the site's last readings were of (-1: none yet)
         self.seen_at = 0.0  # when the site first saw it there, or began it (time.monotonic())
         self.t0: float | None = None  # the site's own clock: when sample 0 began
         #: real time: the samples the site found the plant already past (it fell behind)
@@ -37,6 +38,12 @@ class PlantClock:
         if k != self.k:
             self.seen_at = started
         self.k = k
+
+    def sensing(self) -> bool:
+        """The site reads the plant at its sample ``k`` now: whether it read this very sample
+        of the plant's for its last readings too (it fell behind in between)."""
+        repeat, self.sensed = self.k == self.sensed, self.k
+        return repeat
 
     def due(self, k: int) -> float:
         """When the plant's clock reaches sample ``k`` (``time.monotonic()``)."""

@@ -30,10 +30,14 @@ from cloudapc.site.faults import FaultInjector, FaultLike
 @dataclass(frozen=True, slots=True)
 class Sensed:
     """One sample's readings: every measured output as its sensor reads it, and the measured
-    disturbance over the sample (None where the plant measures none)."""
+    disturbance over the sample (None where the plant measures none). ``repeat``: the plant had
+    not moved on since the last sample's readings (a plant in real time the site fell behind:
+    it read one of the plant's samples twice), so that a reading frozen since then is no sign of
+    a stuck sensor."""
 
     y: list[float]
     d: list[float] | None
+    repeat: bool = False
 
 
 @dataclass(frozen=True, slots=True)

@@ -122,7 +122,7 @@ class SiteLoop:
         events: list[Event] = []
         sensed = self.plant.sense(k)
         self.keep_pace(events, k)
-        seen = self.sensing.read(k, sensed.y, self.u_applied)
+        seen = self.sensing.read(k, sensed.y, self.u_applied, sensed.repeat)
         for f in seen.found:
             self.event(events, k, "site-fault", "site", f.text())
         for name in seen.cleared:

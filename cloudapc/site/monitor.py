@@ -210,9 +210,10 @@ class SiteMonitor:
         return self._judge(z, prediction, prediction, [0.0] * len(z))
 
     def sensors(self, z: Sequence[float], u_prev: Sequence[float],
-                d_prev: Sequence[float]) -> Reading:
+                d_prev: Sequence[float], repeat: bool = False) -> Reading:
         """The readings ``z`` after the plant was driven by ``u_prev`` (as the actuators moved)
-        under disturbance ``d_prev`` over the last sample."""
+        under disturbance ``d_prev`` over the last sample; ``repeat``: of the plant's sample
+        the last readings were of, so that a reading frozen since is not judged stuck."""
         u, d, dt = list(u_prev), list(d_prev), self.model.dt
         before = [self.x[i] for i in self.out]
         x_raw = list(self.x)  # the last readings as they came, for a faulty signal's own story
@@ -225,17 +226,17 @@ class SiteMonitor:
         own = ([rk4_step(self.model, x_raw, u, d, dt)[i] for i in self.out] if self.cause
                else prediction)
         motion = [p - b for p, b in zip(prediction, before, strict=True)]
-        return self._judge(z, prediction, own, motion)
+        return self._judge(z, prediction, own, motion, repeat)
 
     def _judge(self, z: Sequence[float], prediction: list[float], own: list[float],
-               motion: list[float]) -> Reading:
+               motion: list[float], repeat: bool = False) -> Reading:
         found: list[Finding] = []
         cleared: list[str] = []
         y: list[float] = []
         jumps = self.jumps
         for j, (v, p) in enumerate(zip(z, prediction, strict=True)):
             if j not in self.cause:
-                check = self._check(j, v, p, motion[j])
+                check = self._check(j, v, p, motion[j], repeat)
                 if check is None:
                     y.append(v)
                 else:
@@ -267,15 +268,18 @@ class SiteMonitor:
         self.raw = list(z)
         return Reading(y=y, faulty=self.faulty, found=found, cleared=cleared)
 
-    def _check(self, j: int, v: float, p: float, motion: float) -> str | None:
+    def _check(self, j: int, v: float, p: float, motion: float, repeat: bool) -> str | None:
         """Why a trusted signal's reading ``v`` is faulty (None: it is not); ``p`` the model's
-        prediction, ``motion`` the change the model predicts over the last sample."""
+        prediction, ``motion`` the change the model predicts over the last sample; ``repeat``:
+        the plant's sample read last time again (frozen by the site's lateness, not stuck)."""
         if not math.isfinite(v):
             return "non-finite"
         if not self.lo[j] <= v <= self.hi[j] and self.lo[j] <= p <= self.hi[j]:
             return "range"  # (where the model puts the process out there too, it may be)
         if self.jumps.jumped(j, v, p):
             return "jump"
+        if repeat:
+            return None
         return "stuck" if self.stuck.stuck(j, v, self.raw, motion) else None
 
     def _sound(self, j: int, v: float, own: float) -> bool:

@@ -259,7 +259,8 @@ class OpcUaGateway:
                                  f"another site is driving it, or it was restarted")
         d = (self._floats("d", [s.name for s in self.model.disturbances])
              if self.measured else None)
-        return Sensed(self._floats("y", [s.name for s in self.model.outputs]), d)
+        return Sensed(self._floats("y", [s.name for s in self.model.outputs]), d,
+                      clock.sensing())
 
     def act(self, k: int, u: Sequence[float]) -> list[float]:
         """Write the move; stepped, then ``Step(k)`` (the plant refuses a step for any other

@@ -42,12 +42,15 @@ class Sensing:
         """The disturbance as the site knows it now (the tracker's)."""
         return self.tracker.d
 
-    def read(self, k: int, y: Sequence[float], u_applied: Sequence[float]) -> Reading:
+    def read(self, k: int, y: Sequence[float], u_applied: Sequence[float],
+             repeat: bool = False) -> Reading:
         """Sample ``k``'s readings ``y`` of the outputs, checked (at the start against the
-        nominal point, after it against the model driven by ``u_applied``)."""
+        nominal point, after it against the model driven by ``u_applied``); ``repeat``: of the
+        plant's sample the last ones were of (``Sensed.repeat``)."""
         self.hold.read(y)
         mon = self.monitor
-        self.seen = mon.first(y) if k == 0 else mon.sensors(y, u_applied, self.tracker.d)
+        self.seen = (mon.first(y) if k == 0 else
+                     mon.sensors(y, u_applied, self.tracker.d, repeat))
         return self.seen
 
     def last(self, y: Sequence[float], u_applied: Sequence[float]) -> Reading:

@@ -17,6 +17,7 @@ from cloudapc.runtime import Hosting, RunResult, close_sessions, open_sessions, 
 from cloudapc.runtime.cloud import CloudLoop
 from cloudapc.scenarios import Scenario, parse_scenario
 from cloudapc.site import LOCAL_PI_NAME, FaultInjector, SiteMonitor, simulated
+from cloudapc.site.clock import PlantClock
 from cloudapc.site.loop import SiteLoop
 from cloudapc.site.monitor import ACTUATOR_SHARE, STUCK_SHARE
 
@@ -217,6 +218,29 @@ def test_the_monitor_names_each_check() -> None:
         assert at_rest.sensors(y0, u, d).found == []
     # the feed density rose: the model says rho moves, the reading does not
     assert [f.check for f in at_rest.sensors(y0, u, [1.6]).found] == ["stuck"]
+
+
+def test_a_plant_sample_read_twice_is_not_a_stuck_sensor() -> None:
+    """A site that fell behind its plant in real time reads one of the plant's samples twice
+    (``Sensed.repeat``): the second reading equals the first bit for bit while the model says
+    the process moves. That is the site's lateness, not a stuck sensor; the same reading not
+    marked a repeat is one. And the real-time gateway's clock says which readings repeat."""
+    m = get_plant("surge-tank")
+    u, y0 = m.u_nominal.tolist(), m.x_nominal.tolist()
+    d = m.d_nominal.tolist()
+    for repeat, found in ((True, []), (False, ["stuck"])):
+        mon = SiteMonitor(m, 0.05, 2)
+        mon.first(y0)
+        for _ in range(3):  # at rest
+            assert mon.sensors(y0, u, d).found == []
+        # the feed density rose: the model says rho moves, the reading is the last one again
+        assert [f.check for f in mon.sensors(y0, u, [1.6], repeat=repeat).found] == found
+    clock = PlantClock("realtime", 0.1)
+    seen = []
+    for plant_k in (0, 1, 3, 3, 4):  # the plant's counter at each of the site's readings
+        clock.k = plant_k
+        seen.append(clock.sensing())
+    assert seen == [False, False, False, True, False]
 
 
 def test_the_injector_holds_stuck_values_and_cuts_the_link() -> None:

@@ -79,8 +79,8 @@ class Acted:
     fallback), the fallback it made and for whose fault (``"site"``: its own checks or the
     link; ``"vendor"``: the cloud said so), whether the safety layer clamped the move, the
     signals still faulty afterwards, and the events of it (fallback, clamp, actuator faults, an
-    output past a hard bound); ``resumed``: the local PI, in control, started again from the
-    readings in it after the site had held its move."""
+    output past a hard bound); ``resumed``: the local PI, in control after it (after a fallback in
+    it too), started again from the readings in it after the site had held its move."""
 
     k: int
     controller: str

@@ -48,6 +48,7 @@ class ScenarioError(ValueError):
 MAX_SAMPLES = 10_000_000
 
 
+#: Seconds per plant time unit, to turn the sample time into a wall-clock deadline.
 SECONDS = {"s": 1.0, "min": 60.0, "h": 3600.0}
 
 

@@ -170,6 +170,3 @@ class ConstraintChange(BaseModel):
     u_min: dict[str, Number] = Field(default_factory=dict)
     u_max: dict[str, Number] = Field(default_factory=dict)
     du_max: dict[str, Annotated[Number, Field(gt=0)]] = Field(default_factory=dict)
-
-
-#: Seconds per plant time unit, to turn the sample time into a wall-clock deadline.

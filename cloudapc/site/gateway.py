@@ -112,7 +112,7 @@ class FaultyGateway:
 
     def sense(self, k: int) -> Sensed:
         got = self.inner.sense(k)
-        return Sensed(self.injector.read(k, got.y), got.d)
+        return Sensed(self.injector.read(k, got.y), got.d, got.repeat)
 
     def act(self, k: int, u: Sequence[float]) -> list[float]:
         moved = self.injector.actuate(k, list(u), self.u_prev)

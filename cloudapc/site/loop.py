@@ -102,7 +102,7 @@ class SiteLoop:
         N = self.scenario.n_samples
         self.link_down = self.link.down(N)
         sensed = self.plant.sense(N)
-        seen = self.sensing.last(sensed.y, self.u_applied)
+        seen = self.sensing.last(sensed.y, self.u_applied, sensed.repeat)
         y = seen.y
         truth = _finite(self.plant.truth())
         self.record.outputs(N, seen.y, seen.faulty, None if truth is None else truth.y)

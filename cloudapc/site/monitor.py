@@ -264,7 +264,8 @@ class SiteMonitor:
         for j, i in enumerate(self.out):
             self.x[i] = y[j]
             self.estimated[j] = self.estimated[j] + 1 if j in self.cause else 0
-        self.stuck.advance(self.raw, motion)
+        if not repeat:  # the stuck check's history: distinct samples of the plant's only
+            self.stuck.advance(self.raw, motion)
         self.raw = list(z)
         return Reading(y=y, faulty=self.faulty, found=found, cleared=cleared)
 

@@ -53,9 +53,10 @@ class Sensing:
                      mon.sensors(y, u_applied, self.tracker.d, repeat))
         return self.seen
 
-    def last(self, y: Sequence[float], u_applied: Sequence[float]) -> Reading:
+    def last(self, y: Sequence[float], u_applied: Sequence[float],
+             repeat: bool = False) -> Reading:
         """The final readings, after the last sample, checked (no move follows them)."""
-        return self.monitor.sensors(y, u_applied, self.tracker.d)
+        return self.monitor.sensors(y, u_applied, self.tracker.d, repeat)
 
     def disturbance(self, d: Sequence[float] | None
                     ) -> tuple[list[float] | None, bool | None]:

@@ -27,8 +27,8 @@ from cloudapc.link.certs import (
 )
 from cloudapc.link.channel import LinkDown, SiteLink
 from cloudapc.link.listener import CloudListener
-from cloudapc.link.messages import Hello, Move, Report, Welcome
-from cloudapc.records import CloudMove, SiteReport
+from cloudapc.link.messages import Hello, Move, Report, Welcome, parse
+from cloudapc.records import Acted, CloudMove, Event, SiteReport
 
 Y, U = (10.0, 1.4), (600.0, 150.0)
 Answer = Callable[[str, Report], tuple[str, tuple[float, ...] | None]]
@@ -340,3 +340,16 @@ def test_a_sites_new_connection_replaces_its_old_one(cloud: CloudListener,
         second.close()
     with pytest.raises(LinkDown, match="TLS only"):
         SiteLink(_url(cloud).replace("wss:", "ws:"), keys["tank"], "tank", "x").dial(0)
+
+
+def test_what_the_site_did_crosses_the_wire_whole() -> None:
+    """A report's record of what the site did over the last sample, ``resumed`` included (the
+    local PI starting again after a hold, which the cloud's copy of it follows), is the same
+    record after its JSON frame."""
+    event = Event(4, 4 * 0.002, "fault-cleared", "site", "readings back and checked")
+    for resumed in (False, True):
+        acted = Acted(4, "local-pi", "site", True, frozenset({"v"}), (event,), resumed)
+        rep = SiteReport(5, Y, frozenset(), U, None, False, None, None, (), acted)
+        got = parse(Report.of(7, rep).model_dump_json())
+        assert isinstance(got, Report)
+        assert got.site_report(0.002).acted == acted

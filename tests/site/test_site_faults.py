@@ -12,7 +12,7 @@ from fault_support import BASE, fault
 
 from cloudapc.link.local import InProcessLink
 from cloudapc.market import InProcessSession
-from cloudapc.model import get_plant
+from cloudapc.model import get_plant, rk4_step
 from cloudapc.runtime import Hosting, RunResult, close_sessions, open_sessions, run, scenario_spec
 from cloudapc.runtime.cloud import CloudLoop
 from cloudapc.scenarios import Scenario, parse_scenario
@@ -235,6 +235,19 @@ def test_a_plant_sample_read_twice_is_not_a_stuck_sensor() -> None:
             assert mon.sensors(y0, u, d).found == []
         # the feed density rose: the model says rho moves, the reading is the last one again
         assert [f.check for f in mon.sensors(y0, u, [1.6], repeat=repeat).found] == found
+    # a sensor that freezes right after a repeat is still found at once: the stuck check's
+    # history keeps the plant's distinct samples, not the repeat
+    fill = m.u_nominal.copy()
+    fill[0] *= 1.2  # more feed: the level rises every sample
+    x, mon = m.x_nominal.tolist(), SiteMonitor(m, 0.05, 2)
+    out = list(m.output_states)
+    mon.first([x[i] for i in out])
+    for _ in range(3):
+        x = rk4_step(m, x, fill.tolist(), d, m.dt)
+        assert mon.sensors([x[i] for i in out], fill.tolist(), d).found == []
+    frozen = [x[i] for i in out]
+    assert mon.sensors(frozen, fill.tolist(), d, repeat=True).found == []
+    assert "v" in [f.signal for f in mon.sensors(frozen, fill.tolist(), d).found]
     clock = PlantClock("realtime", 0.1)
     seen = []
     for plant_k in (0, 1, 3, 3, 4):  # the plant's counter at each of the site's readings
